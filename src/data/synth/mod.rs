@@ -1,0 +1,1 @@
+//! Synthetic table-top scenes written in Cornell format.

@@ -1,0 +1,168 @@
+//! The RGB-D frame every source turns into, and the pinhole camera model.
+
+use image::{ImageBuffer, Luma, RgbImage};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Depth in metres, one `f32` per pixel; holes are NaN.
+pub type DepthImage = ImageBuffer<Luma<f32>, Vec<f32>>;
+
+#[derive(Debug, Error, PartialEq)]
+pub enum FrameError {
+    #[error("frame is empty ({width}x{height})")]
+    Empty { width: u32, height: u32 },
+    #[error("RGB is {rgb_w}x{rgb_h} but depth is {depth_w}x{depth_h}")]
+    SizeMismatch {
+        rgb_w: u32,
+        rgb_h: u32,
+        depth_w: u32,
+        depth_h: u32,
+    },
+    #[error("depth has no valid pixel")]
+    NoValidDepth,
+    #[error("bad intrinsics: {0}")]
+    BadIntrinsics(String),
+}
+
+/// Pinhole intrinsics of the camera (pixels), as in `sensor_msgs/CameraInfo`'s K matrix.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The Kinect v1 colour camera that Cornell was recorded with (approximate, 640x480).
+    pub const KINECT: Intrinsics = Intrinsics {
+        fx: 525.0,
+        fy: 525.0,
+        cx: 319.5,
+        cy: 239.5,
+    };
+
+    pub fn validate(&self) -> Result<(), FrameError> {
+        let ok = [self.fx, self.fy, self.cx, self.cy]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.fx > 0.0
+            && self.fy > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(FrameError::BadIntrinsics(format!("{self:?}")))
+        }
+    }
+
+    /// Pixel (u, v) at depth `z` (metres along the optical axis) -> point in the optical frame
+    /// (x right, y down, z forward).
+    pub fn deproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
+        [(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z]
+    }
+
+    /// Point in the optical frame -> pixel; `None` behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
+        (p[2] > 0.0).then(|| {
+            [
+                self.fx * p[0] / p[2] + self.cx,
+                self.fy * p[1] / p[2] + self.cy,
+            ]
+        })
+    }
+
+    /// The intrinsics after cropping at (x0, y0) and scaling the crop by `scale`.
+    pub fn cropped_scaled(&self, x0: f64, y0: f64, scale: f64) -> Self {
+        Self {
+            fx: self.fx * scale,
+            fy: self.fy * scale,
+            cx: (self.cx - x0) * scale,
+            cy: (self.cy - y0) * scale,
+        }
+    }
+}
+
+/// One RGB-D frame: colour, registered depth in metres (NaN holes), optional intrinsics.
+#[derive(Debug, Clone)]
+pub struct RgbdFrame {
+    pub rgb: RgbImage,
+    pub depth: DepthImage,
+    pub intrinsics: Option<Intrinsics>,
+}
+
+impl RgbdFrame {
+    /// A checked frame: non-empty, RGB and depth of one size, at least one finite depth pixel.
+    pub fn new(
+        rgb: RgbImage,
+        depth: DepthImage,
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Self, FrameError> {
+        let (w, h) = rgb.dimensions();
+        if w == 0 || h == 0 {
+            return Err(FrameError::Empty {
+                width: w,
+                height: h,
+            });
+        }
+        if depth.dimensions() != (w, h) {
+            return Err(FrameError::SizeMismatch {
+                rgb_w: w,
+                rgb_h: h,
+                depth_w: depth.width(),
+                depth_h: depth.height(),
+            });
+        }
+        if !depth.pixels().any(|p| p.0[0].is_finite() && p.0[0] > 0.0) {
+            return Err(FrameError::NoValidDepth);
+        }
+        if let Some(k) = &intrinsics {
+            k.validate()?;
+        }
+        Ok(Self {
+            rgb,
+            depth,
+            intrinsics,
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.rgb.width()
+    }
+
+    pub fn height(&self) -> u32 {
+        self.rgb.height()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn project_inverts_deproject() {
+        let k = Intrinsics::KINECT;
+        let p = k.deproject(100.0, 400.0, 0.7);
+        let uv = k.project(p).unwrap();
+        assert!((uv[0] - 100.0).abs() < 1e-9 && (uv[1] - 400.0).abs() < 1e-9);
+        assert!(k.project([0.0, 0.0, -1.0]).is_none());
+    }
+
+    #[test]
+    fn bad_frames_are_refused() {
+        let rgb = RgbImage::new(4, 3);
+        let nan = DepthImage::from_pixel(4, 3, Luma([f32::NAN]));
+        assert_eq!(
+            RgbdFrame::new(rgb.clone(), nan, None).unwrap_err(),
+            FrameError::NoValidDepth
+        );
+        let small = DepthImage::from_pixel(2, 3, Luma([1.0]));
+        assert!(matches!(
+            RgbdFrame::new(rgb.clone(), small, None),
+            Err(FrameError::SizeMismatch { .. })
+        ));
+        let empty = RgbdFrame::new(RgbImage::new(0, 0), DepthImage::new(0, 0), None);
+        assert!(matches!(empty, Err(FrameError::Empty { .. })));
+        let good = DepthImage::from_pixel(4, 3, Luma([0.7]));
+        assert!(RgbdFrame::new(rgb, good, Some(Intrinsics::KINECT)).is_ok());
+    }
+}

@@ -1,0 +1,13 @@
+//! Grasp geometry: the oriented grasp rectangle, exact rotated IoU, the rectangle metric and NMS.
+//!
+//! Knows nothing of frames, ROS or tensors.
+
+mod iou;
+mod metric;
+mod nms;
+mod rect;
+
+pub use iou::{angle_difference, iou};
+pub use metric::{MetricReport, RectangleMetric, ThresholdAccuracy, DEFAULT_IOU_THRESHOLDS};
+pub use nms::non_maximum_suppression;
+pub use rect::{normalize_angle, GraspRect, Point};

@@ -1,0 +1,12 @@
+//! grasp_detector: oriented grasp rectangles from RGB-D frames.
+//!
+//! The rooms follow one path per frame (see `ARCHITECTURE.md`): `geometry` knows rectangles and the
+//! metric, `frame` the RGB-D frame, `data` reads and writes data sets, `preprocess` turns frames into
+//! network inputs, `overlay` draws results.
+
+pub mod data;
+pub mod files;
+pub mod frame;
+pub mod geometry;
+pub mod overlay;
+pub mod preprocess;

@@ -1,0 +1,195 @@
+use super::{fill_holes, intrinsics_or_default, seven_channels, PlanarImage};
+use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
+use crate::geometry::GraspRect;
+use image::RgbImage;
+
+/// A square crop of a frame, turned and resized: output pixel centres map to source pixels by
+/// `source = center + R(-angle) * offset`, where `offset` is the output pixel's offset from the
+/// output centre scaled by `size / output`. So the output shows the source turned by `angle`.
+/// With `angle = 0` this is the plain crop-and-resize used at inference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropWarp {
+    /// Source pixel at the centre of the output.
+    pub center: [f64; 2],
+    /// Side of the square crop in source pixels.
+    pub size: f64,
+    /// Rotation of the content (radians, image coordinates).
+    pub angle: f64,
+    /// Side of the output in pixels.
+    pub output: u32,
+}
+
+impl CropWarp {
+    /// The crop of side `size` centred on `center`, unrotated.
+    pub fn crop(center: [f64; 2], size: f64, output: u32) -> Self {
+        Self {
+            center,
+            size,
+            angle: 0.0,
+            output,
+        }
+    }
+
+    fn scale(&self) -> f64 {
+        self.size / f64::from(self.output)
+    }
+
+    /// Source pixel coordinates of output pixel (u, v).
+    pub fn to_source(&self, u: f64, v: f64) -> [f64; 2] {
+        let s = self.scale();
+        let half = self.size / 2.0;
+        let (ox, oy) = ((u + 0.5) * s - half, (v + 0.5) * s - half);
+        let (sin, cos) = self.angle.sin_cos();
+        [
+            self.center[0] + cos * ox + sin * oy,
+            self.center[1] - sin * ox + cos * oy,
+        ]
+    }
+
+    /// The affine map source -> output (`[[a, b, tx], [c, d, ty]]`), for moving rectangles.
+    pub fn source_to_output(&self) -> [[f64; 3]; 2] {
+        let inv_s = 1.0 / self.scale();
+        let (sin, cos) = self.angle.sin_cos();
+        let (a, b, c, d) = (cos * inv_s, -sin * inv_s, sin * inv_s, cos * inv_s);
+        let off = self.size / 2.0 * inv_s - 0.5;
+        let [px, py] = self.center;
+        [
+            [a, b, off - a * px - b * py],
+            [c, d, off - c * px - d * py],
+        ]
+    }
+
+    /// The affine map output -> source, for mapping predictions back to the frame.
+    pub fn output_to_source(&self) -> [[f64; 3]; 2] {
+        let o = self.to_source(0.0, 0.0);
+        let ex = self.to_source(1.0, 0.0);
+        let ey = self.to_source(0.0, 1.0);
+        [
+            [ex[0] - o[0], ey[0] - o[0], o[0]],
+            [ex[1] - o[1], ey[1] - o[1], o[1]],
+        ]
+    }
+
+    /// A rectangle of the source in output pixels.
+    pub fn rect_to_output(&self, r: &GraspRect) -> GraspRect {
+        r.transformed(&self.source_to_output())
+    }
+
+    /// A rectangle of the output in source pixels.
+    pub fn rect_to_source(&self, r: &GraspRect) -> GraspRect {
+        r.transformed(&self.output_to_source())
+    }
+
+    /// Intrinsics of the output. Exact for square pixels: turning an image about any point is a turn
+    /// about the principal point plus a shift, and a shift moves only the principal point.
+    pub fn intrinsics(&self, k: &Intrinsics) -> Intrinsics {
+        let m = self.source_to_output();
+        let s = self.scale();
+        Intrinsics {
+            fx: k.fx / s,
+            fy: k.fy / s,
+            cx: m[0][0] * k.cx + m[0][1] * k.cy + m[0][2],
+            cy: m[1][0] * k.cx + m[1][1] * k.cy + m[1][2],
+        }
+    }
+}
+
+/// Bilinear sample of channel `c` of an interleaved `w x h` image at (x, y), clamped to the edges.
+fn bilinear(data: &[f32], w: usize, h: usize, stride: usize, c: usize, x: f64, y: f64) -> f32 {
+    let x = x.clamp(0.0, (w - 1) as f64);
+    let y = y.clamp(0.0, (h - 1) as f64);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (ax, ay) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+    let at = |x: usize, y: usize| data[(y * w + x) * stride + c];
+    (at(x0, y0) * (1.0 - ax) + at(x1, y0) * ax) * (1.0 - ay)
+        + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay
+}
+
+/// Warps a frame into the seven-channel input: colour and hole-filled depth are resampled
+/// bilinearly, then normals are computed on the warped depth with the warped intrinsics.
+pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
+    let (w, h) = (frame.width() as usize, frame.height() as usize);
+    let rgb: Vec<f32> = frame
+        .rgb
+        .as_raw()
+        .iter()
+        .map(|&v| f32::from(v) / 255.0)
+        .collect();
+    let depth = fill_holes(&frame.depth);
+    warp_planes(&rgb, depth.as_raw(), w, h, frame.intrinsics, warp)
+}
+
+/// [`warp_frame`] on already converted planes (interleaved RGB 0..1 and hole-free depth).
+pub(crate) fn warp_planes(
+    rgb: &[f32],
+    depth: &[f32],
+    w: usize,
+    h: usize,
+    intrinsics: Option<Intrinsics>,
+    warp: &CropWarp,
+) -> PlanarImage {
+    let n = warp.output as usize;
+    let mut out_rgb = PlanarImage::zeros(3, n, n);
+    let mut out_depth = vec![0.0f32; n * n];
+    for v in 0..n {
+        for u in 0..n {
+            let [x, y] = warp.to_source(u as f64, v as f64);
+            let i = v * n + u;
+            for c in 0..3 {
+                out_rgb.data[c * n * n + i] = bilinear(rgb, w, h, 3, c, x, y);
+            }
+            out_depth[i] = bilinear(depth, w, h, 1, 0, x, y);
+        }
+    }
+    let depth = DepthImage::from_raw(n as u32, n as u32, out_depth).expect("n x n");
+    let k = warp.intrinsics(&intrinsics_or_default(intrinsics, w as u32, h as u32));
+    seven_channels(&out_rgb, &depth, &k)
+}
+
+/// Nearest-pixel resample of a colour image through a warp, for drawing and tests.
+pub fn warp_rgb_nearest(rgb: &RgbImage, warp: &CropWarp) -> RgbImage {
+    let n = warp.output;
+    RgbImage::from_fn(n, n, |u, v| {
+        let [x, y] = warp.to_source(f64::from(u), f64::from(v));
+        let x = (x.round().max(0.0) as u32).min(rgb.width() - 1);
+        let y = (y.round().max(0.0) as u32).min(rgb.height() - 1);
+        *rgb.get_pixel(x, y)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn maps_are_inverse() {
+        let w = CropWarp {
+            center: [330.0, 250.0],
+            size: 320.0,
+            angle: 0.2,
+            output: 224,
+        };
+        let f = w.source_to_output();
+        let src = w.to_source(17.0, 100.0);
+        let u = f[0][0] * src[0] + f[0][1] * src[1] + f[0][2];
+        let v = f[1][0] * src[0] + f[1][1] * src[1] + f[1][2];
+        assert!((u - 17.0).abs() < 1e-9 && (v - 100.0).abs() < 1e-9);
+        let r = GraspRect::new(300.0, 260.0, 60.0, 20.0, 0.5);
+        let back = w.rect_to_source(&w.rect_to_output(&r));
+        assert!((back.x - r.x).abs() < 1e-9 && (back.angle - r.angle).abs() < 1e-9);
+        assert!((back.width - r.width).abs() < 1e-9);
+        let out = w.rect_to_output(&r);
+        assert!((out.angle - 0.7).abs() < 1e-9);
+        assert!((out.width - 60.0 * 224.0 / 320.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn plain_crop_keeps_intrinsics_consistent() {
+        let k = Intrinsics::KINECT;
+        let w = CropWarp::crop([319.5, 239.5], 320.0, 160);
+        let k2 = w.intrinsics(&k);
+        assert!((k2.fx - 262.5).abs() < 1e-9);
+        assert!((k2.cx - 79.5).abs() < 1e-9 && (k2.cy - 79.5).abs() < 1e-9);
+    }
+}
