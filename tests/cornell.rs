@@ -25,7 +25,10 @@ fn real_frames_load_with_their_labels() {
         assert_eq!(s.frame.intrinsics, Some(Intrinsics::KINECT));
         // Labels sit on the object near the image centre, and depth there is a plausible table.
         for r in &s.positives {
-            assert!((200.0..340.0).contains(&r.x) && (240.0..360.0).contains(&r.y), "{r:?}");
+            assert!(
+                (200.0..340.0).contains(&r.x) && (240.0..360.0).contains(&r.y),
+                "{r:?}"
+            );
             assert!((40.0..70.0).contains(&r.width) && (20.0..30.0).contains(&r.height));
             let z = s.frame.depth.get_pixel(r.x as u32, r.y as u32).0[0];
             assert!((0.6..1.5).contains(&z), "depth {z} at {r:?}");
@@ -34,7 +37,9 @@ fn real_frames_load_with_their_labels() {
     // pcd0100: the remote stands upright, so its grasps open horizontally; pcd0101: the case lies
     // sideways, so they open vertically.
     assert!(data.load(0).unwrap().positives[0].angle.abs() < 1e-9);
-    assert!((data.load(1).unwrap().positives[0].angle.abs() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+    assert!(
+        (data.load(1).unwrap().positives[0].angle.abs() - std::f64::consts::FRAC_PI_2).abs() < 1e-9
+    );
 }
 
 fn test_frame() -> RgbdFrame {
@@ -77,7 +82,10 @@ fn written_sets_read_back_the_same() {
         assert_eq!((s.positives.len(), s.negatives.len()), (2, 1));
         for (a, b) in s.positives.iter().zip(&pos) {
             // Corners are written with two decimals.
-            assert!((a.x - b.x).abs() < 0.01 && (a.y - b.y).abs() < 0.01, "{a:?} {b:?}");
+            assert!(
+                (a.x - b.x).abs() < 0.01 && (a.y - b.y).abs() < 0.01,
+                "{a:?} {b:?}"
+            );
             assert!((a.width - b.width).abs() < 0.02 && (a.angle - b.angle).abs() < 1e-3);
         }
         for (x, y) in [(0, 0), (320, 240), (639, 479), (200, 50)] {
@@ -85,7 +93,11 @@ fn written_sets_read_back_the_same() {
                 s.frame.depth.get_pixel(x, y).0[0],
                 frame.depth.get_pixel(x, y).0[0],
             );
-            assert!((got - want).abs() < 2e-5, "{} at ({x}, {y}): {got} vs {want}", s.name);
+            assert!(
+                (got - want).abs() < 2e-5,
+                "{} at ({x}, {y}): {got} vs {want}",
+                s.name
+            );
         }
         assert!(s.frame.depth.get_pixel(10, 10).0[0].is_nan());
     }
@@ -142,7 +154,10 @@ fn malformed_files_give_errors_that_name_them() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("no depth") && !stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains("no depth") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -156,7 +171,11 @@ fn show_and_stats_run_on_the_real_frames() {
         .arg(&png)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let drawn = image::open(&png).unwrap().to_rgb8();
     // The first label's opening edge (corner 1 -> 2, x = 247) is drawn in the opening colour.
     assert_eq!(*drawn.get_pixel(247, 290), Rgb([230, 30, 30]));

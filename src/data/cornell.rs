@@ -141,18 +141,21 @@ impl GraspDataset for CornellDataset {
         } else {
             return Err(DataError::format(
                 &rgb_path,
-                format!("no depth: neither {} nor {}", tiff.display(), cloud.display()),
+                format!(
+                    "no depth: neither {} nor {}",
+                    tiff.display(),
+                    cloud.display()
+                ),
             ));
         };
         let depth_path = if tiff.is_file() { tiff } else { cloud };
         let intrinsics = Intrinsics::KINECT;
         let depth = range_to_z(&range, &intrinsics);
-        let frame = RgbdFrame::new(rgb, depth, Some(intrinsics)).map_err(|source| {
-            DataError::Frame {
+        let frame =
+            RgbdFrame::new(rgb, depth, Some(intrinsics)).map_err(|source| DataError::Frame {
                 path: depth_path,
                 source,
-            }
-        })?;
+            })?;
         let (positives, skipped_pos) = read_rectangles(&e.file("cpos.txt"))?;
         let cneg = e.file("cneg.txt");
         let (negatives, skipped_neg) = if cneg.is_file() {

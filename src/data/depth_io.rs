@@ -38,7 +38,13 @@ pub fn read_depth_tiff(path: &Path) -> Result<DepthImage, DataError> {
     }
     let values = values
         .into_iter()
-        .map(|d| if d.is_finite() && d > 0.0 { d } else { f32::NAN })
+        .map(|d| {
+            if d.is_finite() && d > 0.0 {
+                d
+            } else {
+                f32::NAN
+            }
+        })
         .collect();
     DepthImage::from_raw(width, height, values)
         .ok_or_else(|| DataError::format(path, "depth TIFF size mismatch"))

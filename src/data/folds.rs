@@ -22,7 +22,9 @@ impl std::str::FromStr for SplitKind {
         match s {
             "image" => Ok(Self::Image),
             "object" => Ok(Self::Object),
-            _ => Err(format!("unknown split `{s}` (expected `image` or `object`)")),
+            _ => Err(format!(
+                "unknown split `{s}` (expected `image` or `object`)"
+            )),
         }
     }
 }

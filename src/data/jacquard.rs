@@ -104,7 +104,8 @@ pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRect>, usize), DataError> {
         if line.is_empty() {
             continue;
         }
-        let values: Result<Vec<f64>, _> = line.split(';').map(|v| v.trim().parse::<f64>()).collect();
+        let values: Result<Vec<f64>, _> =
+            line.split(';').map(|v| v.trim().parse::<f64>()).collect();
         let values = values
             .map_err(|_| DataError::parse(path, n + 1, format!("`{line}` is not numbers")))?;
         let [x, y, theta, opening, jaw] = values[..] else {

@@ -74,7 +74,10 @@ pub fn read_pcd_range(path: &Path, width: u32, height: u32) -> Result<DepthImage
         }
     }
     if !in_data {
-        return Err(DataError::format(path, "no `DATA ascii` line: not a PCD file"));
+        return Err(DataError::format(
+            path,
+            "no `DATA ascii` line: not a PCD file",
+        ));
     }
     Ok(range)
 }
@@ -95,7 +98,9 @@ pub fn write_pcd(
         writeln!(w, "POINTS {valid}\nDATA ascii")?;
         for (i, p) in points_mm.iter().enumerate() {
             if let Some([x, y, z]) = p {
-                let px = rgb.get_pixel(i as u32 % rgb.width(), i as u32 / rgb.width()).0;
+                let px = rgb
+                    .get_pixel(i as u32 % rgb.width(), i as u32 / rgb.width())
+                    .0;
                 let packed = f32::from_bits(
                     (u32::from(px[0]) << 16) | (u32::from(px[1]) << 8) | u32::from(px[2]),
                 );
@@ -132,7 +137,11 @@ mod tests {
     fn malformed_lines_name_file_and_line() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("pcd0100.txt");
-        std::fs::write(&path, "FIELDS x y z rgb index\nDATA ascii\n1 2 3 4 0\n1 2 oops 4 1\n").unwrap();
+        std::fs::write(
+            &path,
+            "FIELDS x y z rgb index\nDATA ascii\n1 2 3 4 0\n1 2 oops 4 1\n",
+        )
+        .unwrap();
         let err = read_pcd_range(&path, 4, 2).unwrap_err().to_string();
         assert!(err.contains("pcd0100.txt:4"), "{err}");
         std::fs::write(&path, "FIELDS x y z rgb index\nDATA ascii\n1 2 3 4 99\n").unwrap();

@@ -22,7 +22,10 @@ pub fn non_maximum_suppression(
         if kept.len() >= max_kept {
             break;
         }
-        if kept.iter().all(|&k| iou(&rects[k], &rects[i]) <= iou_threshold) {
+        if kept
+            .iter()
+            .all(|&k| iou(&rects[k], &rects[i]) <= iou_threshold)
+        {
             kept.push(i);
         }
     }
@@ -40,6 +43,9 @@ mod tests {
         let c = a.translated(200.0, 0.0);
         let kept = non_maximum_suppression(&[a, b, c], &[0.5, 0.9, f32::NAN], 0.3, 10);
         assert_eq!(kept, vec![1, 2]);
-        assert_eq!(non_maximum_suppression(&[a, b, c], &[0.5, 0.9, 0.1], 0.3, 1), vec![1]);
+        assert_eq!(
+            non_maximum_suppression(&[a, b, c], &[0.5, 0.9, 0.1], 0.3, 1),
+            vec![1]
+        );
     }
 }

@@ -129,9 +129,17 @@ mod tests {
     #[test]
     fn first_edge_runs_along_the_opening() {
         // A Cornell label: opening horizontal, 62 px; plates 24 px.
-        let c = [[252.0, 263.0], [314.0, 263.0], [314.0, 287.0], [252.0, 287.0]];
+        let c = [
+            [252.0, 263.0],
+            [314.0, 263.0],
+            [314.0, 287.0],
+            [252.0, 287.0],
+        ];
         let r = GraspRect::from_corners(&c);
-        assert_eq!((r.x, r.y, r.width, r.height, r.angle), (283.0, 275.0, 62.0, 24.0, 0.0));
+        assert_eq!(
+            (r.x, r.y, r.width, r.height, r.angle),
+            (283.0, 275.0, 62.0, 24.0, 0.0)
+        );
         assert_eq!(r.corners(), c);
     }
 

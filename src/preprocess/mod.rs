@@ -83,9 +83,13 @@ pub fn seven_channels(rgb: &PlanarImage, depth: &DepthImage, k: &Intrinsics) -> 
     let (w, h) = (rgb.width, rgb.height);
     let mut out = PlanarImage::zeros(channel::COUNT, w, h);
     out.data[..3 * w * h].copy_from_slice(&rgb.data[..3 * w * h]);
-    out.plane_mut(channel::DEPTH).copy_from_slice(depth.as_raw());
+    out.plane_mut(channel::DEPTH)
+        .copy_from_slice(depth.as_raw());
     let normals = surface_normals(depth, k);
-    for (i, c) in [channel::NX, channel::NY, channel::NZ].into_iter().enumerate() {
+    for (i, c) in [channel::NX, channel::NY, channel::NZ]
+        .into_iter()
+        .enumerate()
+    {
         out.plane_mut(c).copy_from_slice(normals.plane(i));
     }
     out

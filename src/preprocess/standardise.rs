@@ -92,7 +92,13 @@ impl StatsAccumulator {
                 .collect(),
             pca_eigenvectors: order
                 .iter()
-                .map(|&i| eig.eigenvectors.column(i).iter().map(|&v| v as f32).collect())
+                .map(|&i| {
+                    eig.eigenvectors
+                        .column(i)
+                        .iter()
+                        .map(|&v| v as f32)
+                        .collect()
+                })
                 .collect(),
         }
     }
@@ -100,7 +106,10 @@ impl StatsAccumulator {
 
 impl ChannelStats {
     /// Statistics of a set of images.
-    pub fn from_images<'a>(images: impl IntoIterator<Item = &'a PlanarImage>, channels: usize) -> Self {
+    pub fn from_images<'a>(
+        images: impl IntoIterator<Item = &'a PlanarImage>,
+        channels: usize,
+    ) -> Self {
         let mut acc = StatsAccumulator::new(channels);
         images.into_iter().for_each(|i| acc.add(i));
         acc.finish()
@@ -148,7 +157,10 @@ impl ChannelStats {
     pub fn standardise(&self, image: &mut PlanarImage) {
         for c in 0..image.channels.min(self.channels()) {
             let (m, s) = (self.mean[c], self.std[c]);
-            image.plane_mut(c).iter_mut().for_each(|v| *v = (*v - m) / s);
+            image
+                .plane_mut(c)
+                .iter_mut()
+                .for_each(|v| *v = (*v - m) / s);
         }
     }
 

@@ -53,10 +53,7 @@ impl CropWarp {
         let (a, b, c, d) = (cos * inv_s, -sin * inv_s, sin * inv_s, cos * inv_s);
         let off = self.size / 2.0 * inv_s - 0.5;
         let [px, py] = self.center;
-        [
-            [a, b, off - a * px - b * py],
-            [c, d, off - c * px - d * py],
-        ]
+        [[a, b, off - a * px - b * py], [c, d, off - c * px - d * py]]
     }
 
     /// The affine map output -> source, for mapping predictions back to the frame.

@@ -72,7 +72,11 @@ pub fn show(args: ShowArgs) -> Result<()> {
     if let Some(seed) = args.augment {
         let augmenter = Augmenter::new(AugmentConfig::default(), ChannelStats::identity(7))
             .map_err(anyhow::Error::msg)?;
-        let warp = augmenter.sample_warp(img.width(), img.height(), &mut ChaCha8Rng::seed_from_u64(seed));
+        let warp = augmenter.sample_warp(
+            img.width(),
+            img.height(),
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        );
         img = warp_rgb_nearest(&img, &warp);
         for r in negatives.iter_mut().chain(positives.iter_mut()) {
             *r = warp.rect_to_output(r);
@@ -122,7 +126,10 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
     println!("images     {}", stats.images);
     println!("positives  {}", stats.positives);
     println!("negatives  {}", stats.negatives);
-    println!("skipped    {} rectangles with NaN corners", stats.skipped_rectangles);
+    println!(
+        "skipped    {} rectangles with NaN corners",
+        stats.skipped_rectangles
+    );
     for name in &stats.unreadable_images {
         println!("unreadable {name}");
     }

@@ -6,7 +6,11 @@ mod synth;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "grasp", version, about = "Grasp detection tools: data sets, synthetic scenes")]
+#[command(
+    name = "grasp",
+    version,
+    about = "Grasp detection tools: data sets, synthetic scenes"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -1,10 +1,11 @@
 use anyhow::Result;
 use clap::Args;
+use grasp_detector::data::synth::{generate, SynthConfig};
 use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct SynthArgs {
-    /// Output folder (Cornell layout: 01/pcd0100r.png, ...).
+    /// Output folder (Cornell layout: 01/pcd0100r.png, ..., and cgd_objects.txt).
     #[arg(long)]
     pub out: PathBuf,
     /// Number of images.
@@ -13,8 +14,50 @@ pub struct SynthArgs {
     /// Seed: the same seed writes the same files.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Several objects per scene instead of one.
+    #[arg(long)]
+    pub multi_object: bool,
+    /// Most objects in a multi-object scene.
+    #[arg(long, default_value_t = 4)]
+    pub max_objects: usize,
+    /// Distinct objects to draw scenes from (default: a quarter of the images).
+    #[arg(long)]
+    pub objects: Option<usize>,
+    /// Also write Cornell's PCD point clouds (about 10 MB per image).
+    #[arg(long)]
+    pub point_clouds: bool,
+    /// Worker threads (0: all cores); the files do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
-pub fn run(_args: SynthArgs) -> Result<()> {
-    anyhow::bail!("synthetic generation is not wired yet")
+pub fn run(args: SynthArgs) -> Result<()> {
+    let config = SynthConfig {
+        images: args.images,
+        seed: args.seed,
+        multi_object: args.multi_object,
+        max_objects: args.max_objects,
+        write_point_clouds: args.point_clouds,
+        catalogue_size: args.objects,
+        threads: args.threads,
+        ..SynthConfig::default()
+    };
+    let bar = indicatif::ProgressBar::new(args.images as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images {per_sec} eta {eta}")
+            .expect("valid template"),
+    );
+    let summary = generate(&args.out, &config, |written| {
+        bar.set_position(written as u64)
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "{} images of {} objects ({} shown), {} positive and {} negative rectangles -> {}",
+        summary.images,
+        summary.catalogue_objects,
+        summary.objects_shown,
+        summary.positives,
+        summary.negatives,
+        args.out.display()
+    );
+    Ok(())
 }

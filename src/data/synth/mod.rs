@@ -1,1 +1,453 @@
-//! Synthetic table-top scenes written in Cornell format.
+//! Synthetic table-top scenes written in Cornell format: a Kinect-like camera looks down at a table
+//! with one object (or several) from a fixed catalogue, and grasp rectangles come from the objects'
+//! geometry.
+//!
+//! Every image is a pure function of `(seed, index)`: its RNG is seeded from both, so images can be
+//! made in any order, on any number of threads, and the same config writes byte-identical files.
+
+mod camera;
+mod catalogue;
+mod labels;
+mod render;
+mod scene;
+mod sensor;
+mod shapes;
+mod texture;
+
+pub use render::{OBJECT_BASE, SURFACE_BACKGROUND, SURFACE_TABLE};
+
+use super::cornell::{folder_of, write_object_map_lines, write_record, CornellRecord};
+use super::DataError;
+use crate::files::write_atomic;
+use crate::frame::{Intrinsics, RgbdFrame};
+use crate::geometry::GraspRect;
+use catalogue::{sample_object, CatalogueObject};
+use image::GrayImage;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+
+/// Cornell numbers its images from 100 (`pcd0100`); names have four digits.
+pub const FIRST_NUMBER: usize = 100;
+pub const MAX_IMAGES: usize = 10_000 - FIRST_NUMBER;
+/// Objects per multi-object scene are capped so surface codes fit a byte with room to spare.
+pub const MAX_OBJECTS: usize = 16;
+/// Name of the object map written beside the images.
+pub const OBJECT_MAP: &str = "cgd_objects.txt";
+
+/// Scenes are redrawn (with a fresh RNG stream) when some object got no drawable positive.
+const MAX_ATTEMPTS: u64 = 8;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SynthConfig {
+    pub images: usize,
+    pub seed: u64,
+    /// Several objects spread over the table instead of one near the image centre.
+    pub multi_object: bool,
+    /// Most objects in a multi-object scene.
+    pub max_objects: usize,
+    pub write_point_clouds: bool,
+    /// Distinct objects; default `images / 4` (at least 1), so each object shows in several images.
+    pub catalogue_size: Option<usize>,
+    /// Camera to table distance along the optical axis, metres `[min, max]`.
+    pub camera_distance_m: [f64; 2],
+    /// Angle of the optical axis from straight down, degrees `[min, max]`.
+    pub tilt_deg: [f64; 2],
+    /// Largest roll about the optical axis, degrees either way.
+    pub max_roll_deg: f64,
+    /// Scale of the Kinect-like depth noise; 0 gives exact depth (no noise, no quantisation).
+    pub depth_noise: f64,
+    /// Kinect-like holes: projector shadows, ragged edges, dropouts, dead border bands.
+    pub depth_holes: bool,
+    /// Worker threads for `generate`; 0 uses every core.
+    pub threads: usize,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            images: 100,
+            seed: 0,
+            multi_object: false,
+            max_objects: 4,
+            write_point_clouds: false,
+            catalogue_size: None,
+            camera_distance_m: [0.6, 1.2],
+            tilt_deg: [0.0, 45.0],
+            max_roll_deg: 5.0,
+            depth_noise: 1.0,
+            depth_holes: true,
+            threads: 0,
+        }
+    }
+}
+
+fn check_range(name: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), String> {
+    if r.iter().all(|v| v.is_finite()) && lo <= r[0] && r[0] <= r[1] && r[1] <= hi {
+        Ok(())
+    } else {
+        Err(format!(
+            "{name} must satisfy {lo} <= min <= max <= {hi}, got {r:?}"
+        ))
+    }
+}
+
+impl SynthConfig {
+    /// Checks every field; the message names the first bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.images == 0 || self.images > MAX_IMAGES {
+            return Err(format!(
+                "images must be 1..={MAX_IMAGES}, got {}",
+                self.images
+            ));
+        }
+        if self.max_objects == 0 || self.max_objects > MAX_OBJECTS {
+            return Err(format!(
+                "max_objects must be 1..={MAX_OBJECTS}, got {}",
+                self.max_objects
+            ));
+        }
+        if self.catalogue_size == Some(0) {
+            return Err("catalogue_size must be at least 1".into());
+        }
+        check_range("camera_distance_m", self.camera_distance_m, 0.3, 3.0)?;
+        check_range("tilt_deg", self.tilt_deg, 0.0, 60.0)?;
+        if !(0.0..=30.0).contains(&self.max_roll_deg) {
+            return Err(format!(
+                "max_roll_deg must be 0..=30, got {}",
+                self.max_roll_deg
+            ));
+        }
+        if !(0.0..=10.0).contains(&self.depth_noise) {
+            return Err(format!(
+                "depth_noise must be 0..=10, got {}",
+                self.depth_noise
+            ));
+        }
+        Ok(())
+    }
+
+    /// The config with every field forced into range, so rendering never panics on a bad one.
+    fn sanitized(&self) -> Self {
+        let clamp_range = |r: [f64; 2], lo: f64, hi: f64, default: [f64; 2]| {
+            if r.iter().all(|v| v.is_finite()) {
+                let a = r[0].clamp(lo, hi);
+                [a, r[1].clamp(a, hi)]
+            } else {
+                default
+            }
+        };
+        let d = Self::default();
+        Self {
+            images: self.images.clamp(1, MAX_IMAGES),
+            max_objects: self.max_objects.clamp(1, MAX_OBJECTS),
+            catalogue_size: self.catalogue_size.map(|n| n.max(1)),
+            camera_distance_m: clamp_range(self.camera_distance_m, 0.3, 3.0, d.camera_distance_m),
+            tilt_deg: clamp_range(self.tilt_deg, 0.0, 60.0, d.tilt_deg),
+            max_roll_deg: if self.max_roll_deg.is_finite() {
+                self.max_roll_deg.clamp(0.0, 30.0)
+            } else {
+                d.max_roll_deg
+            },
+            depth_noise: if self.depth_noise.is_finite() {
+                self.depth_noise.clamp(0.0, 10.0)
+            } else {
+                d.depth_noise
+            },
+            ..self.clone()
+        }
+    }
+
+    /// Number of distinct catalogue objects.
+    pub fn catalogue_len(&self) -> usize {
+        self.catalogue_size.unwrap_or(self.images / 4).max(1)
+    }
+
+    /// The catalogue object image `index` is about. Runs of consecutive images show one object, as
+    /// Cornell's do; indices past `images` cycle through the catalogue.
+    pub fn primary_object(&self, index: usize) -> usize {
+        let n = self.catalogue_len();
+        let images = self.images.max(1);
+        if index < images {
+            index * n / images
+        } else {
+            index % n
+        }
+    }
+}
+
+/// One object shown in a scene.
+#[derive(Debug, Clone)]
+pub struct SceneObject {
+    /// Index in the catalogue; the object map's object id.
+    pub catalogue_id: usize,
+    pub name: String,
+    /// Pixel where the object's footprint centre is.
+    pub centre: [f64; 2],
+    /// Image bounding box of the solid, `[u0, v0, u1, v1]`.
+    pub bbox: [f64; 4],
+    pub positives: Vec<GraspRect>,
+    /// For each positive, the image direction of the part it grasps across (`None`: a round part).
+    pub positive_axes: Vec<Option<f64>>,
+    pub negatives: Vec<GraspRect>,
+}
+
+/// A rendered scene with its labels.
+#[derive(Debug, Clone)]
+pub struct SynthScene {
+    pub frame: RgbdFrame,
+    /// All objects' positives, in object order.
+    pub positives: Vec<GraspRect>,
+    pub negatives: Vec<GraspRect>,
+    /// The primary object (the one of `SynthConfig::primary_object`) is last, because Cornell's
+    /// object-map readers keep the last line of an image.
+    pub objects: Vec<SceneObject>,
+    /// What each pixel shows: [`SURFACE_BACKGROUND`], [`SURFACE_TABLE`] or object `i` as
+    /// `OBJECT_BASE + i`.
+    pub surface: GrayImage,
+}
+
+impl SynthScene {
+    /// Index into `objects` of what pixel (x, y) shows, if an object.
+    pub fn object_at(&self, x: u32, y: u32) -> Option<usize> {
+        let code = self.surface.get_pixel_checked(x, y)?.0[0];
+        (code >= OBJECT_BASE).then(|| (code - OBJECT_BASE) as usize)
+    }
+}
+
+/// What `generate` wrote.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SynthSummary {
+    pub images: usize,
+    pub catalogue_objects: usize,
+    /// Objects over all images (more than `images` in multi-object sets).
+    pub objects_shown: usize,
+    pub positives: usize,
+    pub negatives: usize,
+}
+
+/// RNG streams never shared between purposes: the catalogue's and each image attempt's.
+const DOMAIN_CATALOGUE: u64 = 1;
+const DOMAIN_IMAGE: u64 = 2;
+
+fn rng_for(seed: u64, domain: u64, a: u64, b: u64) -> ChaCha8Rng {
+    let mut key = [0u8; 32];
+    for (chunk, word) in key.chunks_exact_mut(8).zip([seed, domain, a, b]) {
+        chunk.copy_from_slice(&word.to_le_bytes());
+    }
+    ChaCha8Rng::from_seed(key)
+}
+
+fn catalogue_object(seed: u64, id: usize) -> CatalogueObject {
+    sample_object(id, &mut rng_for(seed, DOMAIN_CATALOGUE, id as u64, 0))
+}
+
+/// Catalogue ids for one scene, primary first.
+fn choose_objects(config: &SynthConfig, index: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let primary = config.primary_object(index);
+    let n = config.catalogue_len();
+    if !config.multi_object || n == 1 || config.max_objects == 1 {
+        return vec![primary];
+    }
+    let count = rng.random_range(2..=config.max_objects).min(n);
+    let mut ids = vec![primary];
+    ids.extend(
+        rand::seq::index::sample(rng, n - 1, count - 1)
+            .into_iter()
+            .map(|k| if k >= primary { k + 1 } else { k }),
+    );
+    ids
+}
+
+/// Renders image `index` of the data set `config` describes. Deterministic in `(seed, index)` and
+/// the config; a config that fails [`SynthConfig::validate`] is forced into range, never a panic.
+pub fn render_scene(config: &SynthConfig, index: usize) -> SynthScene {
+    let config = config.sanitized();
+    let mut attempt = 0;
+    loop {
+        let mut rng = rng_for(config.seed, DOMAIN_IMAGE, index as u64, attempt);
+        let ids = choose_objects(&config, index, &mut rng);
+        let objects: Vec<CatalogueObject> = ids
+            .iter()
+            .map(|&id| catalogue_object(config.seed, id))
+            .collect();
+        let refs: Vec<&CatalogueObject> = objects.iter().collect();
+        let mut scene = scene::sample_scene(&config, &refs, &mut rng);
+        scene.objects.rotate_left(1);
+        let ideal = render::render(&scene);
+        let labels = labels::label_scene(&scene, &ideal.surface, &mut rng);
+        attempt += 1;
+        if labels.iter().any(|l| l.positives.is_empty()) && attempt < MAX_ATTEMPTS {
+            continue;
+        }
+        let rgb = sensor::colour_image(&ideal, &scene.sensor);
+        let depth = sensor::depth_image(&ideal, &scene, &mut rng);
+        let surface = GrayImage::from_raw(camera::WIDTH, camera::HEIGHT, ideal.surface)
+            .expect("buffer has width x height values");
+        let objects: Vec<SceneObject> = scene
+            .objects
+            .iter()
+            .zip(labels)
+            .map(|(thing, l)| SceneObject {
+                catalogue_id: thing.catalogue_id.unwrap_or(0),
+                name: thing.shape.kind.name().to_owned(),
+                centre: scene
+                    .camera
+                    .project(&thing.pose.position)
+                    .unwrap_or([f64::NAN; 2]),
+                bbox: thing.bbox,
+                positives: l.positives,
+                positive_axes: l.positive_axes,
+                negatives: l.negatives,
+            })
+            .collect();
+        return SynthScene {
+            frame: RgbdFrame {
+                rgb,
+                depth,
+                intrinsics: Some(Intrinsics::KINECT),
+            },
+            positives: objects
+                .iter()
+                .flat_map(|o| o.positives.iter().copied())
+                .collect(),
+            negatives: objects
+                .iter()
+                .flat_map(|o| o.negatives.iter().copied())
+                .collect(),
+            objects,
+            surface,
+        };
+    }
+}
+
+/// What one written image adds to the object map and the summary.
+struct Written {
+    index: usize,
+    /// (object id, name, positives) per object, in rectangle order.
+    objects: Vec<(usize, String, usize)>,
+    positives: usize,
+    negatives: usize,
+}
+
+fn write_image(out: &Path, config: &SynthConfig, index: usize) -> Result<Written, DataError> {
+    let scene = render_scene(config, index);
+    write_record(
+        out,
+        &CornellRecord {
+            number: (FIRST_NUMBER + index) as u32,
+            frame: &scene.frame,
+            positives: &scene.positives,
+            negatives: &scene.negatives,
+            write_point_cloud: config.write_point_clouds,
+        },
+    )?;
+    Ok(Written {
+        index,
+        objects: scene
+            .objects
+            .iter()
+            .map(|o| (o.catalogue_id, o.name.clone(), o.positives.len()))
+            .collect(),
+        positives: scene.positives.len(),
+        negatives: scene.negatives.len(),
+    })
+}
+
+/// Writes `config.images` scenes under `out` in Cornell's layout (`01/pcd0100r.png`, ...) and the
+/// object map `out/cgd_objects.txt`, so object-wise folds work. `on_image` is called after each
+/// image with the number written so far. Files of the same names are replaced.
+pub fn generate(
+    out: &Path,
+    config: &SynthConfig,
+    mut on_image: impl FnMut(usize),
+) -> Result<SynthSummary, DataError> {
+    config
+        .validate()
+        .map_err(|m| DataError::format(out, format!("bad synthetic data config: {m}")))?;
+    std::fs::create_dir_all(out).map_err(|e| DataError::io(out, e))?;
+    let threads = match config.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+    .min(config.images);
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let mut written: Vec<Option<Written>> = (0..config.images).map(|_| None).collect();
+    let mut first_error: Option<(usize, DataError)> = None;
+    std::thread::scope(|s| {
+        let (tx, rx) = mpsc::channel();
+        for _ in 0..threads {
+            let tx = tx.clone();
+            let (next, stop) = (&next, &stop);
+            s.spawn(move || loop {
+                let index = next.fetch_add(1, Ordering::Relaxed);
+                if index >= config.images || stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let result = write_image(out, config, index).map_err(|e| (index, e));
+                if tx.send(result).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        let mut done = 0;
+        for result in rx {
+            match result {
+                Ok(w) => {
+                    done += 1;
+                    let i = w.index;
+                    written[i] = Some(w);
+                    on_image(done);
+                }
+                Err((index, e)) => {
+                    stop.store(true, Ordering::Relaxed);
+                    // Keep the lowest index's error, whichever thread saw it first.
+                    if first_error.as_ref().is_none_or(|(i, _)| index < *i) {
+                        first_error = Some((index, e));
+                    }
+                }
+            }
+        }
+    });
+    if let Some((_, e)) = first_error {
+        return Err(e);
+    }
+    let mut summary = SynthSummary {
+        images: config.images,
+        catalogue_objects: config.catalogue_len(),
+        ..SynthSummary::default()
+    };
+    let map_path = out.join(OBJECT_MAP);
+    write_atomic(&map_path, |w| {
+        for image in written.iter().flatten() {
+            let number = (FIRST_NUMBER + image.index) as u32;
+            for (id, name, rects) in &image.objects {
+                write_object_map_lines(w, number, *id as u32, name, *rects)?;
+            }
+        }
+        Ok(())
+    })
+    .map_err(|e| DataError::io(&map_path, e))?;
+    for image in written.iter().flatten() {
+        summary.objects_shown += image.objects.len();
+        summary.positives += image.positives;
+        summary.negatives += image.negatives;
+    }
+    tracing::info!(
+        out = %out.display(),
+        images = summary.images,
+        folders = %format!("{}..{}", folder_of(FIRST_NUMBER as u32), folder_of((FIRST_NUMBER + config.images - 1) as u32)),
+        positives = summary.positives,
+        "wrote synthetic data set"
+    );
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests;

@@ -19,8 +19,12 @@ pub fn hash(mut x: u32) -> u32 {
     x
 }
 
+/// A hash of a lattice point: the coordinates spread by large odd multipliers, then mixed.
 pub fn hash3(seed: u32, a: i32, b: i32, c: i32) -> u32 {
-    hash(seed ^ hash((a as u32) ^ hash((b as u32) ^ hash(c as u32 ^ 0x9e37_79b9))))
+    let spread = (a as u32).wrapping_mul(0x8da6_b343)
+        ^ (b as u32).wrapping_mul(0xd816_3841)
+        ^ (c as u32).wrapping_mul(0xcb1a_b31f);
+    hash(seed ^ hash(spread))
 }
 
 /// A hash as a number in [0, 1).
@@ -28,28 +32,40 @@ pub fn unit(h: u32) -> f64 {
     (h >> 8) as f64 / (1u32 << 24) as f64
 }
 
-/// A roughly standard normal number from a hash (Irwin-Hall sum of four uniforms).
+/// A roughly standard normal number from a hash: the Irwin-Hall sum of its four bytes as uniforms.
 pub fn gaussian(h: u32) -> f64 {
-    let s = unit(h) + unit(hash(h ^ 0x68e3_1da4)) + unit(hash(h ^ 0xb529_7a4d)) + unit(hash(h ^ 0x1b56_c4e9));
-    (s - 2.0) * 3f64.sqrt()
+    let s: u32 = h.to_le_bytes().iter().map(|&b| u32::from(b)).sum();
+    // Four uniforms on (0, 1) sum to mean 2, variance 1/3.
+    ((s as f64 + 2.0) / 256.0 - 2.0) * 3f64.sqrt()
 }
 
 fn smooth(t: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
-/// Value noise in [0, 1] on a unit lattice, smoothly interpolated.
+/// Value noise in [0, 1] on a unit lattice, smoothly interpolated. Plain floats: this runs for
+/// most pixels, and the crate builds at a low optimisation level.
 pub fn value_noise(seed: u32, p: &Vector3<f64>) -> f64 {
-    let (fx, fy, fz) = (p.x.floor(), p.y.floor(), p.z.floor());
+    let (x, y, z) = (p.x, p.y, p.z);
+    let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
     let (ix, iy, iz) = (fx as i32, fy as i32, fz as i32);
-    let (tx, ty, tz) = (smooth(p.x - fx), smooth(p.y - fy), smooth(p.z - fz));
-    let corner = |dx: i32, dy: i32, dz: i32| unit(hash3(seed, ix + dx, iy + dy, iz + dz));
-    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
-    let x00 = lerp(corner(0, 0, 0), corner(1, 0, 0), tx);
-    let x10 = lerp(corner(0, 1, 0), corner(1, 1, 0), tx);
-    let x01 = lerp(corner(0, 0, 1), corner(1, 0, 1), tx);
-    let x11 = lerp(corner(0, 1, 1), corner(1, 1, 1), tx);
-    lerp(lerp(x00, x10, ty), lerp(x01, x11, ty), tz)
+    let (tx, ty, tz) = (smooth(x - fx), smooth(y - fy), smooth(z - fz));
+    let mut layers = [0.0; 2];
+    for (dz, layer) in layers.iter_mut().enumerate() {
+        // Flat surfaces sit on a lattice plane: skip the layer that carries no weight.
+        if (dz == 0 && tz > 1.0 - 1e-12) || (dz == 1 && tz < 1e-12) {
+            continue;
+        }
+        let k = iz + dz as i32;
+        let a = unit(hash3(seed, ix, iy, k));
+        let b = unit(hash3(seed, ix + 1, iy, k));
+        let c = unit(hash3(seed, ix, iy + 1, k));
+        let d = unit(hash3(seed, ix + 1, iy + 1, k));
+        let near = a + (b - a) * tx;
+        let far = c + (d - c) * tx;
+        *layer = near + (far - near) * ty;
+    }
+    layers[0] + (layers[1] - layers[0]) * tz
 }
 
 /// Two octaves of value noise, centred on zero (about -0.5..0.5).
@@ -62,12 +78,24 @@ pub fn fbm(seed: u32, p: &Vector3<f64>) -> f64 {
 pub enum Pattern {
     Plain,
     /// Bands across `axis` (unit, in the surface's own frame), `duty` of each period in accent.
-    Stripes { axis: [f64; 3], period: f64, duty: f64 },
-    Checker { size: f64 },
+    Stripes {
+        axis: [f64; 3],
+        period: f64,
+        duty: f64,
+    },
+    Checker {
+        size: f64,
+    },
     /// Blotches mixing base and accent.
-    Noise { scale: f64 },
+    Noise {
+        scale: f64,
+    },
     /// Round dots of `radius`, one per lattice cell of side `cell`, present with probability `fill`.
-    Spots { cell: f64, radius: f64, fill: f64 },
+    Spots {
+        cell: f64,
+        radius: f64,
+        fill: f64,
+    },
 }
 
 /// A Lambertian surface with an optional glossy highlight.
@@ -250,7 +278,11 @@ mod tests {
         assert!((0.0..=1.0).contains(&n));
         let q = p + Vector3::new(1e-4, 0.0, 0.0);
         assert!((value_noise(7, &q) - n).abs() < 1e-2);
-        let g: f64 = (0..4000u32).map(|i| gaussian(hash(i))).map(|v| v * v).sum::<f64>() / 4000.0;
+        let g: f64 = (0..4000u32)
+            .map(|i| gaussian(hash(i)))
+            .map(|v| v * v)
+            .sum::<f64>()
+            / 4000.0;
         assert!((g - 1.0).abs() < 0.1, "variance {g}");
     }
 

@@ -1,0 +1,286 @@
+//! The object catalogue: fixed shapes, sizes and looks, so one object shows up in several images
+//! (object-wise folds need that) while its pose changes from image to image.
+
+use super::shapes::{Axis, GraspSpec, Primitive, Profile, Section, Shape, ShapeKind};
+use super::texture::{accent_colour, object_colour, object_pattern, Material};
+use nalgebra::{Vector2, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// One object of the catalogue. Its id is its index.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CatalogueObject {
+    pub id: usize,
+    pub shape: Shape,
+    pub material: Material,
+}
+
+fn v2(x: f64, y: f64) -> Vector2<f64> {
+    Vector2::new(x, y)
+}
+
+fn v3(x: f64, y: f64, z: f64) -> Vector3<f64> {
+    Vector3::new(x, y, z)
+}
+
+/// Grasps along a box-shaped part.
+fn along(from: Vector2<f64>, to: Vector2<f64>, half_width: f64, grasp_z: f64) -> GraspSpec {
+    GraspSpec::Along {
+        section: Section::Rect,
+        from,
+        to,
+        half_width,
+        profile: Profile::Constant,
+        grasp_z,
+    }
+}
+
+/// A box of `length` x `width` x `height`, long side on x. Near-square boxes can be grasped both ways.
+fn box_shape(kind: ShapeKind, length: f64, width: f64, height: f64) -> Shape {
+    let (l, w) = (length.max(width), length.min(width));
+    let mut grasps = vec![along(
+        v2(-l / 2.0, 0.0),
+        v2(l / 2.0, 0.0),
+        w / 2.0,
+        height / 2.0,
+    )];
+    if l < 1.3 * w {
+        grasps.push(along(
+            v2(0.0, -w / 2.0),
+            v2(0.0, w / 2.0),
+            l / 2.0,
+            height / 2.0,
+        ));
+    }
+    Shape {
+        kind,
+        parts: vec![Primitive::Box {
+            centre: v3(0.0, 0.0, height / 2.0),
+            half: v3(l / 2.0, w / 2.0, height / 2.0),
+        }],
+        grasps,
+    }
+}
+
+fn lying_cylinder(kind: ShapeKind, length: f64, radius: f64) -> Shape {
+    Shape {
+        kind,
+        parts: vec![Primitive::Cylinder {
+            centre: v3(0.0, 0.0, radius),
+            radius,
+            half_length: length / 2.0,
+            axis: Axis::X,
+        }],
+        grasps: vec![GraspSpec::Along {
+            from: v2(-length / 2.0, 0.0),
+            to: v2(length / 2.0, 0.0),
+            half_width: radius,
+            profile: Profile::Constant,
+            grasp_z: radius,
+            section: Section::Ellipse,
+        }],
+    }
+}
+
+/// Samples one shape with sizes between about 2 and 25 cm, narrow sides a gripper can span.
+fn sample_shape(rng: &mut ChaCha8Rng) -> Shape {
+    match rng.random_range(0..100) {
+        0..=19 => {
+            let length = rng.random_range(0.04..0.25);
+            let width = rng.random_range(0.025..(0.10f64).min(length));
+            let height = rng.random_range(0.012..0.09);
+            box_shape(ShapeKind::Box, length, width, height)
+        }
+        20..=31 => {
+            let radius: f64 = rng.random_range(0.012..0.045);
+            let length = rng.random_range((3.0 * radius).max(0.06)..0.25);
+            lying_cylinder(ShapeKind::Cylinder, length, radius)
+        }
+        32..=41 => {
+            let radius = rng.random_range(0.015..0.05);
+            let height = rng.random_range(0.03..0.2);
+            Shape {
+                kind: ShapeKind::StandingCylinder,
+                parts: vec![Primitive::Cylinder {
+                    centre: v3(0.0, 0.0, height / 2.0),
+                    radius,
+                    half_length: height / 2.0,
+                    axis: Axis::Z,
+                }],
+                grasps: vec![GraspSpec::Round {
+                    centre: v2(0.0, 0.0),
+                    radii: v2(radius, radius),
+                    grasp_z: height / 2.0,
+                    section: Section::Upright,
+                }],
+            }
+        }
+        42..=53 => {
+            let a: f64 = rng.random_range(0.025..0.12);
+            let b: f64 = rng.random_range(0.015..a.min(0.05));
+            let c = rng.random_range(0.012..b.min(0.04));
+            let grasps = if a > 1.3 * b {
+                vec![GraspSpec::Along {
+                    from: v2(-0.7 * a, 0.0),
+                    to: v2(0.7 * a, 0.0),
+                    half_width: b,
+                    profile: Profile::Ellipse {
+                        centre: v2(0.0, 0.0),
+                        semi: a,
+                    },
+                    grasp_z: c,
+                    section: Section::Ellipse,
+                }]
+            } else {
+                vec![GraspSpec::Round {
+                    centre: v2(0.0, 0.0),
+                    radii: v2(a, b),
+                    grasp_z: c,
+                    section: Section::Ellipse,
+                }]
+            };
+            Shape {
+                kind: ShapeKind::Ellipsoid,
+                parts: vec![Primitive::Ellipsoid {
+                    centre: v3(0.0, 0.0, c),
+                    radii: v3(a, b, c),
+                }],
+                grasps,
+            }
+        }
+        54..=63 => {
+            // Arm one along x, arm two along y at its far end; centred on the bounding box.
+            let w = rng.random_range(0.02..0.05);
+            let l1 = rng.random_range(0.07..0.2);
+            let l2 = rng.random_range(0.06..0.15);
+            let h = rng.random_range(0.012..0.05);
+            let (cx, cy) = (l1 / 2.0, l2 / 2.0);
+            Shape {
+                kind: ShapeKind::LShape,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(l1 / 2.0 - cx, w / 2.0 - cy, h / 2.0),
+                        half: v3(l1 / 2.0, w / 2.0, h / 2.0),
+                    },
+                    Primitive::Box {
+                        centre: v3(l1 - w / 2.0 - cx, l2 / 2.0 - cy, h / 2.0),
+                        half: v3(w / 2.0, l2 / 2.0, h / 2.0),
+                    },
+                ],
+                grasps: vec![
+                    along(
+                        v2(-cx, w / 2.0 - cy),
+                        v2(l1 - w - cx, w / 2.0 - cy),
+                        w / 2.0,
+                        h / 2.0,
+                    ),
+                    along(
+                        v2(l1 - w / 2.0 - cx, w - cy),
+                        v2(l1 - w / 2.0 - cx, l2 - cy),
+                        w / 2.0,
+                        h / 2.0,
+                    ),
+                ],
+            }
+        }
+        64..=71 => {
+            // Bar along y at x in [0, wb]; stem along x from the bar's middle.
+            let wb = rng.random_range(0.02..0.045);
+            let ws = rng.random_range(0.02..0.045);
+            let lb = rng.random_range(0.08..0.18);
+            let ls = rng.random_range(0.06..0.15);
+            let h = rng.random_range(0.012..0.05);
+            let cx = (wb + ls) / 2.0;
+            let bar_x = wb / 2.0 - cx;
+            Shape {
+                kind: ShapeKind::TShape,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(bar_x, 0.0, h / 2.0),
+                        half: v3(wb / 2.0, lb / 2.0, h / 2.0),
+                    },
+                    Primitive::Box {
+                        centre: v3(wb + ls / 2.0 - cx, 0.0, h / 2.0),
+                        half: v3(ls / 2.0, ws / 2.0, h / 2.0),
+                    },
+                ],
+                grasps: vec![
+                    along(v2(wb - cx, 0.0), v2(wb + ls - cx, 0.0), ws / 2.0, h / 2.0),
+                    along(v2(bar_x, ws / 2.0), v2(bar_x, lb / 2.0), wb / 2.0, h / 2.0),
+                    along(
+                        v2(bar_x, -lb / 2.0),
+                        v2(bar_x, -ws / 2.0),
+                        wb / 2.0,
+                        h / 2.0,
+                    ),
+                ],
+            }
+        }
+        72..=91 => {
+            // Remotes, rulers, pens, markers.
+            let length = rng.random_range(0.08..0.22);
+            let width = rng.random_range(0.012..0.05);
+            if rng.random_bool(0.6) {
+                let height = rng.random_range(0.008..0.03);
+                box_shape(ShapeKind::Handle, length, width, height)
+            } else {
+                lying_cylinder(ShapeKind::Handle, length, width / 2.0)
+            }
+        }
+        _ => {
+            let lh = rng.random_range(0.08..0.15);
+            let wh = rng.random_range(0.01..0.022);
+            let hh = rng.random_range(0.005..0.012);
+            let a = rng.random_range(0.02..0.04);
+            let b = rng.random_range(0.015..0.03);
+            let c = rng.random_range(0.006..0.012);
+            let cx = (lh + 2.0 * a) / 2.0;
+            Shape {
+                kind: ShapeKind::Spoon,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(lh / 2.0 - cx, 0.0, hh / 2.0),
+                        half: v3(lh / 2.0, wh / 2.0, hh / 2.0),
+                    },
+                    Primitive::Ellipsoid {
+                        centre: v3(lh + a * 0.8 - cx, 0.0, c),
+                        radii: v3(a, b, c),
+                    },
+                ],
+                grasps: vec![along(
+                    v2(-cx, 0.0),
+                    v2(lh - 0.01 - cx, 0.0),
+                    wh / 2.0,
+                    hh / 2.0,
+                )],
+            }
+        }
+    }
+}
+
+/// Samples catalogue object `id` from its own RNG.
+pub fn sample_object(id: usize, rng: &mut ChaCha8Rng) -> CatalogueObject {
+    let shape = sample_shape(rng);
+    let base = object_colour(rng);
+    let pattern = object_pattern(rng, shape.size());
+    let accent = accent_colour(rng, base);
+    let material = Material {
+        base,
+        accent,
+        pattern,
+        grain: rng.random_range(0.0..0.25),
+        grain_scale: rng.random_range(0.002..0.01),
+        specular: if rng.random_bool(0.5) {
+            rng.random_range(0.05..0.5)
+        } else {
+            0.0
+        },
+        shininess: rng.random_range(8.0..60.0),
+        seed: rng.random(),
+    };
+    CatalogueObject {
+        id,
+        shape,
+        material,
+    }
+}
