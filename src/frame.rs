@@ -1,5 +1,6 @@
 //! The RGB-D frame every source turns into, and the pinhole camera model.
 
+use crate::geometry::GraspRect;
 use image::{ImageBuffer, Luma, RgbImage};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -82,6 +83,20 @@ impl Intrinsics {
     }
 }
 
+/// A grasp in the camera's optical frame (x right, y down, z forward), metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GraspPose {
+    /// Grasp centre on the surface seen at the rectangle's centre.
+    pub position: [f64; 3],
+    /// Rotation about the optical axis by the grasp angle, as a quaternion (x, y, z, w): the
+    /// gripper's x axis runs along the opening, its z axis along the optical axis.
+    pub orientation: [f64; 4],
+    /// Gripper opening in metres at that depth.
+    pub opening_m: f64,
+    /// Plate length in metres at that depth.
+    pub plate_m: f64,
+}
+
 /// One RGB-D frame: colour, registered depth in metres (NaN holes), optional intrinsics.
 #[derive(Debug, Clone)]
 pub struct RgbdFrame {
@@ -132,6 +147,47 @@ impl RgbdFrame {
     pub fn height(&self) -> u32 {
         self.rgb.height()
     }
+
+    /// Median of the valid depths within `radius` pixels of (x, y): robust to holes and to the
+    /// odd outlier at an edge. `None` when the window holds no valid depth.
+    pub fn depth_near(&self, x: f64, y: f64, radius: u32) -> Option<f32> {
+        let (w, h) = self.depth.dimensions();
+        if !(x.is_finite() && y.is_finite()) {
+            return None;
+        }
+        let (cx, cy) = (x.round() as i64, y.round() as i64);
+        let r = i64::from(radius);
+        let mut values: Vec<f32> = Vec::new();
+        for yy in (cy - r).max(0)..=(cy + r).min(i64::from(h) - 1) {
+            for xx in (cx - r).max(0)..=(cx + r).min(i64::from(w) - 1) {
+                let d = self.depth.get_pixel(xx as u32, yy as u32).0[0];
+                if d.is_finite() && d > 0.0 {
+                    values.push(d);
+                }
+            }
+        }
+        if values.is_empty() {
+            return None;
+        }
+        let mid = values.len() / 2;
+        Some(*values.select_nth_unstable_by(mid, f32::total_cmp).1)
+    }
+
+    /// The 3D grasp of a rectangle: depth near its centre through the intrinsics gives the
+    /// position, the grasp angle about the optical axis the orientation, and the same projection
+    /// the opening and plate in metres. `None` without intrinsics or valid depth nearby.
+    pub fn grasp_pose(&self, rect: &GraspRect) -> Option<GraspPose> {
+        let k = self.intrinsics?;
+        let radius = (rect.width.min(rect.height) / 4.0).clamp(2.0, 15.0) as u32;
+        let z = f64::from(self.depth_near(rect.x, rect.y, radius)?);
+        let (s, c) = (rect.angle / 2.0).sin_cos();
+        Some(GraspPose {
+            position: k.deproject(rect.x, rect.y, z),
+            orientation: [0.0, 0.0, s, c],
+            opening_m: rect.width * z / k.fx,
+            plate_m: rect.height * z / k.fy,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -145,6 +201,21 @@ mod tests {
         let uv = k.project(p).unwrap();
         assert!((uv[0] - 100.0).abs() < 1e-9 && (uv[1] - 400.0).abs() < 1e-9);
         assert!(k.project([0.0, 0.0, -1.0]).is_none());
+    }
+
+    #[test]
+    fn grasp_pose_at_the_table() {
+        let mut depth = DepthImage::from_pixel(640, 480, Luma([0.8]));
+        depth.put_pixel(320, 240, Luma([f32::NAN]));
+        let frame = RgbdFrame::new(RgbImage::new(640, 480), depth, Some(Intrinsics::KINECT)).unwrap();
+        let r = GraspRect::new(320.0, 240.0, 52.5, 21.0, std::f64::consts::FRAC_PI_2);
+        let p = frame.grasp_pose(&r).unwrap();
+        assert!((p.position[2] - 0.8).abs() < 1e-6 && p.position[0].abs() < 1e-3);
+        assert!((p.opening_m - 0.08).abs() < 1e-6);
+        let half = std::f64::consts::FRAC_PI_4;
+        assert!((p.orientation[2] - half.sin()).abs() < 1e-9 && (p.orientation[3] - half.cos()).abs() < 1e-9);
+        let no_k = RgbdFrame { intrinsics: None, ..frame };
+        assert!(no_k.grasp_pose(&r).is_none());
     }
 
     #[test]

@@ -5,8 +5,12 @@
 //! network inputs, `overlay` draws results.
 
 pub mod data;
+pub mod decode;
+pub mod detector;
 pub mod files;
 pub mod frame;
 pub mod geometry;
+pub mod models;
 pub mod overlay;
 pub mod preprocess;
+pub mod proposals;

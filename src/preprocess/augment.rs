@@ -1,6 +1,4 @@
-use super::warp::warp_planes;
-use super::{fill_holes, ChannelStats, CropWarp, PlanarImage};
-use crate::frame::RgbdFrame;
+use super::{ChannelStats, CropWarp, PlanarImage, PreparedFrame};
 use crate::geometry::GraspRect;
 use rand::seq::SliceRandom;
 use rand::Rng;
@@ -114,10 +112,7 @@ impl Augmenter {
         let shift = [uniform(rng, c.max_shift), uniform(rng, c.max_shift)];
         // Turn the image about its centre, then crop around centre + shift: the crop's centre
         // comes from the shift turned back into the source.
-        let o = [
-            (f64::from(width) - 1.0) / 2.0,
-            (f64::from(height) - 1.0) / 2.0,
-        ];
+        let o = [(f64::from(width) - 1.0) / 2.0, (f64::from(height) - 1.0) / 2.0];
         let (sin, cos) = angle.sin_cos();
         CropWarp {
             center: [
@@ -131,17 +126,14 @@ impl Augmenter {
     }
 
     /// One augmented sample. Rectangles whose centre leaves the input are dropped.
-    pub fn augment(&self, frame: &RgbdFrame, rects: &[GraspRect], rng: &mut impl Rng) -> Augmented {
+    pub fn augment(
+        &self,
+        frame: &PreparedFrame,
+        rects: &[GraspRect],
+        rng: &mut impl Rng,
+    ) -> Augmented {
         let warp = self.sample_warp(frame.width(), frame.height(), rng);
-        let (w, h) = (frame.width() as usize, frame.height() as usize);
-        let rgb: Vec<f32> = frame
-            .rgb
-            .as_raw()
-            .iter()
-            .map(|&v| f32::from(v) / 255.0)
-            .collect();
-        let depth = fill_holes(&frame.depth);
-        let mut input = warp_planes(&rgb, depth.as_raw(), w, h, frame.intrinsics, &warp);
+        let mut input = frame.warp(&warp);
         self.jitter_colour(&mut input, rng);
         self.stats.standardise(&mut input);
         if self.config.pca_std > 0.0 {
@@ -171,14 +163,8 @@ impl Augmenter {
         let n = input.width * input.height;
         let (rgb, _) = input.data.split_at_mut(3 * n);
         for op in order {
-            let alpha: f32 = if hi > lo {
-                rng.random_range(lo..=hi)
-            } else {
-                lo
-            };
-            let gray = |rgb: &[f32], i: usize| {
-                0.299 * rgb[i] + 0.587 * rgb[n + i] + 0.114 * rgb[2 * n + i]
-            };
+            let alpha: f32 = if hi > lo { rng.random_range(lo..=hi) } else { lo };
+            let gray = |rgb: &[f32], i: usize| 0.299 * rgb[i] + 0.587 * rgb[n + i] + 0.114 * rgb[2 * n + i];
             match op {
                 0 => rgb.iter_mut().for_each(|v| *v *= alpha),
                 1 => {
@@ -203,13 +189,13 @@ impl Augmenter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::{DepthImage, Intrinsics};
+    use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
     use image::{Luma, Rgb, RgbImage};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     /// A gray frame with one red rectangle painted where it is labelled.
-    fn labelled_frame() -> (RgbdFrame, GraspRect) {
+    fn labelled_frame() -> (PreparedFrame, GraspRect) {
         let rect = GraspRect::new(340.0, 220.0, 90.0, 40.0, 0.6);
         let corners = rect.corners();
         let inside = |x: f64, y: f64| {
@@ -228,10 +214,8 @@ mod tests {
             }
         });
         let depth = DepthImage::from_pixel(640, 480, Luma([0.7]));
-        (
-            RgbdFrame::new(rgb, depth, Some(Intrinsics::KINECT)).unwrap(),
-            rect,
-        )
+        let frame = RgbdFrame::new(rgb, depth, Some(Intrinsics::KINECT)).unwrap();
+        (PreparedFrame::new(&frame), rect)
     }
 
     #[test]
@@ -257,10 +241,7 @@ mod tests {
             for (a, b) in [(0.0, 0.0), (0.4, 0.3), (-0.4, -0.3), (0.4, -0.3)] {
                 let x = r.x + a * r.width * cos - b * r.height * sin;
                 let y = r.y + a * r.width * sin + b * r.height * cos;
-                assert!(
-                    red(x, y),
-                    "inside point ({x:.1}, {y:.1}) of {r:?} is not red"
-                );
+                assert!(red(x, y), "inside point ({x:.1}, {y:.1}) of {r:?} is not red");
             }
             for (a, b) in [(0.65, 0.0), (-0.65, 0.0), (0.0, 0.8), (0.0, -0.8)] {
                 let x = r.x + a * r.width * cos - b * r.height * sin;

@@ -14,7 +14,7 @@ pub use augment::{AugmentConfig, Augmenter};
 pub use holes::fill_holes;
 pub use normals::surface_normals;
 pub use standardise::ChannelStats;
-pub use warp::{warp_frame, warp_rgb_nearest, CropWarp};
+pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, PreparedFrame};
 
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
 

@@ -103,22 +103,52 @@ fn bilinear(data: &[f32], w: usize, h: usize, stride: usize, c: usize, x: f64, y
         + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay
 }
 
-/// Warps a frame into the seven-channel input: colour and hole-filled depth are resampled
-/// bilinearly, then normals are computed on the warped depth with the warped intrinsics.
-pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
-    let (w, h) = (frame.width() as usize, frame.height() as usize);
-    let rgb: Vec<f32> = frame
-        .rgb
-        .as_raw()
-        .iter()
-        .map(|&v| f32::from(v) / 255.0)
-        .collect();
-    let depth = fill_holes(&frame.depth);
-    warp_planes(&rgb, depth.as_raw(), w, h, frame.intrinsics, warp)
+/// A frame converted once for any number of warps: colour as interleaved 0..1 floats and depth
+/// with its holes filled.
+#[derive(Debug, Clone)]
+pub struct PreparedFrame {
+    rgb: Vec<f32>,
+    depth: DepthImage,
+    intrinsics: Option<Intrinsics>,
 }
 
-/// [`warp_frame`] on already converted planes (interleaved RGB 0..1 and hole-free depth).
-pub(crate) fn warp_planes(
+impl PreparedFrame {
+    pub fn new(frame: &RgbdFrame) -> Self {
+        Self {
+            rgb: frame
+                .rgb
+                .as_raw()
+                .iter()
+                .map(|&v| f32::from(v) / 255.0)
+                .collect(),
+            depth: fill_holes(&frame.depth),
+            intrinsics: frame.intrinsics,
+        }
+    }
+
+    pub fn width(&self) -> u32 {
+        self.depth.width()
+    }
+
+    pub fn height(&self) -> u32 {
+        self.depth.height()
+    }
+
+    /// The seven-channel input seen through `warp`: colour and depth resampled bilinearly, normals
+    /// computed on the warped depth with the warped intrinsics.
+    pub fn warp(&self, warp: &CropWarp) -> PlanarImage {
+        let (w, h) = (self.depth.width() as usize, self.depth.height() as usize);
+        warp_planes(&self.rgb, self.depth.as_raw(), w, h, self.intrinsics, warp)
+    }
+}
+
+/// Warps a frame into the seven-channel input (see [`PreparedFrame::warp`]).
+pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
+    PreparedFrame::new(frame).warp(warp)
+}
+
+/// [`PreparedFrame::warp`] on interleaved RGB 0..1 and hole-free depth.
+fn warp_planes(
     rgb: &[f32],
     depth: &[f32],
     w: usize,

@@ -1,6 +1,8 @@
-//! `grasp`: offline tools of grasp_detector: synthetic data, data set inspection.
+//! `grasp`: offline tools of grasp_detector: synthetic data, data sets, models, detection.
 
 mod dataset;
+mod detect;
+mod models;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -25,6 +27,12 @@ enum Command {
     /// Inspect a data set.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
+    /// Detect grasps in one RGB-D frame and draw them.
+    Detect(detect::DetectArgs),
+    /// List every network preset with its parameter count.
+    Models(models::ModelsArgs),
+    /// Write a bundle with random weights (for benchmarks and tests).
+    Init(models::InitArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -40,6 +48,9 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => synth::run(args),
         Command::Show(args) => dataset::show(args),
         Command::Dataset(cmd) => dataset::run(cmd),
+        Command::Detect(args) => detect::run(args),
+        Command::Models(args) => models::list(args),
+        Command::Init(args) => models::init(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,49 @@
+//! One regressed grasp: (x, y, w, h) over the input side, then (sin 2θ, cos 2θ).
+//!
+//! A regressor gives no confidence; the length of the predicted (sin 2θ, cos 2θ), which training
+//! pushes towards 1, stands in for one, so uncertain angle predictions rank lower.
+
+use super::{angle_from_double, Candidate};
+use crate::geometry::GraspRect;
+
+pub fn decode(v: &[f32; 6], side: f64) -> Candidate {
+    let f = |i: usize| f64::from(v[i]);
+    Candidate {
+        rect: GraspRect::new(
+            f(0) * side,
+            f(1) * side,
+            f(2).abs() * side,
+            f(3).abs() * side,
+            angle_from_double(f(4), f(5)),
+        ),
+        score: (f(4).hypot(f(5)).min(1.0)) as f32,
+    }
+}
+
+pub fn encode(rect: &GraspRect, side: f64) -> [f32; 6] {
+    let (s, c) = (2.0 * rect.angle).sin_cos();
+    [
+        (rect.x / side) as f32,
+        (rect.y / side) as f32,
+        (rect.width / side) as f32,
+        (rect.height / side) as f32,
+        s as f32,
+        c as f32,
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip() {
+        for angle in [-1.5, -0.3, 0.0, 0.8, 1.5707963] {
+            let r = GraspRect::new(100.0, 60.0, 40.0, 18.0, angle);
+            let d = decode(&encode(&r, 224.0), 224.0);
+            assert!((d.rect.x - 100.0).abs() < 1e-3 && (d.rect.height - 18.0).abs() < 1e-3);
+            assert!(crate::geometry::angle_difference(d.rect.angle, r.angle) < 1e-5);
+            assert!((d.score - 1.0).abs() < 1e-5);
+        }
+    }
+}

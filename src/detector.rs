@@ -1,0 +1,231 @@
+//! The one contract the command-line tool and the node share: a frame in, ranked grasps out.
+//!
+//! proposals -> crop and resize (preprocess) -> standardise -> model (one batch for all
+//! proposals) -> decode -> map back to frame pixels -> NMS -> top-k, plus the affordance mask
+//! (the network's own where it has one, else painted from the kept rectangles) and the 3D grasp
+//! where the frame has intrinsics.
+
+use crate::decode::{decode, Candidate};
+use crate::frame::{GraspPose, RgbdFrame};
+use crate::geometry::{non_maximum_suppression, GraspRect};
+use crate::models::{ModelBundle, ModelKind, ModelOutput};
+use crate::preprocess::{CropWarp, PreparedFrame};
+use crate::proposals::{propose, Proposal, ProposalConfig};
+use burn::prelude::Device;
+use image::{GrayImage, Luma};
+use imageproc::drawing::draw_polygon_mut;
+use imageproc::point::Point;
+use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    pub proposals: ProposalConfig,
+    /// Grasps scoring below this are dropped.
+    pub score_threshold: f32,
+    /// Most grasps returned.
+    pub top_k: usize,
+    /// NMS drops a grasp overlapping a better one by more than this IoU.
+    pub nms_iou: f64,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            proposals: ProposalConfig::default(),
+            score_threshold: f32::NEG_INFINITY,
+            top_k: 5,
+            nms_iou: 0.3,
+        }
+    }
+}
+
+impl DetectorConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        self.proposals.validate()?;
+        if self.top_k == 0 {
+            return Err("top_k must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.nms_iou) {
+            return Err(format!("nms_iou must be in [0, 1], not {}", self.nms_iou));
+        }
+        if self.score_threshold.is_nan() {
+            return Err("score_threshold is NaN".into());
+        }
+        Ok(())
+    }
+}
+
+/// One detected grasp, in the frame's pixels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Grasp {
+    pub rect: GraspRect,
+    pub score: f32,
+    /// Index of the proposal it came from.
+    pub proposal: usize,
+    pub pose: Option<GraspPose>,
+}
+
+/// Time spent in each stage of one detection.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    pub proposals: Duration,
+    pub preprocess: Duration,
+    pub inference: Duration,
+    pub decode: Duration,
+}
+
+/// What a detection found.
+#[derive(Debug, Clone)]
+pub struct Detections {
+    /// Best first.
+    pub grasps: Vec<Grasp>,
+    pub proposals: Vec<Proposal>,
+    /// Graspability 0..255, the frame's size.
+    pub affordance: GrayImage,
+    pub times: StageTimes,
+}
+
+/// A loaded network with its detection settings.
+pub struct Detector {
+    bundle: ModelBundle,
+    device: Device,
+    config: DetectorConfig,
+}
+
+impl Detector {
+    pub fn new(bundle: ModelBundle, device: Device, config: DetectorConfig) -> Result<Self, String> {
+        config.validate()?;
+        Ok(Self {
+            bundle,
+            device,
+            config,
+        })
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        self.bundle.kind()
+    }
+
+    pub fn bundle(&self) -> &ModelBundle {
+        &self.bundle
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Detects grasps in `frame`, inside `crop` when given, else in the configured proposals.
+    pub fn detect(&self, frame: &RgbdFrame, crop: Option<Proposal>) -> Detections {
+        let mut times = StageTimes::default();
+        let t = Instant::now();
+        let proposals = match crop {
+            Some(c) => vec![c],
+            None => propose(frame, &self.config.proposals),
+        };
+        times.proposals = t.elapsed();
+
+        let t = Instant::now();
+        let side = self.bundle.header.config.input_size();
+        let prepared = PreparedFrame::new(frame);
+        let warps: Vec<CropWarp> = proposals.iter().map(|p| p.warp(side as u32)).collect();
+        let mut batch = Vec::with_capacity(warps.len() * crate::models::INPUT_CHANNELS * side * side);
+        for w in &warps {
+            let mut input = prepared.warp(w);
+            self.bundle.header.stats.standardise(&mut input);
+            batch.extend_from_slice(&input.data);
+        }
+        times.preprocess = t.elapsed();
+
+        let t = Instant::now();
+        let output = if warps.is_empty() {
+            None
+        } else {
+            Some(
+                self.bundle
+                    .model
+                    .forward(&batch, warps.len(), side, &self.device),
+            )
+        };
+        times.inference = t.elapsed();
+
+        let t = Instant::now();
+        let mut candidates: Vec<(Candidate, usize)> = Vec::new();
+        if let Some(out) = &output {
+            for (i, w) in warps.iter().enumerate() {
+                for c in decode(out, i, &self.bundle.header.config) {
+                    let rect = w.rect_to_source(&c.rect);
+                    candidates.push((Candidate { rect, ..c }, i));
+                }
+            }
+        }
+        candidates.retain(|(c, _)| c.score >= self.config.score_threshold);
+        let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
+        let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
+        let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, self.config.top_k);
+        let grasps: Vec<Grasp> = kept
+            .into_iter()
+            .map(|i| {
+                let (c, proposal) = candidates[i];
+                Grasp {
+                    rect: c.rect,
+                    score: c.score,
+                    proposal,
+                    pose: frame.grasp_pose(&c.rect),
+                }
+            })
+            .collect();
+        let affordance = match &output {
+            Some(ModelOutput::Affordance { side, probability, .. }) => {
+                affordance_from_maps(frame, &warps, probability, *side)
+            }
+            _ => affordance_from_grasps(frame, &grasps),
+        };
+        times.decode = t.elapsed();
+        Detections {
+            grasps,
+            proposals,
+            affordance,
+            times,
+        }
+    }
+}
+
+/// The network's probability maps pulled back into the frame (the highest where crops overlap).
+fn affordance_from_maps(frame: &RgbdFrame, warps: &[CropWarp], prob: &[f32], side: usize) -> GrayImage {
+    let mut mask = GrayImage::new(frame.width(), frame.height());
+    for (i, w) in warps.iter().enumerate() {
+        let m = w.source_to_output();
+        let map = &prob[i * side * side..(i + 1) * side * side];
+        for (x, y, px) in mask.enumerate_pixels_mut() {
+            let (fx, fy) = (f64::from(x), f64::from(y));
+            let u = (m[0][0] * fx + m[0][1] * fy + m[0][2]).round();
+            let v = (m[1][0] * fx + m[1][1] * fy + m[1][2]).round();
+            if (0.0..side as f64).contains(&u) && (0.0..side as f64).contains(&v) {
+                let p = map[v as usize * side + u as usize];
+                px.0[0] = px.0[0].max((p.clamp(0.0, 1.0) * 255.0).round() as u8);
+            }
+        }
+    }
+    mask
+}
+
+/// A mask painted from the kept rectangles, each filled with its score (clamped to 0..1).
+fn affordance_from_grasps(frame: &RgbdFrame, grasps: &[Grasp]) -> GrayImage {
+    let mut mask = GrayImage::new(frame.width(), frame.height());
+    for g in grasps.iter().rev() {
+        let points: Vec<Point<i32>> = g
+            .rect
+            .corners()
+            .iter()
+            .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
+            .collect();
+        if points.first() == points.last() || !g.rect.is_valid() {
+            continue;
+        }
+        let value = (g.score.clamp(0.0, 1.0) * 255.0).round().max(1.0) as u8;
+        draw_polygon_mut(&mut mask, &points, Luma([value]));
+    }
+    mask
+}

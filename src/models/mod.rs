@@ -1,0 +1,355 @@
+//! The grasp networks in burn, behind one enum: [`ModelKind`] names them, [`ModelConfig`] sizes
+//! them (the papers' full presets and small ones that train on 2 CPU cores), [`GraspModel`] runs
+//! them on a batch of standardised seven-channel inputs and returns a [`ModelOutput`] of plain
+//! numbers for `decode`. Only this room (and training) sees burn's tensors.
+
+pub mod blocks;
+pub mod bundle;
+pub mod graspnet;
+pub mod resnet_grid;
+pub mod resnet_regress;
+
+pub use bundle::{ModelBundle, ModelError, BUNDLE_VERSION};
+pub use graspnet::{BlobGraspConfig, GraspNet, GraspNetConfig};
+pub use resnet_grid::{ResnetGrid, ResnetGridConfig};
+pub use resnet_regress::{
+    ResnetMultimodal, ResnetMultimodalConfig, ResnetUnimodal, ResnetUnimodalConfig, UnimodalInput,
+};
+
+use crate::preprocess::channel;
+use burn::module::Module;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Channels of the standard input: RGB, depth, normals.
+pub const INPUT_CHANNELS: usize = channel::COUNT;
+/// Channels GraspNet reads: RGB and depth.
+pub const INPUT_CHANNELS_RGBD: usize = 4;
+
+/// The networks, selectable by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    ResnetGrid,
+    ResnetUnimodal,
+    ResnetMultimodal,
+    Graspnet,
+}
+
+impl ModelKind {
+    pub const ALL: [ModelKind; 4] = [
+        Self::ResnetGrid,
+        Self::ResnetUnimodal,
+        Self::ResnetMultimodal,
+        Self::Graspnet,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::ResnetGrid => "resnet_grid",
+            Self::ResnetUnimodal => "resnet_unimodal",
+            Self::ResnetMultimodal => "resnet_multimodal",
+            Self::Graspnet => "graspnet",
+        }
+    }
+}
+
+impl std::fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ModelKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown model `{s}` (expected one of {})", names.join(", "))
+            })
+    }
+}
+
+/// Size presets of every network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The paper's size.
+    Full,
+    /// Trains on 2 CPU cores; what the shipped models use.
+    Small,
+    /// Seconds to train; for tests.
+    Tiny,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 3] = [Self::Full, Self::Small, Self::Tiny];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Full => "full",
+            Self::Small => "small",
+            Self::Tiny => "tiny",
+        }
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown preset `{s}` (expected full, small or tiny)"))
+    }
+}
+
+/// A network's kind and shape, as kept in a bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ModelConfig {
+    ResnetGrid(ResnetGridConfig),
+    ResnetUnimodal(ResnetUnimodalConfig),
+    ResnetMultimodal(ResnetMultimodalConfig),
+    Graspnet(GraspNetConfig),
+}
+
+impl ModelConfig {
+    pub fn preset(kind: ModelKind, preset: Preset) -> Self {
+        use Preset::*;
+        match kind {
+            ModelKind::ResnetGrid => Self::ResnetGrid(match preset {
+                Full => ResnetGridConfig::full(),
+                Small => ResnetGridConfig::small(),
+                Tiny => ResnetGridConfig::tiny(),
+            }),
+            ModelKind::ResnetUnimodal => Self::ResnetUnimodal(match preset {
+                Full => ResnetUnimodalConfig::full(),
+                Small => ResnetUnimodalConfig::small(),
+                Tiny => ResnetUnimodalConfig::tiny(),
+            }),
+            ModelKind::ResnetMultimodal => Self::ResnetMultimodal(match preset {
+                Full => ResnetMultimodalConfig::full(),
+                Small => ResnetMultimodalConfig::small(),
+                Tiny => ResnetMultimodalConfig::tiny(),
+            }),
+            ModelKind::Graspnet => Self::Graspnet(match preset {
+                Full => GraspNetConfig::full(),
+                Small => GraspNetConfig::small(),
+                Tiny => GraspNetConfig::tiny(),
+            }),
+        }
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            Self::ResnetGrid(_) => ModelKind::ResnetGrid,
+            Self::ResnetUnimodal(_) => ModelKind::ResnetUnimodal,
+            Self::ResnetMultimodal(_) => ModelKind::ResnetMultimodal,
+            Self::Graspnet(_) => ModelKind::Graspnet,
+        }
+    }
+
+    /// Side of the square input the network takes.
+    pub fn input_size(&self) -> usize {
+        match self {
+            Self::ResnetGrid(c) => c.input_size,
+            Self::ResnetUnimodal(c) => c.input_size,
+            Self::ResnetMultimodal(c) => c.input_size,
+            Self::Graspnet(c) => c.input_size,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            Self::ResnetGrid(c) => c.validate(),
+            Self::ResnetUnimodal(c) => c.validate(),
+            Self::ResnetMultimodal(c) => c.validate(),
+            Self::Graspnet(c) => c.validate(),
+        }
+    }
+
+    /// A network with fresh random weights.
+    pub fn init(&self, device: &Device) -> GraspModel {
+        match self {
+            Self::ResnetGrid(c) => GraspModel::ResnetGrid(c.init(device)),
+            Self::ResnetUnimodal(c) => GraspModel::ResnetUnimodal(c.init(device), c.input),
+            Self::ResnetMultimodal(c) => GraspModel::ResnetMultimodal(c.init(device)),
+            Self::Graspnet(c) => GraspModel::Graspnet(c.init(device)),
+        }
+    }
+}
+
+/// A network of any kind.
+#[derive(Debug)]
+pub enum GraspModel {
+    ResnetGrid(ResnetGrid),
+    ResnetUnimodal(ResnetUnimodal, UnimodalInput),
+    ResnetMultimodal(ResnetMultimodal),
+    Graspnet(GraspNet),
+}
+
+/// What a network says about a batch, as plain numbers (row-major), for decoding.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelOutput {
+    /// `confidence`: `[batch, cells]`; `rects`: `[batch, cells, 6]`.
+    Grid {
+        batch: usize,
+        grid: usize,
+        confidence: Vec<f32>,
+        rects: Vec<f32>,
+    },
+    /// `[batch, 6]`: x, y, w, h over the input side, sin 2θ, cos 2θ.
+    Regression { batch: usize, values: Vec<f32> },
+    /// Graspable-class probability `[batch, side, side]`.
+    Affordance {
+        batch: usize,
+        side: usize,
+        probability: Vec<f32>,
+    },
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .into_vec::<f32>()
+        .expect("float tensor")
+}
+
+impl GraspModel {
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            Self::ResnetGrid(_) => ModelKind::ResnetGrid,
+            Self::ResnetUnimodal(..) => ModelKind::ResnetUnimodal,
+            Self::ResnetMultimodal(_) => ModelKind::ResnetMultimodal,
+            Self::Graspnet(_) => ModelKind::Graspnet,
+        }
+    }
+
+    pub fn num_params(&self) -> usize {
+        match self {
+            Self::ResnetGrid(m) => m.num_params(),
+            Self::ResnetUnimodal(m, _) => m.num_params(),
+            Self::ResnetMultimodal(m) => m.num_params(),
+            Self::Graspnet(m) => m.num_params(),
+        }
+    }
+
+    /// Runs the network on standardised seven-channel inputs `[batch, 7, n, n]`, each network
+    /// taking the channels it was built for.
+    pub fn forward_tensor(&self, x: Tensor<4>) -> ModelTensors {
+        match self {
+            Self::ResnetGrid(m) => {
+                let (c, r) = m.forward(x);
+                ModelTensors::Grid(c, r)
+            }
+            Self::ResnetUnimodal(m, input) => {
+                let x = match input {
+                    UnimodalInput::Rgb => x.narrow(1, channel::R, 3),
+                    UnimodalInput::Rgd => Tensor::cat(
+                        vec![x.clone().narrow(1, channel::R, 2), x.narrow(1, channel::DEPTH, 1)],
+                        1,
+                    ),
+                };
+                ModelTensors::Regression(m.forward(x))
+            }
+            Self::ResnetMultimodal(m) => {
+                let rgb = x.clone().narrow(1, channel::R, 3);
+                let depth = x.narrow(1, channel::DEPTH, 1).repeat_dim(1, 3);
+                ModelTensors::Regression(m.forward(rgb, depth))
+            }
+            Self::Graspnet(m) => {
+                ModelTensors::Affordance(m.forward(x.narrow(1, channel::R, INPUT_CHANNELS_RGBD)))
+            }
+        }
+    }
+
+    /// [`Self::forward_tensor`] on a batch given as numbers, returning numbers.
+    pub fn forward(&self, input: &[f32], batch: usize, side: usize, device: &Device) -> ModelOutput {
+        let data = TensorData::new(input.to_vec(), [batch, INPUT_CHANNELS, side, side]);
+        let x = Tensor::<4>::from_data(data, device);
+        match self.forward_tensor(x) {
+            ModelTensors::Grid(c, r) => {
+                let [_, cells] = c.dims();
+                ModelOutput::Grid {
+                    batch,
+                    grid: (cells as f64).sqrt().round() as usize,
+                    confidence: to_vec(c),
+                    rects: to_vec(r),
+                }
+            }
+            ModelTensors::Regression(v) => ModelOutput::Regression {
+                batch,
+                values: to_vec(v),
+            },
+            ModelTensors::Affordance(logits) => {
+                let p = burn::tensor::activation::softmax(logits, 1).narrow(1, 1, 1);
+                ModelOutput::Affordance {
+                    batch,
+                    side,
+                    probability: to_vec(p),
+                }
+            }
+        }
+    }
+
+    /// The network with batch norms folded into the convolutions that precede them (inference).
+    pub fn fold(self) -> Self {
+        match self {
+            Self::ResnetGrid(m) => Self::ResnetGrid(m.fold()),
+            Self::ResnetUnimodal(m, i) => Self::ResnetUnimodal(m.fold(), i),
+            Self::ResnetMultimodal(m) => Self::ResnetMultimodal(m.fold()),
+            Self::Graspnet(m) => Self::Graspnet(m.fold()),
+        }
+    }
+}
+
+/// Raw outputs as tensors (for training losses).
+pub enum ModelTensors {
+    Grid(Tensor<2>, Tensor<3>),
+    Regression(Tensor<2>),
+    Affordance(Tensor<4>),
+}
+
+/// The CPU backends a model runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendKind {
+    /// burn-flex: pure Rust, gemm and rayon; about ten times faster here.
+    #[default]
+    Flex,
+    /// burn-ndarray, kept working (and checked against flex by a parity test).
+    Ndarray,
+}
+
+impl BackendKind {
+    pub fn device(self) -> Device {
+        match self {
+            Self::Flex => Device::flex(),
+            // Upstream deprecates burn-ndarray in favour of flex; it stays selectable on purpose.
+            #[allow(deprecated)]
+            Self::Ndarray => Device::ndarray(),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Flex => "flex",
+            Self::Ndarray => "ndarray",
+        }
+    }
+}
+
+impl std::str::FromStr for BackendKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "flex" => Ok(Self::Flex),
+            "ndarray" => Ok(Self::Ndarray),
+            _ => Err(format!("unknown backend `{s}` (expected flex or ndarray)")),
+        }
+    }
+}

@@ -1,0 +1,157 @@
+//! `resnet_grid` (paper 000, Trottier et al.): a full pre-activation residual network on RGB, depth
+//! and surface normals (7 channels) predicting a 7x7 grid of grasp rectangles with confidences.
+//!
+//! Choices where the paper is silent:
+//! - Stem: 7x7/2 convolution with batch norm and a 3x3/2 max-pool, as in the standard ResNet.
+//! - Blocks: the paper's block is BN-ReLU-conv twice plus the identity (basic blocks). Five stages,
+//!   the first at stride 1 and the others at stride 2, so a 224 input ends in the paper's
+//!   (1024, 7, 7) -> (2048, 4, 4) shapes with the full preset's widths. The paper gives no depth;
+//!   the full preset uses two blocks per stage.
+//! - Heads: confidences from the flattened final features (the paper's point: flattening keeps the
+//!   spatial error signal), rectangles from global average pooling, each one linear layer.
+//! - Output encoding per cell (row-major): confidence (linear, trained towards 1 at cells holding a
+//!   selected ground truth), and (x, y) = offset of the centre inside the cell in [0, 1],
+//!   (w, h) = size over the input side, then (sin 2θ, cos 2θ).
+
+use super::blocks::{conv_out, max_pool, ConvBn, ConvSpec, PreActBlock};
+use burn::nn::pool::MaxPool2d;
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+use serde::{Deserialize, Serialize};
+
+/// Values per grid cell for a rectangle: x, y, w, h, sin 2θ, cos 2θ.
+pub const RECT_VALUES: usize = 6;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResnetGridConfig {
+    /// Side of the square input.
+    pub input_size: usize,
+    /// Channels of the stem convolution.
+    pub stem: usize,
+    /// Width of each of the five stages.
+    pub widths: [usize; 5],
+    /// Residual blocks in each stage.
+    pub blocks: [usize; 5],
+    /// Cells per side of the grid (7 in the paper).
+    pub grid: usize,
+}
+
+impl ResnetGridConfig {
+    /// The paper's size: stage outputs (1024, 7, 7) and (2048, 4, 4) at 224.
+    pub fn full() -> Self {
+        Self {
+            input_size: 224,
+            stem: 64,
+            widths: [128, 256, 512, 1024, 2048],
+            blocks: [2, 2, 2, 2, 2],
+            grid: 7,
+        }
+    }
+
+    /// Trains on 2 CPU cores in hours.
+    pub fn small() -> Self {
+        Self {
+            input_size: 224,
+            stem: 24,
+            widths: [24, 32, 64, 96, 128],
+            blocks: [1, 1, 1, 1, 1],
+            grid: 7,
+        }
+    }
+
+    /// For tests and quick experiments.
+    pub fn tiny() -> Self {
+        Self {
+            input_size: 64,
+            stem: 8,
+            widths: [8, 8, 16, 16, 16],
+            blocks: [1, 1, 1, 1, 1],
+            grid: 7,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.input_size < 32 || self.stem == 0 || self.widths.contains(&0) || self.grid == 0 {
+            return Err(format!("resnet_grid: sizes must be positive and the input at least 32: {self:?}"));
+        }
+        if self.blocks.contains(&0) {
+            return Err("resnet_grid: every stage needs at least one block".into());
+        }
+        Ok(())
+    }
+
+    /// Side of the final feature map.
+    pub fn feature_side(&self) -> usize {
+        let mut n = conv_out(self.input_size, 7, 2, 3, 1);
+        n = conv_out(n, 3, 2, 1, 1);
+        for _ in 1..5 {
+            n = conv_out(n, 3, 2, 1, 1);
+        }
+        n
+    }
+
+    pub fn init(&self, device: &Device) -> ResnetGrid {
+        let mut blocks = Vec::new();
+        let mut channels = self.stem;
+        for stage in 0..5 {
+            for i in 0..self.blocks[stage] {
+                let stride = if stage > 0 && i == 0 { 2 } else { 1 };
+                blocks.push(PreActBlock::new(channels, self.widths[stage], stride, device));
+                channels = self.widths[stage];
+            }
+        }
+        let side = self.feature_side();
+        let cells = self.grid * self.grid;
+        ResnetGrid {
+            stem: ConvSpec::new(super::INPUT_CHANNELS, self.stem, 7)
+                .stride(2)
+                .conv_bn(device),
+            pool: max_pool(3, 2, 1),
+            blocks,
+            final_bn: BatchNormConfig::new(channels).init(device),
+            confidence: LinearConfig::new(channels * side * side, cells).init(device),
+            rectangles: LinearConfig::new(channels, cells * RECT_VALUES).init(device),
+            cells,
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct ResnetGrid {
+    pub stem: ConvBn,
+    pub pool: MaxPool2d,
+    pub blocks: Vec<PreActBlock>,
+    pub final_bn: BatchNorm,
+    pub confidence: Linear,
+    pub rectangles: Linear,
+    pub cells: usize,
+}
+
+impl ResnetGrid {
+    /// `[batch, 7, n, n]` -> confidences `[batch, cells]` and rectangles `[batch, cells, 6]`.
+    pub fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<3>) {
+        let mut h = self.pool.forward(relu(self.stem.forward(x)));
+        for b in &self.blocks {
+            h = b.forward(h);
+        }
+        let h = relu(self.final_bn.forward(h));
+        let [batch, ..] = h.dims();
+        let confidence = self.confidence.forward(h.clone().flatten(1, 3));
+        let pooled = h.mean_dims(&[2, 3]).flatten(1, 3);
+        let rects = self
+            .rectangles
+            .forward(pooled)
+            .reshape([batch, self.cells, RECT_VALUES]);
+        (confidence, rects)
+    }
+
+    pub fn fold(self) -> Self {
+        Self {
+            stem: self.stem.fold(),
+            blocks: self.blocks.into_iter().map(PreActBlock::fold).collect(),
+            ..self
+        }
+    }
+}

@@ -1,0 +1,241 @@
+//! `resnet_unimodal` and `resnet_multimodal` (paper 001): a ResNet backbone regressing one grasp.
+//!
+//! - Uni-modal: one backbone on three channels, RGB or RGD (depth in place of blue), then two fully
+//!   connected layers with ReLU and dropout after the first.
+//! - Multi-modal: one backbone on RGB and one on depth repeated to three channels; their pooled
+//!   features are L2-normalised and concatenated, then three fully connected layers with ReLU and
+//!   dropout after the first two.
+//!
+//! Choices where the paper is silent: hidden widths (full presets 1024 for the uni-modal head,
+//! 1024 and 512 for the multi-modal one), dropout 0.5, and the output encoding: (x, y, w, h) over the
+//! input side, then (sin 2θ, cos 2θ). The paper fine-tunes ImageNet weights; none can be had here,
+//! so every preset trains from scratch (full presets: ResNet-152 uni-modal, 2 x ResNet-50 multi-modal).
+
+use super::blocks::{Backbone, BackboneConfig, BlockKind};
+use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+use serde::{Deserialize, Serialize};
+
+/// Values regressed per grasp: x, y, w, h, sin 2θ, cos 2θ.
+pub const GRASP_VALUES: usize = 6;
+
+/// The three channels a uni-modal network sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UnimodalInput {
+    Rgb,
+    /// Red, green and depth.
+    Rgd,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResnetUnimodalConfig {
+    pub input_size: usize,
+    pub input: UnimodalInput,
+    pub backbone: BackboneConfig,
+    pub hidden: usize,
+    pub dropout: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResnetMultimodalConfig {
+    pub input_size: usize,
+    pub backbone: BackboneConfig,
+    pub hidden: [usize; 2],
+    pub dropout: f64,
+}
+
+fn small_backbone() -> BackboneConfig {
+    BackboneConfig {
+        block: BlockKind::Basic,
+        layers: [1, 1, 1, 1],
+        widths: [16, 32, 64, 128],
+        stem: 16,
+    }
+}
+
+fn tiny_backbone() -> BackboneConfig {
+    BackboneConfig {
+        block: BlockKind::Basic,
+        layers: [1, 1, 1, 1],
+        widths: [8, 8, 16, 16],
+        stem: 8,
+    }
+}
+
+fn check(input_size: usize, backbone: &BackboneConfig, dropout: f64, name: &str) -> Result<(), String> {
+    if input_size < 32 || backbone.widths.contains(&0) || backbone.stem == 0 {
+        return Err(format!("{name}: sizes must be positive and the input at least 32"));
+    }
+    if backbone.layers.contains(&0) {
+        return Err(format!("{name}: every stage needs at least one block"));
+    }
+    if !(0.0..1.0).contains(&dropout) {
+        return Err(format!("{name}: dropout must be in [0, 1), not {dropout}"));
+    }
+    Ok(())
+}
+
+impl ResnetUnimodalConfig {
+    pub fn full() -> Self {
+        Self {
+            input_size: 224,
+            input: UnimodalInput::Rgd,
+            backbone: BackboneConfig::resnet(152).expect("152 is a ResNet depth"),
+            hidden: 1024,
+            dropout: 0.5,
+        }
+    }
+
+    pub fn small() -> Self {
+        Self {
+            input_size: 224,
+            input: UnimodalInput::Rgd,
+            backbone: small_backbone(),
+            hidden: 128,
+            dropout: 0.3,
+        }
+    }
+
+    pub fn tiny() -> Self {
+        Self {
+            input_size: 64,
+            input: UnimodalInput::Rgd,
+            backbone: tiny_backbone(),
+            hidden: 32,
+            dropout: 0.0,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        check(self.input_size, &self.backbone, self.dropout, "resnet_unimodal")?;
+        if self.hidden == 0 {
+            return Err("resnet_unimodal: hidden width must be positive".into());
+        }
+        Ok(())
+    }
+
+    pub fn init(&self, device: &Device) -> ResnetUnimodal {
+        ResnetUnimodal {
+            backbone: self.backbone.init(3, device),
+            fc1: LinearConfig::new(self.backbone.features(), self.hidden).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+            fc2: LinearConfig::new(self.hidden, GRASP_VALUES).init(device),
+        }
+    }
+}
+
+impl ResnetMultimodalConfig {
+    pub fn full() -> Self {
+        Self {
+            input_size: 224,
+            backbone: BackboneConfig::resnet(50).expect("50 is a ResNet depth"),
+            hidden: [1024, 512],
+            dropout: 0.5,
+        }
+    }
+
+    pub fn small() -> Self {
+        Self {
+            input_size: 224,
+            backbone: small_backbone(),
+            hidden: [128, 64],
+            dropout: 0.3,
+        }
+    }
+
+    pub fn tiny() -> Self {
+        Self {
+            input_size: 64,
+            backbone: tiny_backbone(),
+            hidden: [32, 16],
+            dropout: 0.0,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        check(self.input_size, &self.backbone, self.dropout, "resnet_multimodal")?;
+        if self.hidden.contains(&0) {
+            return Err("resnet_multimodal: hidden widths must be positive".into());
+        }
+        Ok(())
+    }
+
+    pub fn init(&self, device: &Device) -> ResnetMultimodal {
+        let f = self.backbone.features();
+        ResnetMultimodal {
+            rgb: self.backbone.init(3, device),
+            depth: self.backbone.init(3, device),
+            fc1: LinearConfig::new(2 * f, self.hidden[0]).init(device),
+            fc2: LinearConfig::new(self.hidden[0], self.hidden[1]).init(device),
+            fc3: LinearConfig::new(self.hidden[1], GRASP_VALUES).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct ResnetUnimodal {
+    pub backbone: Backbone,
+    pub fc1: Linear,
+    pub dropout: Dropout,
+    pub fc2: Linear,
+}
+
+impl ResnetUnimodal {
+    /// Three channels `[batch, 3, n, n]` -> one grasp per image `[batch, 6]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let h = relu(self.fc1.forward(self.backbone.forward(x)));
+        self.fc2.forward(self.dropout.forward(h))
+    }
+
+    pub fn fold(self) -> Self {
+        Self {
+            backbone: self.backbone.fold(),
+            ..self
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct ResnetMultimodal {
+    pub rgb: Backbone,
+    pub depth: Backbone,
+    pub fc1: Linear,
+    pub fc2: Linear,
+    pub fc3: Linear,
+    pub dropout: Dropout,
+}
+
+/// Rows scaled to unit length (L2 normalisation of feature vectors).
+fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
+    let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-6);
+    x / norm
+}
+
+impl ResnetMultimodal {
+    /// RGB `[batch, 3, n, n]` and depth repeated to `[batch, 3, n, n]` -> `[batch, 6]`.
+    pub fn forward(&self, rgb: Tensor<4>, depth: Tensor<4>) -> Tensor<2> {
+        let f = Tensor::cat(
+            vec![
+                l2_normalize(self.rgb.forward(rgb)),
+                l2_normalize(self.depth.forward(depth)),
+            ],
+            1,
+        );
+        let h = self.dropout.forward(relu(self.fc1.forward(f)));
+        let h = self.dropout.forward(relu(self.fc2.forward(h)));
+        self.fc3.forward(h)
+    }
+
+    pub fn fold(self) -> Self {
+        Self {
+            rgb: self.rgb.fold(),
+            depth: self.depth.fold(),
+            ..self
+        }
+    }
+}

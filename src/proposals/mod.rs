@@ -1,0 +1,121 @@
+//! Object proposals: the square crops of a frame a network looks at.
+//!
+//! - `center`: the Cornell-style square crop around the image centre (320 px at 640x480);
+//! - `full`: one square covering the whole frame (the short side padded by repeating the edge).
+
+use crate::frame::RgbdFrame;
+use crate::preprocess::CropWarp;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProposalMode {
+    Center,
+    Full,
+}
+
+impl std::str::FromStr for ProposalMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "center" => Ok(Self::Center),
+            "full" => Ok(Self::Full),
+            _ => Err(format!("unknown proposal mode `{s}` (expected center or full)")),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProposalConfig {
+    pub mode: ProposalMode,
+    /// Side of the `center` crop, pixels of a 640x480 frame; scaled with the frame's width.
+    pub crop_size: f64,
+}
+
+impl Default for ProposalConfig {
+    fn default() -> Self {
+        Self {
+            mode: ProposalMode::Center,
+            crop_size: 320.0,
+        }
+    }
+}
+
+impl ProposalConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.crop_size.is_finite() && self.crop_size >= 8.0) {
+            return Err(format!("crop_size must be at least 8 px, not {}", self.crop_size));
+        }
+        Ok(())
+    }
+}
+
+/// A square region of a frame (pixels), centre and side.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Proposal {
+    pub center: [f64; 2],
+    pub size: f64,
+}
+
+impl Proposal {
+    /// The warp that turns this region into a `side` x `side` network input.
+    pub fn warp(&self, side: u32) -> CropWarp {
+        CropWarp::crop(self.center, self.size, side)
+    }
+
+    /// Integer bounds (x, y, width, height) clipped to a `w` x `h` frame, as `RegionOfInterest` has.
+    pub fn bounds(&self, w: u32, h: u32) -> (u32, u32, u32, u32) {
+        let half = self.size / 2.0;
+        let x0 = (self.center[0] - half + 0.5).round().clamp(0.0, f64::from(w)) as u32;
+        let y0 = (self.center[1] - half + 0.5).round().clamp(0.0, f64::from(h)) as u32;
+        let x1 = (self.center[0] + half + 0.5).round().clamp(0.0, f64::from(w)) as u32;
+        let y1 = (self.center[1] + half + 0.5).round().clamp(0.0, f64::from(h)) as u32;
+        (x0, y0, x1 - x0, y1 - y0)
+    }
+}
+
+/// The proposals of `frame` under `config`.
+pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
+    let (w, h) = (f64::from(frame.width()), f64::from(frame.height()));
+    let center = [(w - 1.0) / 2.0, (h - 1.0) / 2.0];
+    match config.mode {
+        ProposalMode::Center => vec![Proposal {
+            center,
+            size: (config.crop_size * w / 640.0).min(w.min(h)),
+        }],
+        ProposalMode::Full => vec![Proposal {
+            center,
+            size: w.max(h),
+        }],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::DepthImage;
+    use image::{Luma, RgbImage};
+
+    #[test]
+    fn center_and_full_crops() {
+        let frame = RgbdFrame::new(
+            RgbImage::new(640, 480),
+            DepthImage::from_pixel(640, 480, Luma([1.0])),
+            None,
+        )
+        .unwrap();
+        let c = propose(&frame, &ProposalConfig::default());
+        assert_eq!(c[0].size, 320.0);
+        assert_eq!(c[0].bounds(640, 480), (160, 80, 320, 320));
+        let f = propose(
+            &frame,
+            &ProposalConfig {
+                mode: ProposalMode::Full,
+                ..Default::default()
+            },
+        );
+        assert_eq!(f[0].size, 640.0);
+        assert_eq!(f[0].bounds(640, 480), (0, 0, 640, 480));
+    }
+}

@@ -1,0 +1,229 @@
+//! The networks behind one contract: shapes, bundles on disk, batch-norm folding, backend parity,
+//! and the detector on real frames.
+
+mod common;
+
+use common::{grasp_bin, real_cornell_dir};
+use grasp_detector::data::cornell::CornellDataset;
+use grasp_detector::data::GraspDataset;
+use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::models::{
+    BackendKind, ModelBundle, ModelConfig, ModelError, ModelKind, ModelOutput, Preset,
+};
+use grasp_detector::preprocess::{channel, ChannelStats};
+
+fn tiny_bundle(kind: ModelKind, seed: u64) -> ModelBundle {
+    let device = BackendKind::Flex.device();
+    device.seed(seed);
+    ModelBundle::new(
+        ModelConfig::preset(kind, Preset::Tiny),
+        ChannelStats::identity(channel::COUNT),
+        &device,
+    )
+    .unwrap()
+}
+
+fn input(batch: usize, side: usize, seed: u32) -> Vec<f32> {
+    (0..batch * channel::COUNT * side * side)
+        .map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0)
+        .collect()
+}
+
+fn values(out: &ModelOutput) -> &[f32] {
+    match out {
+        ModelOutput::Grid { rects, .. } => rects,
+        ModelOutput::Regression { values, .. } => values,
+        ModelOutput::Affordance { probability, .. } => probability,
+    }
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn every_network_gives_its_output_shape() {
+    let device = BackendKind::Flex.device();
+    for kind in ModelKind::ALL {
+        let b = tiny_bundle(kind, 1);
+        let side = b.header.config.input_size();
+        let out = b.model.forward(&input(2, side, 0), 2, side, &device);
+        match (kind, &out) {
+            (ModelKind::ResnetGrid, ModelOutput::Grid { grid, confidence, rects, .. }) => {
+                assert_eq!((*grid, confidence.len(), rects.len()), (7, 98, 2 * 49 * 6));
+            }
+            (ModelKind::ResnetUnimodal | ModelKind::ResnetMultimodal, ModelOutput::Regression { values, .. }) => {
+                assert_eq!(values.len(), 12);
+            }
+            (ModelKind::Graspnet, ModelOutput::Affordance { side: s, probability, .. }) => {
+                assert_eq!(*s, side);
+                assert_eq!(probability.len(), 2 * side * side);
+                assert!(probability.iter().all(|p| (0.0..=1.0).contains(p)));
+            }
+            _ => panic!("{kind}: unexpected output {out:?}"),
+        }
+        assert!(values(&out).iter().all(|v| v.is_finite()), "{kind}");
+        assert!(b.model.num_params() > 1000, "{kind}");
+    }
+}
+
+#[test]
+fn bundles_round_trip_and_fold_without_changing_outputs() {
+    let device = BackendKind::Flex.device();
+    let dir = tempfile::tempdir().unwrap();
+    for kind in ModelKind::ALL {
+        let b = tiny_bundle(kind, 2);
+        let side = b.header.config.input_size();
+        let x = input(1, side, 5);
+        let before = b.model.forward(&x, 1, side, &device);
+        let path = dir.path().join(format!("{kind}.bpk"));
+        b.save(&path).unwrap();
+        let loaded = ModelBundle::load(&path, Some(kind), &device).unwrap();
+        assert_eq!(loaded.header, b.header);
+        let after = loaded.model.forward(&x, 1, side, &device);
+        assert_eq!(values(&before), values(&after), "{kind}: reloaded weights differ");
+        let folded = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
+        let f = folded.model.forward(&x, 1, side, &device);
+        assert!(max_diff(values(&before), values(&f)) < 1e-4, "{kind}: folding changed the output");
+    }
+}
+
+#[test]
+fn bad_bundles_are_refused_with_the_reason() {
+    let device = BackendKind::Flex.device();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("grid.bpk");
+    tiny_bundle(ModelKind::ResnetGrid, 3).save(&path).unwrap();
+
+    let err = ModelBundle::load(&path, Some(ModelKind::Graspnet), &device).unwrap_err();
+    assert!(matches!(err, ModelError::WrongKind { .. }), "{err}");
+    assert!(err.to_string().contains("resnet_grid") && err.to_string().contains("graspnet"));
+
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut.bpk");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let err = ModelBundle::load(&cut, None, &device).unwrap_err().to_string();
+    assert!(err.contains("cut.bpk"), "{err}");
+
+    let junk = dir.path().join("junk.bpk");
+    std::fs::write(&junk, b"not a bundle at all").unwrap();
+    assert!(matches!(
+        ModelBundle::load(&junk, None, &device),
+        Err(ModelError::NotABundle { .. })
+    ));
+    assert!(matches!(
+        ModelBundle::load(&dir.path().join("missing.bpk"), None, &device),
+        Err(ModelError::Io { .. })
+    ));
+
+    // A newer format version, and a config whose shape disagrees with the weights.
+    let mut b = tiny_bundle(ModelKind::ResnetGrid, 3);
+    b.header.version = 99;
+    let v99 = dir.path().join("v99.bpk");
+    b.save(&v99).unwrap();
+    assert!(matches!(
+        ModelBundle::load(&v99, None, &device),
+        Err(ModelError::Version { found: 99, .. })
+    ));
+    let mut b = tiny_bundle(ModelKind::ResnetGrid, 3);
+    if let ModelConfig::ResnetGrid(c) = &mut b.header.config {
+        c.widths[4] = 24;
+    }
+    let reshaped = dir.path().join("reshaped.bpk");
+    b.save(&reshaped).unwrap();
+    let err = ModelBundle::load(&reshaped, None, &device).unwrap_err();
+    assert!(matches!(err, ModelError::Weights { .. }), "{err}");
+}
+
+#[test]
+fn flex_and_ndarray_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    for kind in ModelKind::ALL {
+        let path = dir.path().join(format!("{kind}.bpk"));
+        tiny_bundle(kind, 4).save(&path).unwrap();
+        let mut outs = Vec::new();
+        for backend in [BackendKind::Flex, BackendKind::Ndarray] {
+            let device = backend.device();
+            let b = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
+            let side = b.header.config.input_size();
+            outs.push(b.model.forward(&input(1, side, 9), 1, side, &device));
+        }
+        let d = max_diff(values(&outs[0]), values(&outs[1]));
+        assert!(d < 1e-3, "{kind}: flex and ndarray differ by {d}");
+    }
+}
+
+#[test]
+fn detector_maps_grasps_into_the_real_frame() {
+    let data = CornellDataset::open(&real_cornell_dir()).unwrap();
+    let frame = data.load(0).unwrap().frame;
+    for kind in ModelKind::ALL {
+        let device = BackendKind::Flex.device();
+        let bundle = tiny_bundle(kind, 5);
+        let detector = Detector::new(bundle, device, DetectorConfig::default()).unwrap();
+        let d = detector.detect(&frame, None);
+        assert_eq!(d.affordance.dimensions(), (640, 480), "{kind}");
+        assert_eq!(d.proposals.len(), 1);
+        // Scores are ranked and every grasp comes from the one centre crop.
+        for pair in d.grasps.windows(2) {
+            assert!(pair[0].score >= pair[1].score, "{kind}");
+        }
+        for g in &d.grasps {
+            assert_eq!(g.proposal, 0);
+            assert!(g.rect.is_valid(), "{kind}: {g:?}");
+            let pose = g.pose.expect("Cornell frames carry intrinsics");
+            assert!(pose.position[2] > 0.3 && pose.position[2] < 2.0, "{kind}: {pose:?}");
+        }
+        if kind != ModelKind::Graspnet {
+            assert!(!d.grasps.is_empty(), "{kind}: regressors and the grid always propose");
+        }
+    }
+}
+
+#[test]
+fn detect_command_prints_json_and_writes_the_overlay() {
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = dir.path().join("m.bpk");
+    let status = grasp_bin()
+        .args(["init", "--model", "resnet_unimodal", "--preset", "tiny", "--out"])
+        .arg(&bundle)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let cornell = real_cornell_dir();
+    let overlay = dir.path().join("o.png");
+    let out = grasp_bin()
+        .arg("detect")
+        .arg("--model")
+        .arg(&bundle)
+        .arg("--rgb")
+        .arg(cornell.join("pcd0100r.png"))
+        .arg("--depth")
+        .arg(cornell.join("pcd0100d.tiff"))
+        .args(["--intrinsics", "kinect", "--json", "--out"])
+        .arg(&overlay)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["model"], "resnet_unimodal");
+    assert_eq!(v["grasps"].as_array().unwrap().len(), 1);
+    assert_eq!(image::open(&overlay).unwrap().width(), 640);
+
+    // A bad bundle is a clear error and a non-zero exit, not a panic.
+    std::fs::write(&bundle, b"garbage").unwrap();
+    let out = grasp_bin()
+        .arg("detect")
+        .arg("--model")
+        .arg(&bundle)
+        .arg("--rgb")
+        .arg(cornell.join("pcd0100r.png"))
+        .arg("--depth")
+        .arg(cornell.join("pcd0100d.tiff"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not a model bundle") && !err.contains("panicked"), "{err}");
+}
