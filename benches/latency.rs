@@ -24,7 +24,9 @@ fn latency(c: &mut Criterion) {
             let config = ModelConfig::preset(kind, preset);
             let side = config.input_size();
             let model = config.init(&device).fold();
-            let input: Vec<f32> = (0..7 * side * side).map(|i| (i % 17) as f32 / 17.0).collect();
+            let input: Vec<f32> = (0..7 * side * side)
+                .map(|i| (i % 17) as f32 / 17.0)
+                .collect();
             group.bench_function(format!("{}/{}/{side}", kind.name(), preset.name()), |b| {
                 b.iter(|| model.forward(&input, 1, side, &device))
             });

@@ -95,7 +95,11 @@ pub struct Detector {
 }
 
 impl Detector {
-    pub fn new(bundle: ModelBundle, device: Device, config: DetectorConfig) -> Result<Self, String> {
+    pub fn new(
+        bundle: ModelBundle,
+        device: Device,
+        config: DetectorConfig,
+    ) -> Result<Self, String> {
         config.validate()?;
         Ok(Self {
             bundle,
@@ -130,7 +134,8 @@ impl Detector {
         let side = self.bundle.header.config.input_size();
         let prepared = PreparedFrame::new(frame);
         let warps: Vec<CropWarp> = proposals.iter().map(|p| p.warp(side as u32)).collect();
-        let mut batch = Vec::with_capacity(warps.len() * crate::models::INPUT_CHANNELS * side * side);
+        let mut batch =
+            Vec::with_capacity(warps.len() * crate::models::INPUT_CHANNELS * side * side);
         for w in &warps {
             let mut input = prepared.warp(w);
             self.bundle.header.stats.standardise(&mut input);
@@ -177,9 +182,9 @@ impl Detector {
             })
             .collect();
         let affordance = match &output {
-            Some(ModelOutput::Affordance { side, probability, .. }) => {
-                affordance_from_maps(frame, &warps, probability, *side)
-            }
+            Some(ModelOutput::Affordance {
+                side, probability, ..
+            }) => affordance_from_maps(frame, &warps, probability, *side),
             _ => affordance_from_grasps(frame, &grasps),
         };
         times.decode = t.elapsed();
@@ -193,7 +198,12 @@ impl Detector {
 }
 
 /// The network's probability maps pulled back into the frame (the highest where crops overlap).
-fn affordance_from_maps(frame: &RgbdFrame, warps: &[CropWarp], prob: &[f32], side: usize) -> GrayImage {
+fn affordance_from_maps(
+    frame: &RgbdFrame,
+    warps: &[CropWarp],
+    prob: &[f32],
+    side: usize,
+) -> GrayImage {
     let mut mask = GrayImage::new(frame.width(), frame.height());
     for (i, w) in warps.iter().enumerate() {
         let m = w.source_to_output();

@@ -207,14 +207,21 @@ mod tests {
     fn grasp_pose_at_the_table() {
         let mut depth = DepthImage::from_pixel(640, 480, Luma([0.8]));
         depth.put_pixel(320, 240, Luma([f32::NAN]));
-        let frame = RgbdFrame::new(RgbImage::new(640, 480), depth, Some(Intrinsics::KINECT)).unwrap();
+        let frame =
+            RgbdFrame::new(RgbImage::new(640, 480), depth, Some(Intrinsics::KINECT)).unwrap();
         let r = GraspRect::new(320.0, 240.0, 52.5, 21.0, std::f64::consts::FRAC_PI_2);
         let p = frame.grasp_pose(&r).unwrap();
         assert!((p.position[2] - 0.8).abs() < 1e-6 && p.position[0].abs() < 1e-3);
         assert!((p.opening_m - 0.08).abs() < 1e-6);
         let half = std::f64::consts::FRAC_PI_4;
-        assert!((p.orientation[2] - half.sin()).abs() < 1e-9 && (p.orientation[3] - half.cos()).abs() < 1e-9);
-        let no_k = RgbdFrame { intrinsics: None, ..frame };
+        assert!(
+            (p.orientation[2] - half.sin()).abs() < 1e-9
+                && (p.orientation[3] - half.cos()).abs() < 1e-9
+        );
+        let no_k = RgbdFrame {
+            intrinsics: None,
+            ..frame
+        };
         assert!(no_k.grasp_pose(&r).is_none());
     }
 

@@ -25,7 +25,9 @@ fn tiny_bundle(kind: ModelKind, seed: u64) -> ModelBundle {
 
 fn input(batch: usize, side: usize, seed: u32) -> Vec<f32> {
     (0..batch * channel::COUNT * side * side)
-        .map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0)
+        .map(|i| {
+            ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
+        })
         .collect()
 }
 
@@ -39,7 +41,10 @@ fn values(out: &ModelOutput) -> &[f32] {
 
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
@@ -50,13 +55,31 @@ fn every_network_gives_its_output_shape() {
         let side = b.header.config.input_size();
         let out = b.model.forward(&input(2, side, 0), 2, side, &device);
         match (kind, &out) {
-            (ModelKind::ResnetGrid, ModelOutput::Grid { grid, confidence, rects, .. }) => {
+            (
+                ModelKind::ResnetGrid,
+                ModelOutput::Grid {
+                    grid,
+                    confidence,
+                    rects,
+                    ..
+                },
+            ) => {
                 assert_eq!((*grid, confidence.len(), rects.len()), (7, 98, 2 * 49 * 6));
             }
-            (ModelKind::ResnetUnimodal | ModelKind::ResnetMultimodal, ModelOutput::Regression { values, .. }) => {
+            (
+                ModelKind::ResnetUnimodal | ModelKind::ResnetMultimodal,
+                ModelOutput::Regression { values, .. },
+            ) => {
                 assert_eq!(values.len(), 12);
             }
-            (ModelKind::Graspnet, ModelOutput::Affordance { side: s, probability, .. }) => {
+            (
+                ModelKind::Graspnet,
+                ModelOutput::Affordance {
+                    side: s,
+                    probability,
+                    ..
+                },
+            ) => {
                 assert_eq!(*s, side);
                 assert_eq!(probability.len(), 2 * side * side);
                 assert!(probability.iter().all(|p| (0.0..=1.0).contains(p)));
@@ -82,10 +105,17 @@ fn bundles_round_trip_and_fold_without_changing_outputs() {
         let loaded = ModelBundle::load(&path, Some(kind), &device).unwrap();
         assert_eq!(loaded.header, b.header);
         let after = loaded.model.forward(&x, 1, side, &device);
-        assert_eq!(values(&before), values(&after), "{kind}: reloaded weights differ");
+        assert_eq!(
+            values(&before),
+            values(&after),
+            "{kind}: reloaded weights differ"
+        );
         let folded = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
         let f = folded.model.forward(&x, 1, side, &device);
-        assert!(max_diff(values(&before), values(&f)) < 1e-4, "{kind}: folding changed the output");
+        assert!(
+            max_diff(values(&before), values(&f)) < 1e-4,
+            "{kind}: folding changed the output"
+        );
     }
 }
 
@@ -103,7 +133,9 @@ fn bad_bundles_are_refused_with_the_reason() {
     let bytes = std::fs::read(&path).unwrap();
     let cut = dir.path().join("cut.bpk");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    let err = ModelBundle::load(&cut, None, &device).unwrap_err().to_string();
+    let err = ModelBundle::load(&cut, None, &device)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("cut.bpk"), "{err}");
 
     let junk = dir.path().join("junk.bpk");
@@ -173,10 +205,16 @@ fn detector_maps_grasps_into_the_real_frame() {
             assert_eq!(g.proposal, 0);
             assert!(g.rect.is_valid(), "{kind}: {g:?}");
             let pose = g.pose.expect("Cornell frames carry intrinsics");
-            assert!(pose.position[2] > 0.3 && pose.position[2] < 2.0, "{kind}: {pose:?}");
+            assert!(
+                pose.position[2] > 0.3 && pose.position[2] < 2.0,
+                "{kind}: {pose:?}"
+            );
         }
         if kind != ModelKind::Graspnet {
-            assert!(!d.grasps.is_empty(), "{kind}: regressors and the grid always propose");
+            assert!(
+                !d.grasps.is_empty(),
+                "{kind}: regressors and the grid always propose"
+            );
         }
     }
 }
@@ -186,7 +224,14 @@ fn detect_command_prints_json_and_writes_the_overlay() {
     let dir = tempfile::tempdir().unwrap();
     let bundle = dir.path().join("m.bpk");
     let status = grasp_bin()
-        .args(["init", "--model", "resnet_unimodal", "--preset", "tiny", "--out"])
+        .args([
+            "init",
+            "--model",
+            "resnet_unimodal",
+            "--preset",
+            "tiny",
+            "--out",
+        ])
         .arg(&bundle)
         .status()
         .unwrap();
@@ -205,7 +250,11 @@ fn detect_command_prints_json_and_writes_the_overlay() {
         .arg(&overlay)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["model"], "resnet_unimodal");
     assert_eq!(v["grasps"].as_array().unwrap().len(), 1);
@@ -225,5 +274,8 @@ fn detect_command_prints_json_and_writes_the_overlay() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not a model bundle") && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("not a model bundle") && !err.contains("panicked"),
+        "{err}"
+    );
 }

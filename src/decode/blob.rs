@@ -68,10 +68,13 @@ fn rectangle_of(b: &Blob, scale: f64, config: &BlobGraspConfig) -> Candidate {
     let major = 0.5 * (2.0 * sxy).atan2(sxx - syy);
     let minor = major + std::f64::consts::FRAC_PI_2;
     let (s, c) = minor.sin_cos();
-    let (lo, hi) = b.pixels.iter().fold((f64::MAX, f64::MIN), |(lo, hi), (x, y)| {
-        let t = (x - mx) * c + (y - my) * s;
-        (lo.min(t), hi.max(t))
-    });
+    let (lo, hi) = b
+        .pixels
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), (x, y)| {
+            let t = (x - mx) * c + (y - my) * s;
+            (lo.min(t), hi.max(t))
+        });
     let extent = hi - lo + 1.0;
     Candidate {
         rect: GraspRect::new(
@@ -114,9 +117,15 @@ mod tests {
         let c = decode(&p, side, &BlobGraspConfig::default());
         assert_eq!(c.len(), 1);
         let r = c[0].rect;
-        assert!((r.x - 100.0).abs() < 0.5 && (r.y - 120.0).abs() < 0.5, "{r:?}");
+        assert!(
+            (r.x - 100.0).abs() < 0.5 && (r.y - 120.0).abs() < 0.5,
+            "{r:?}"
+        );
         let expected = a + std::f64::consts::FRAC_PI_2;
-        assert!(crate::geometry::angle_difference(r.angle, expected) < 0.02, "{r:?}");
+        assert!(
+            crate::geometry::angle_difference(r.angle, expected) < 0.02,
+            "{r:?}"
+        );
         assert!((r.width - (13.0 + 40.0)).abs() < 2.0, "{r:?}");
         assert_eq!(r.height, 30.0);
         assert!((c[0].score - 0.9).abs() < 1e-5);

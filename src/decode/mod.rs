@@ -43,7 +43,9 @@ pub fn decode(output: &ModelOutput, index: usize, config: &ModelConfig) -> Vec<C
             )
         }
         ModelOutput::Regression { values, .. } => {
-            let v: [f32; 6] = values[index * 6..index * 6 + 6].try_into().expect("six values");
+            let v: [f32; 6] = values[index * 6..index * 6 + 6]
+                .try_into()
+                .expect("six values");
             vec![regression::decode(&v, side)]
         }
         ModelOutput::Affordance {

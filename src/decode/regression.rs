@@ -38,7 +38,7 @@ mod tests {
 
     #[test]
     fn round_trip() {
-        for angle in [-1.5, -0.3, 0.0, 0.8, 1.5707963] {
+        for angle in [-1.5, -0.3, 0.0, 0.8, std::f64::consts::FRAC_PI_2] {
             let r = GraspRect::new(100.0, 60.0, 40.0, 18.0, angle);
             let d = decode(&encode(&r, 224.0), 224.0);
             assert!((d.rect.x - 100.0).abs() < 1e-3 && (d.rect.height - 18.0).abs() < 1e-3);

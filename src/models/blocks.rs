@@ -63,7 +63,12 @@ impl ConvSpec {
             [self.kernel, self.kernel],
         )
         .with_stride([self.stride, self.stride])
-        .with_padding(PaddingConfig2d::Explicit(self.padding, self.padding))
+        .with_padding(PaddingConfig2d::Explicit(
+            self.padding,
+            self.padding,
+            self.padding,
+            self.padding,
+        ))
         .with_dilation([self.dilation, self.dilation])
         .with_bias(bias)
         .init(device)
@@ -197,16 +202,26 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    pub fn new(kind: BlockKind, in_channels: usize, width: usize, stride: usize, device: &Device) -> Self {
+    pub fn new(
+        kind: BlockKind,
+        in_channels: usize,
+        width: usize,
+        stride: usize,
+        device: &Device,
+    ) -> Self {
         let out = width * kind.expansion();
         let convs = match kind {
             BlockKind::Basic => vec![
-                ConvSpec::new(in_channels, width, 3).stride(stride).conv_bn(device),
+                ConvSpec::new(in_channels, width, 3)
+                    .stride(stride)
+                    .conv_bn(device),
                 ConvSpec::new(width, width, 3).conv_bn(device),
             ],
             BlockKind::Bottleneck => vec![
                 ConvSpec::new(in_channels, width, 1).conv_bn(device),
-                ConvSpec::new(width, width, 3).stride(stride).conv_bn(device),
+                ConvSpec::new(width, width, 3)
+                    .stride(stride)
+                    .conv_bn(device),
                 ConvSpec::new(width, out, 1).conv_bn(device),
             ],
         };
@@ -285,12 +300,16 @@ impl BackboneConfig {
         for (stage, (&n, &width)) in self.layers.iter().zip(&self.widths).enumerate() {
             for i in 0..n {
                 let stride = if stage > 0 && i == 0 { 2 } else { 1 };
-                blocks.push(ResidualBlock::new(self.block, channels, width, stride, device));
+                blocks.push(ResidualBlock::new(
+                    self.block, channels, width, stride, device,
+                ));
                 channels = width * self.block.expansion();
             }
         }
         Backbone {
-            stem: ConvSpec::new(in_channels, self.stem, 7).stride(2).conv_bn(device),
+            stem: ConvSpec::new(in_channels, self.stem, 7)
+                .stride(2)
+                .conv_bn(device),
             pool: max_pool(3, 2, 1),
             blocks,
         }
@@ -300,7 +319,9 @@ impl BackboneConfig {
 pub fn max_pool(kernel: usize, stride: usize, padding: usize) -> MaxPool2d {
     MaxPool2dConfig::new([kernel, kernel])
         .with_strides([stride, stride])
-        .with_padding(PaddingConfig2d::Explicit(padding, padding))
+        .with_padding(PaddingConfig2d::Explicit(
+            padding, padding, padding, padding,
+        ))
         .init()
 }
 
@@ -357,7 +378,10 @@ impl Fire {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let s = relu(self.squeeze.forward(x));
-        let e = Tensor::cat(vec![self.expand1.forward(s.clone()), self.expand3.forward(s)], 1);
+        let e = Tensor::cat(
+            vec![self.expand1.forward(s.clone()), self.expand3.forward(s)],
+            1,
+        );
         relu(match &self.bn {
             Some(bn) => bn.forward(e),
             None => e,
@@ -406,7 +430,7 @@ mod tests {
     }
 
     fn max_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
-        (a - b).abs().max().into_scalar().elem::<f32>()
+        (a - b).abs().max().into_scalar::<f32>()
     }
 
     #[test]

@@ -88,10 +88,16 @@ fn load_from(model: &mut GraspModel, store: &mut BurnpackStore) -> Result<(), St
         return Err(format!("{e:?} ({} errors)", result.errors.len()));
     }
     if let Some((path, _)) = result.missing.first() {
-        return Err(format!("tensor `{path}` missing ({} missing)", result.missing.len()));
+        return Err(format!(
+            "tensor `{path}` missing ({} missing)",
+            result.missing.len()
+        ));
     }
     if let Some(path) = result.unused.first() {
-        return Err(format!("unexpected tensor `{path}` ({} unused)", result.unused.len()));
+        return Err(format!(
+            "unexpected tensor `{path}` ({} unused)",
+            result.unused.len()
+        ));
     }
     Ok(())
 }
@@ -175,10 +181,11 @@ impl ModelBundle {
                 supported: BUNDLE_VERSION,
             });
         }
-        let header: BundleHeader = serde_json::from_value(value).map_err(|e| ModelError::BadConfig {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?;
+        let header: BundleHeader =
+            serde_json::from_value(value).map_err(|e| ModelError::BadConfig {
+                path: path.to_owned(),
+                reason: e.to_string(),
+            })?;
         let bad = |reason: String| ModelError::BadConfig {
             path: path.to_owned(),
             reason,
@@ -195,7 +202,11 @@ impl ModelBundle {
     }
 
     /// Loads a bundle for training or further saving (batch norms kept).
-    pub fn load(path: &Path, expected: Option<ModelKind>, device: &Device) -> Result<Self, ModelError> {
+    pub fn load(
+        path: &Path,
+        expected: Option<ModelKind>,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         let p = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
             path: p.clone(),

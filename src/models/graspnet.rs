@@ -125,7 +125,10 @@ impl GraspNetConfig {
             ));
         }
         if !(0.0..1.0).contains(&self.dropout) {
-            return Err(format!("graspnet: dropout must be in [0, 1), not {}", self.dropout));
+            return Err(format!(
+                "graspnet: dropout must be in [0, 1), not {}",
+                self.dropout
+            ));
         }
         Ok(())
     }

@@ -184,6 +184,8 @@ impl ModelConfig {
 }
 
 /// A network of any kind.
+// One lives per loaded bundle, so the size difference between variants costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum GraspModel {
     ResnetGrid(ResnetGrid),
@@ -215,7 +217,7 @@ pub enum ModelOutput {
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
-        .into_vec::<f32>()
+        .try_into_vec::<f32>()
         .expect("float tensor")
 }
 
@@ -250,7 +252,10 @@ impl GraspModel {
                 let x = match input {
                     UnimodalInput::Rgb => x.narrow(1, channel::R, 3),
                     UnimodalInput::Rgd => Tensor::cat(
-                        vec![x.clone().narrow(1, channel::R, 2), x.narrow(1, channel::DEPTH, 1)],
+                        vec![
+                            x.clone().narrow(1, channel::R, 2),
+                            x.narrow(1, channel::DEPTH, 1),
+                        ],
                         1,
                     ),
                 };
@@ -268,7 +273,13 @@ impl GraspModel {
     }
 
     /// [`Self::forward_tensor`] on a batch given as numbers, returning numbers.
-    pub fn forward(&self, input: &[f32], batch: usize, side: usize, device: &Device) -> ModelOutput {
+    pub fn forward(
+        &self,
+        input: &[f32],
+        batch: usize,
+        side: usize,
+        device: &Device,
+    ) -> ModelOutput {
         let data = TensorData::new(input.to_vec(), [batch, INPUT_CHANNELS, side, side]);
         let x = Tensor::<4>::from_data(data, device);
         match self.forward_tensor(x) {
@@ -308,6 +319,7 @@ impl GraspModel {
 }
 
 /// Raw outputs as tensors (for training losses).
+#[allow(clippy::large_enum_variant)] // short-lived, one per forward pass
 pub enum ModelTensors {
     Grid(Tensor<2>, Tensor<3>),
     Regression(Tensor<2>),

@@ -6,7 +6,7 @@
 //! - Blocks: the paper's block is BN-ReLU-conv twice plus the identity (basic blocks). Five stages,
 //!   the first at stride 1 and the others at stride 2, so a 224 input ends in the paper's
 //!   (1024, 7, 7) -> (2048, 4, 4) shapes with the full preset's widths. The paper gives no depth;
-//!   the full preset uses two blocks per stage.
+//!   the full preset uses one block per stage (81 M parameters; two per stage would be 181 M).
 //! - Heads: confidences from the flattened final features (the paper's point: flattening keeps the
 //!   spatial error signal), rectangles from global average pooling, each one linear layer.
 //! - Output encoding per cell (row-major): confidence (linear, trained towards 1 at cells holding a
@@ -45,7 +45,7 @@ impl ResnetGridConfig {
             input_size: 224,
             stem: 64,
             widths: [128, 256, 512, 1024, 2048],
-            blocks: [2, 2, 2, 2, 2],
+            blocks: [1, 1, 1, 1, 1],
             grid: 7,
         }
     }
@@ -74,7 +74,9 @@ impl ResnetGridConfig {
 
     pub fn validate(&self) -> Result<(), String> {
         if self.input_size < 32 || self.stem == 0 || self.widths.contains(&0) || self.grid == 0 {
-            return Err(format!("resnet_grid: sizes must be positive and the input at least 32: {self:?}"));
+            return Err(format!(
+                "resnet_grid: sizes must be positive and the input at least 32: {self:?}"
+            ));
         }
         if self.blocks.contains(&0) {
             return Err("resnet_grid: every stage needs at least one block".into());
@@ -98,7 +100,12 @@ impl ResnetGridConfig {
         for stage in 0..5 {
             for i in 0..self.blocks[stage] {
                 let stride = if stage > 0 && i == 0 { 2 } else { 1 };
-                blocks.push(PreActBlock::new(channels, self.widths[stage], stride, device));
+                blocks.push(PreActBlock::new(
+                    channels,
+                    self.widths[stage],
+                    stride,
+                    device,
+                ));
                 channels = self.widths[stage];
             }
         }
@@ -139,7 +146,7 @@ impl ResnetGrid {
         let h = relu(self.final_bn.forward(h));
         let [batch, ..] = h.dims();
         let confidence = self.confidence.forward(h.clone().flatten(1, 3));
-        let pooled = h.mean_dims(&[2, 3]).flatten(1, 3);
+        let pooled: Tensor<2> = h.mean_dims(&[2, 3]).flatten(1, 3);
         let rects = self
             .rectangles
             .forward(pooled)

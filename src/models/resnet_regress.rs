@@ -66,9 +66,16 @@ fn tiny_backbone() -> BackboneConfig {
     }
 }
 
-fn check(input_size: usize, backbone: &BackboneConfig, dropout: f64, name: &str) -> Result<(), String> {
+fn check(
+    input_size: usize,
+    backbone: &BackboneConfig,
+    dropout: f64,
+    name: &str,
+) -> Result<(), String> {
     if input_size < 32 || backbone.widths.contains(&0) || backbone.stem == 0 {
-        return Err(format!("{name}: sizes must be positive and the input at least 32"));
+        return Err(format!(
+            "{name}: sizes must be positive and the input at least 32"
+        ));
     }
     if backbone.layers.contains(&0) {
         return Err(format!("{name}: every stage needs at least one block"));
@@ -111,7 +118,12 @@ impl ResnetUnimodalConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        check(self.input_size, &self.backbone, self.dropout, "resnet_unimodal")?;
+        check(
+            self.input_size,
+            &self.backbone,
+            self.dropout,
+            "resnet_unimodal",
+        )?;
         if self.hidden == 0 {
             return Err("resnet_unimodal: hidden width must be positive".into());
         }
@@ -157,7 +169,12 @@ impl ResnetMultimodalConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        check(self.input_size, &self.backbone, self.dropout, "resnet_multimodal")?;
+        check(
+            self.input_size,
+            &self.backbone,
+            self.dropout,
+            "resnet_multimodal",
+        )?;
         if self.hidden.contains(&0) {
             return Err("resnet_multimodal: hidden widths must be positive".into());
         }

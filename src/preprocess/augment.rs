@@ -112,7 +112,10 @@ impl Augmenter {
         let shift = [uniform(rng, c.max_shift), uniform(rng, c.max_shift)];
         // Turn the image about its centre, then crop around centre + shift: the crop's centre
         // comes from the shift turned back into the source.
-        let o = [(f64::from(width) - 1.0) / 2.0, (f64::from(height) - 1.0) / 2.0];
+        let o = [
+            (f64::from(width) - 1.0) / 2.0,
+            (f64::from(height) - 1.0) / 2.0,
+        ];
         let (sin, cos) = angle.sin_cos();
         CropWarp {
             center: [
@@ -163,8 +166,14 @@ impl Augmenter {
         let n = input.width * input.height;
         let (rgb, _) = input.data.split_at_mut(3 * n);
         for op in order {
-            let alpha: f32 = if hi > lo { rng.random_range(lo..=hi) } else { lo };
-            let gray = |rgb: &[f32], i: usize| 0.299 * rgb[i] + 0.587 * rgb[n + i] + 0.114 * rgb[2 * n + i];
+            let alpha: f32 = if hi > lo {
+                rng.random_range(lo..=hi)
+            } else {
+                lo
+            };
+            let gray = |rgb: &[f32], i: usize| {
+                0.299 * rgb[i] + 0.587 * rgb[n + i] + 0.114 * rgb[2 * n + i]
+            };
             match op {
                 0 => rgb.iter_mut().for_each(|v| *v *= alpha),
                 1 => {
@@ -241,7 +250,10 @@ mod tests {
             for (a, b) in [(0.0, 0.0), (0.4, 0.3), (-0.4, -0.3), (0.4, -0.3)] {
                 let x = r.x + a * r.width * cos - b * r.height * sin;
                 let y = r.y + a * r.width * sin + b * r.height * cos;
-                assert!(red(x, y), "inside point ({x:.1}, {y:.1}) of {r:?} is not red");
+                assert!(
+                    red(x, y),
+                    "inside point ({x:.1}, {y:.1}) of {r:?} is not red"
+                );
             }
             for (a, b) in [(0.65, 0.0), (-0.65, 0.0), (0.0, 0.8), (0.0, -0.8)] {
                 let x = r.x + a * r.width * cos - b * r.height * sin;

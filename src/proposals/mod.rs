@@ -20,7 +20,9 @@ impl std::str::FromStr for ProposalMode {
         match s {
             "center" => Ok(Self::Center),
             "full" => Ok(Self::Full),
-            _ => Err(format!("unknown proposal mode `{s}` (expected center or full)")),
+            _ => Err(format!(
+                "unknown proposal mode `{s}` (expected center or full)"
+            )),
         }
     }
 }
@@ -45,7 +47,10 @@ impl Default for ProposalConfig {
 impl ProposalConfig {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.crop_size.is_finite() && self.crop_size >= 8.0) {
-            return Err(format!("crop_size must be at least 8 px, not {}", self.crop_size));
+            return Err(format!(
+                "crop_size must be at least 8 px, not {}",
+                self.crop_size
+            ));
         }
         Ok(())
     }
@@ -67,10 +72,18 @@ impl Proposal {
     /// Integer bounds (x, y, width, height) clipped to a `w` x `h` frame, as `RegionOfInterest` has.
     pub fn bounds(&self, w: u32, h: u32) -> (u32, u32, u32, u32) {
         let half = self.size / 2.0;
-        let x0 = (self.center[0] - half + 0.5).round().clamp(0.0, f64::from(w)) as u32;
-        let y0 = (self.center[1] - half + 0.5).round().clamp(0.0, f64::from(h)) as u32;
-        let x1 = (self.center[0] + half + 0.5).round().clamp(0.0, f64::from(w)) as u32;
-        let y1 = (self.center[1] + half + 0.5).round().clamp(0.0, f64::from(h)) as u32;
+        let x0 = (self.center[0] - half + 0.5)
+            .round()
+            .clamp(0.0, f64::from(w)) as u32;
+        let y0 = (self.center[1] - half + 0.5)
+            .round()
+            .clamp(0.0, f64::from(h)) as u32;
+        let x1 = (self.center[0] + half + 0.5)
+            .round()
+            .clamp(0.0, f64::from(w)) as u32;
+        let y1 = (self.center[1] + half + 0.5)
+            .round()
+            .clamp(0.0, f64::from(h)) as u32;
         (x0, y0, x1 - x0, y1 - y0)
     }
 }

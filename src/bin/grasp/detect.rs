@@ -74,7 +74,11 @@ pub fn read_depth(path: &Path) -> Result<DepthImage> {
     let mm = img.to_luma16();
     Ok(DepthImage::from_fn(mm.width(), mm.height(), |x, y| {
         let v = mm.get_pixel(x, y).0[0];
-        Luma([if v == 0 { f32::NAN } else { f32::from(v) / 1000.0 }])
+        Luma([if v == 0 {
+            f32::NAN
+        } else {
+            f32::from(v) / 1000.0
+        }])
     }))
 }
 
@@ -94,7 +98,11 @@ pub fn run(args: DetectArgs) -> Result<()> {
         .with_context(|| format!("reading {}", args.rgb.display()))?
         .to_rgb8();
     let depth = read_depth(&args.depth)?;
-    let intrinsics = args.intrinsics.as_deref().map(parse_intrinsics).transpose()?;
+    let intrinsics = args
+        .intrinsics
+        .as_deref()
+        .map(parse_intrinsics)
+        .transpose()?;
     let frame = RgbdFrame::new(rgb, depth, intrinsics)
         .with_context(|| format!("{} + {}", args.rgb.display(), args.depth.display()))?;
     let detections = detector.detect(&frame, None);
@@ -137,7 +145,10 @@ fn print(detector: &Detector, d: &Detections, json: bool) -> Result<()> {
     println!("rank      x       y   width  height   angle  score  position (m)");
     for (i, g) in d.grasps.iter().enumerate() {
         let pos = g.pose.map_or("-".to_string(), |p| {
-            format!("{:.3} {:.3} {:.3}", p.position[0], p.position[1], p.position[2])
+            format!(
+                "{:.3} {:.3} {:.3}",
+                p.position[0], p.position[1], p.position[2]
+            )
         });
         println!(
             "{:>4} {:>6.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>6.3}  {pos}",

@@ -71,7 +71,9 @@ pub fn init(args: InitArgs) -> Result<()> {
     .map_err(anyhow::Error::msg)?;
     bundle.header.description = format!(
         "{} {} with random weights (seed {}), untrained",
-        args.model, args.preset.name(), args.seed
+        args.model,
+        args.preset.name(),
+        args.seed
     );
     bundle
         .save(&args.out)
