@@ -6,7 +6,7 @@
 //! - Blocks: the paper's block is BN-ReLU-conv twice plus the identity (basic blocks). Five stages,
 //!   the first at stride 1 and the others at stride 2, so a 224 input ends in the paper's
 //!   (1024, 7, 7) -> (2048, 4, 4) shapes with the full preset's widths. The paper gives no depth;
-//!   the full preset uses one block per stage (81 M parameters; two per stage would be 181 M).
+//!   the full preset uses one block per stage (80.5 M parameters; two per stage would be 181 M).
 //! - Heads: confidences from the flattened final features (the paper's point: flattening keeps the
 //!   spatial error signal), rectangles from global average pooling, each one linear layer.
 //! - Output encoding per cell (row-major): confidence (linear, trained towards 1 at cells holding a
