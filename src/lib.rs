@@ -7,6 +7,7 @@
 pub mod data;
 pub mod decode;
 pub mod detector;
+pub mod eval;
 pub mod files;
 pub mod frame;
 pub mod geometry;
@@ -14,3 +15,4 @@ pub mod models;
 pub mod overlay;
 pub mod preprocess;
 pub mod proposals;
+pub mod train;

@@ -120,6 +120,33 @@ fn bundles_round_trip_and_fold_without_changing_outputs() {
 }
 
 #[test]
+fn trained_batch_norm_statistics_survive_a_save() {
+    let training = BackendKind::Flex.device().autodiff();
+    let plain = BackendKind::Flex.device();
+    for kind in ModelKind::ALL {
+        let b = ModelBundle::new(
+            ModelConfig::preset(kind, Preset::Tiny),
+            ChannelStats::identity(channel::COUNT),
+            &training,
+        )
+        .unwrap();
+        let side = b.header.config.input_size();
+        let x = input(2, side, 3);
+        // A training-mode pass moves the running statistics away from their initial values.
+        let t = burn::tensor::Tensor::<4>::from_data(
+            burn::tensor::TensorData::new(x.clone(), [2, channel::COUNT, side, side]),
+            &training,
+        );
+        let _ = b.model.forward_tensor(t);
+        let bytes = b.to_bytes().unwrap();
+        let in_memory = b.model.valid().forward(&x, 2, side, &plain);
+        let reloaded = ModelBundle::from_bytes(&bytes, "mem", Some(kind), &plain).unwrap();
+        let out = reloaded.model.forward(&x, 2, side, &plain);
+        assert!(max_diff(values(&in_memory), values(&out)) < 1e-5, "{kind}");
+    }
+}
+
+#[test]
 fn bad_bundles_are_refused_with_the_reason() {
     let device = BackendKind::Flex.device();
     let dir = tempfile::tempdir().unwrap();

@@ -82,6 +82,13 @@ impl ConvSpec {
     }
 }
 
+/// Brings a batch norm's running statistics up to date. burn keeps training updates per thread
+/// until they are synced, and a saved module holds the synced value only.
+pub fn sync_batch_norm(bn: &BatchNorm) {
+    let _ = bn.running_mean.value_sync();
+    let _ = bn.running_var.value_sync();
+}
+
 /// Per-channel scale and shift of an inference-mode batch norm: `y = x * scale + shift`.
 pub fn batch_norm_affine(bn: &BatchNorm) -> (Tensor<1>, Tensor<1>) {
     let var = bn.running_var.value();
@@ -110,6 +117,12 @@ impl ConvBn {
         match &self.bn {
             Some(bn) => bn.forward(y),
             None => y,
+        }
+    }
+
+    pub fn sync_stats(&self) {
+        if let Some(bn) = &self.bn {
+            sync_batch_norm(bn);
         }
     }
 
@@ -172,6 +185,11 @@ impl PreActBlock {
             conv1: self.conv1.fold(),
             ..self
         }
+    }
+
+    pub fn sync_stats(&self) {
+        sync_batch_norm(&self.bn1);
+        self.conv1.sync_stats();
     }
 }
 
@@ -254,6 +272,13 @@ impl ResidualBlock {
         Self {
             convs: self.convs.into_iter().map(ConvBn::fold).collect(),
             downsample: self.downsample.map(ConvBn::fold),
+        }
+    }
+
+    pub fn sync_stats(&self) {
+        self.convs.iter().for_each(ConvBn::sync_stats);
+        if let Some(d) = &self.downsample {
+            d.sync_stats();
         }
     }
 }
@@ -350,6 +375,11 @@ impl Backbone {
             blocks: self.blocks.into_iter().map(ResidualBlock::fold).collect(),
         }
     }
+
+    pub fn sync_stats(&self) {
+        self.stem.sync_stats();
+        self.blocks.iter().for_each(ResidualBlock::sync_stats);
+    }
 }
 
 /// SqueezeNet's Fire block with batch norm at its output (GraspNet, section 4.1): a 1x1 squeeze,
@@ -386,6 +416,12 @@ impl Fire {
             Some(bn) => bn.forward(e),
             None => e,
         })
+    }
+
+    pub fn sync_stats(&self) {
+        if let Some(bn) = &self.bn {
+            sync_batch_norm(bn);
+        }
     }
 
     /// The batch norm split between the two expands and folded into them.

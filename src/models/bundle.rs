@@ -133,6 +133,7 @@ impl ModelBundle {
     pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
         let header = serde_json::to_string(&self.header).map_err(|e| e.to_string())?;
         let mut store = BurnpackStore::from_bytes(None).metadata(HEADER_KEY, header);
+        self.model.sync_stats();
         snapshot_into(&self.model, &mut store)?;
         let bytes = store.get_bytes().map_err(|e| format!("{e:?}"))?;
         Ok(bytes.to_vec())

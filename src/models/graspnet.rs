@@ -214,6 +214,11 @@ impl DenseFire {
         self.dropout.forward(relu(self.compress.forward(g)))
     }
 
+    fn sync_stats(&self) {
+        self.fire1.sync_stats();
+        self.fire2.sync_stats();
+    }
+
     fn fold(self) -> Self {
         Self {
             fire1: self.fire1.fold(),
@@ -265,6 +270,11 @@ impl GraspNet {
         let s = self.up2.forward(fuse(s, self.score2.forward(d2)));
         let s = self.up1.forward(fuse(s, self.score1.forward(d1)));
         crop_to(s, n, m)
+    }
+
+    pub fn sync_stats(&self) {
+        self.conv1.sync_stats();
+        self.ddf.iter().for_each(DenseFire::sync_stats);
     }
 
     pub fn fold(self) -> Self {

@@ -307,6 +307,26 @@ impl GraspModel {
         }
     }
 
+    /// A copy for inference: no autodiff, batch norm and dropout in evaluation mode.
+    pub fn valid(&self) -> Self {
+        match self {
+            Self::ResnetGrid(m) => Self::ResnetGrid(m.valid()),
+            Self::ResnetUnimodal(m, i) => Self::ResnetUnimodal(m.valid(), *i),
+            Self::ResnetMultimodal(m) => Self::ResnetMultimodal(m.valid()),
+            Self::Graspnet(m) => Self::Graspnet(m.valid()),
+        }
+    }
+
+    /// Brings every batch norm's running statistics up to date (before saving).
+    pub fn sync_stats(&self) {
+        match self {
+            Self::ResnetGrid(m) => m.sync_stats(),
+            Self::ResnetUnimodal(m, _) => m.sync_stats(),
+            Self::ResnetMultimodal(m) => m.sync_stats(),
+            Self::Graspnet(m) => m.sync_stats(),
+        }
+    }
+
     /// The network with batch norms folded into the convolutions that precede them (inference).
     pub fn fold(self) -> Self {
         match self {

@@ -154,6 +154,12 @@ impl ResnetGrid {
         (confidence, rects)
     }
 
+    pub fn sync_stats(&self) {
+        self.stem.sync_stats();
+        self.blocks.iter().for_each(PreActBlock::sync_stats);
+        super::blocks::sync_batch_norm(&self.final_bn);
+    }
+
     pub fn fold(self) -> Self {
         Self {
             stem: self.stem.fold(),

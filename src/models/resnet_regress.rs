@@ -209,6 +209,10 @@ impl ResnetUnimodal {
         self.fc2.forward(self.dropout.forward(h))
     }
 
+    pub fn sync_stats(&self) {
+        self.backbone.sync_stats();
+    }
+
     pub fn fold(self) -> Self {
         Self {
             backbone: self.backbone.fold(),
@@ -246,6 +250,11 @@ impl ResnetMultimodal {
         let h = self.dropout.forward(relu(self.fc1.forward(f)));
         let h = self.dropout.forward(relu(self.fc2.forward(h)));
         self.fc3.forward(h)
+    }
+
+    pub fn sync_stats(&self) {
+        self.rgb.sync_stats();
+        self.depth.sync_stats();
     }
 
     pub fn fold(self) -> Self {

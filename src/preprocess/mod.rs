@@ -13,7 +13,7 @@ mod warp;
 pub use augment::{AugmentConfig, Augmenter};
 pub use holes::fill_holes;
 pub use normals::surface_normals;
-pub use standardise::ChannelStats;
+pub use standardise::{ChannelStats, StatsAccumulator};
 pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, PreparedFrame};
 
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};

@@ -2,8 +2,10 @@
 
 mod dataset;
 mod detect;
+mod eval;
 mod models;
 mod synth;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -33,6 +35,10 @@ enum Command {
     Models(models::ModelsArgs),
     /// Write a bundle with random weights (for benchmarks and tests).
     Init(models::InitArgs),
+    /// Rectangle-metric accuracy and speed of a model on a data set.
+    Eval(eval::EvalArgs),
+    /// Train a network (the papers' losses, SGD with Nesterov momentum, on-line augmentation).
+    Train(train::TrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +57,8 @@ fn main() -> std::process::ExitCode {
         Command::Detect(args) => detect::run(args),
         Command::Models(args) => models::list(args),
         Command::Init(args) => models::init(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Train(args) => train::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

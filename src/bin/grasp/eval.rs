@@ -1,0 +1,189 @@
+use anyhow::{bail, Result};
+use clap::Args;
+use grasp_detector::data::{open_dataset, SplitKind};
+use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::eval::{evaluate, test_indices, EvalOptions, EvalReport, FoldChoice};
+use grasp_detector::models::{BackendKind, ModelBundle};
+use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Model bundle (`.bpk`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Data set folder (Cornell or Jacquard layout).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Score only the test images of one fold of this split (without it: every image).
+    #[arg(long)]
+    pub split: Option<SplitKind>,
+    /// Fold whose test images are scored, 0 to folds - 1 (with --split).
+    #[arg(long, default_value_t = 0)]
+    pub fold: usize,
+    /// Number of cross-validation folds (with --split); use the training run's.
+    #[arg(long, default_value_t = 5)]
+    pub folds: usize,
+    /// Seed of the fold shuffle (with --split); use the training run's.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Proposal mode.
+    #[arg(long, default_value = "center")]
+    pub proposals: ProposalMode,
+    /// Side of the centre crop, pixels of a 640-wide frame.
+    #[arg(long, default_value_t = 320.0)]
+    pub crop_size: f64,
+    /// Backend to run the network on.
+    #[arg(long, default_value = "flex")]
+    pub backend: BackendKind,
+    /// Also list every image's result (the JSON always has them).
+    #[arg(long)]
+    pub per_image: bool,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The report with what it was a report of.
+#[derive(Serialize)]
+struct Output<'a> {
+    model_file: &'a PathBuf,
+    model: &'static str,
+    data: &'a PathBuf,
+    dataset: &'static str,
+    backend: &'static str,
+    proposals: ProposalMode,
+    crop_size: f64,
+    split: Option<FoldChoice>,
+    #[serde(flatten)]
+    report: &'a EvalReport,
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    if args.split.is_none() && args.fold != 0 {
+        bail!("--fold {} needs --split image|object", args.fold);
+    }
+    let split = args.split.map(|kind| FoldChoice {
+        kind,
+        fold: args.fold,
+        folds: args.folds,
+        seed: args.seed,
+    });
+    let data = open_dataset(&args.data)?;
+    let indices = test_indices(data.as_ref(), split.as_ref())?;
+    let device = args.backend.device();
+    let bundle = ModelBundle::load_for_inference(&args.model, None, &device)?;
+    let config = DetectorConfig {
+        proposals: ProposalConfig {
+            mode: args.proposals,
+            crop_size: args.crop_size,
+        },
+        ..DetectorConfig::default()
+    };
+    let detector = Detector::new(bundle, device, config).map_err(anyhow::Error::msg)?;
+    let bar = indicatif::ProgressBar::new(indices.len() as u64);
+    let report = evaluate(
+        &detector,
+        data.as_ref(),
+        &indices,
+        &EvalOptions::default(),
+        |done| bar.set_position(done as u64),
+    )?;
+    bar.finish_and_clear();
+    let out = Output {
+        model_file: &args.model,
+        model: detector.kind().name(),
+        data: &args.data,
+        dataset: data.kind(),
+        backend: args.backend.name(),
+        proposals: args.proposals,
+        crop_size: args.crop_size,
+        split,
+        report: &report,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print_table(&out, args.per_image);
+    }
+    Ok(())
+}
+
+fn print_table(o: &Output, per_image: bool) {
+    let r = o.report;
+    println!(
+        "model     {} ({}), backend {}, proposals {}",
+        o.model,
+        o.model_file.display(),
+        o.backend,
+        match o.proposals {
+            ProposalMode::Center => format!("center {} px", o.crop_size),
+            ProposalMode::Full => "full frame".to_string(),
+        }
+    );
+    let images = match &o.split {
+        None => "all images".to_string(),
+        Some(s) => format!(
+            "test images of {}-wise fold {} of {} (seed {})",
+            match s.kind {
+                SplitKind::Image => "image",
+                SplitKind::Object => "object",
+            },
+            s.fold,
+            s.folds,
+            s.seed
+        ),
+    };
+    println!(
+        "data      {} ({}), {images}: {} frames",
+        o.data.display(),
+        o.dataset,
+        r.metric.frames
+    );
+    if r.without_positives > 0 {
+        println!(
+            "          {} frames have no positive rectangle (scored as failures)",
+            r.without_positives
+        );
+    }
+    if per_image {
+        println!("image          x       y   width  height   angle  score  best IoU  ok");
+        for i in &r.images {
+            match &i.prediction {
+                Some(p) => println!(
+                    "{:<10} {:>6.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>6.3} {:>9.3}  {}",
+                    i.name,
+                    p.x,
+                    p.y,
+                    p.width,
+                    p.height,
+                    p.angle.to_degrees(),
+                    i.score.unwrap_or(f32::NAN),
+                    i.best_iou,
+                    if i.success { "yes" } else { "no" }
+                ),
+                None => println!("{:<10} no grasp{:>50}", i.name, "no"),
+            }
+        }
+    }
+    let mut head = String::from("IoU >          ");
+    let mut acc = String::from("accuracy (%)   ");
+    let mut hits = String::from("successes      ");
+    for t in &r.metric.thresholds {
+        head += &format!("{:>7.2}", t.iou_threshold);
+        acc += &format!("{:>7.1}", t.accuracy * 100.0);
+        hits += &format!("{:>7}", t.successes);
+    }
+    println!("{head}\n{acc}\n{hits}");
+    println!(
+        "(top-ranked grasp; angle within {:.0} degrees of a positive rectangle)",
+        r.metric.max_angle_deg
+    );
+    let m = r.mean_ms;
+    println!(
+        "speed     {:.2} fps from the files on disk: {:.1} ms a frame (load {:.1}, proposals {:.1}, \
+         preprocess {:.1}, inference {:.1}, decode {:.1} ms)",
+        r.frames_per_second, m.total, m.load, m.proposals, m.preprocess, m.inference, m.decode
+    );
+}

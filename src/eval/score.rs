@@ -1,0 +1,68 @@
+//! Scoring top-ranked predictions with the rectangle metric, apart from any model, so that the
+//! numbers can be checked on hand-made predictions.
+
+use crate::geometry::{angle_difference, iou, GraspRect, MetricReport, RectangleMetric};
+
+/// The largest IoU of `prediction` with a ground truth whose orientation is within `max_angle`
+/// (modulo pi); 0 when none is. The prediction succeeds at threshold `t` when this exceeds `t`,
+/// exactly as [`RectangleMetric`] decides, so the per-image numbers agree with the totals.
+pub fn best_iou(prediction: &GraspRect, truths: &[GraspRect], max_angle: f64) -> f64 {
+    truths
+        .iter()
+        .filter(|t| angle_difference(prediction.angle, t.angle) < max_angle)
+        .map(|t| iou(prediction, t))
+        .fold(0.0, f64::max)
+}
+
+/// The rectangle metric over a prediction set: `predictions[i]` is image `i`'s top-ranked grasp
+/// (`None`: nothing proposed, a failure) and `truths[i]` its positive rectangles (an image without
+/// any counts as a failure, not as absent, so nothing is dropped from the denominator).
+///
+/// # Panics
+/// When the two slices differ in length: that is a bug of the caller, not a property of the data.
+pub fn score_predictions(
+    predictions: &[Option<GraspRect>],
+    truths: &[Vec<GraspRect>],
+    max_angle: f64,
+    thresholds: &[f64],
+) -> MetricReport {
+    assert_eq!(
+        predictions.len(),
+        truths.len(),
+        "one prediction per image is needed"
+    );
+    let mut metric = RectangleMetric::new(max_angle, thresholds);
+    for (p, t) in predictions.iter().zip(truths) {
+        metric.add(p.as_ref(), t);
+    }
+    metric.report()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::DEFAULT_IOU_THRESHOLDS;
+
+    #[test]
+    fn best_iou_ignores_truths_turned_too_far() {
+        let truth = GraspRect::new(50.0, 50.0, 40.0, 20.0, 0.0);
+        let turned = GraspRect::new(50.0, 50.0, 40.0, 20.0, 45f64.to_radians());
+        let max = 30f64.to_radians();
+        assert_eq!(best_iou(&turned, &[truth], max), 0.0);
+        assert!((best_iou(&truth, &[turned, truth], max) - 1.0).abs() < 1e-9);
+        assert_eq!(best_iou(&truth, &[], max), 0.0);
+    }
+
+    #[test]
+    fn images_without_truths_fail() {
+        let r = GraspRect::new(50.0, 50.0, 40.0, 20.0, 0.0);
+        let report = score_predictions(
+            &[Some(r), Some(r)],
+            &[vec![r], vec![]],
+            30f64.to_radians(),
+            &DEFAULT_IOU_THRESHOLDS,
+        );
+        assert_eq!(report.frames, 2);
+        assert!(report.thresholds.iter().all(|t| t.successes == 1));
+    }
+}

@@ -1,0 +1,156 @@
+//! Training on tiny synthetic sets: the loss falls, accuracy beats a trivial baseline, and a run
+//! interrupted at a checkpoint and resumed takes the same next step as one that never stopped.
+
+use grasp_detector::data::synth::{render_scene, SynthConfig};
+use grasp_detector::geometry::{GraspRect, RectangleMetric};
+use grasp_detector::models::{BackendKind, ModelBundle, ModelConfig, ModelKind, Preset};
+use grasp_detector::preprocess::AugmentConfig;
+use grasp_detector::train::{Frames, TrainConfig, Trainer};
+
+/// burn's seeded generator belongs to the device, so runs that must repeat exactly take turns.
+static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn synthetic_frames(images: usize, seed: u64) -> Frames {
+    let config = SynthConfig {
+        images,
+        seed,
+        catalogue_size: Some(images),
+        ..SynthConfig::default()
+    };
+    let mut f = Frames {
+        names: Vec::new(),
+        frames: Vec::new(),
+        positives: Vec::new(),
+    };
+    for i in 0..images {
+        let s = render_scene(&config, i);
+        f.names.push(format!("synth{i}"));
+        f.frames.push(s.frame);
+        f.positives.push(s.positives);
+    }
+    f
+}
+
+fn config(kind: ModelKind, epochs: usize) -> TrainConfig {
+    let model = ModelConfig::preset(kind, Preset::Tiny);
+    TrainConfig {
+        epochs,
+        batch_size: 4,
+        learning_rate: 0.02,
+        lr_steps: vec![epochs * 3 / 4],
+        augment: AugmentConfig {
+            max_rotation_deg: 5.0,
+            max_shift: 10.0,
+            jitter: [1.0, 1.0],
+            pca_std: 0.0,
+            output_size: model.input_size() as u32,
+            ..AugmentConfig::default()
+        },
+        seed: 7,
+        ..TrainConfig::paper(model)
+    }
+}
+
+/// Accuracy of always answering a horizontal rectangle of the mean labelled size at the centre.
+fn centre_baseline(frames: &Frames) -> f64 {
+    let all: Vec<&GraspRect> = frames.positives.iter().flatten().collect();
+    let w = all.iter().map(|r| r.width).sum::<f64>() / all.len() as f64;
+    let h = all.iter().map(|r| r.height).sum::<f64>() / all.len() as f64;
+    let mut m = RectangleMetric::default();
+    for (f, truths) in frames.frames.iter().zip(&frames.positives) {
+        let c = GraspRect::new(
+            (f64::from(f.width()) - 1.0) / 2.0,
+            (f64::from(f.height()) - 1.0) / 2.0,
+            w,
+            h,
+            0.0,
+        );
+        m.add(Some(&c), truths);
+    }
+    m.report().thresholds[0].accuracy
+}
+
+#[test]
+fn tiny_run_learns_its_training_set() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let frames = synthetic_frames(8, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let trainer = Trainer {
+        config: config(ModelKind::ResnetUnimodal, 40),
+        out: dir.path().to_path_buf(),
+        train: &frames,
+        val: None,
+        stop_after: None,
+    };
+    let outcome = trainer.run(false, |_| {}).unwrap();
+    let h = &outcome.history;
+    assert_eq!(h.len(), 40);
+    let first = h[..3].iter().map(|r| r.train_loss).sum::<f64>() / 3.0;
+    let last = h[h.len() - 3..].iter().map(|r| r.train_loss).sum::<f64>() / 3.0;
+    assert!(
+        last < 0.5 * first,
+        "loss fell only from {first:.4} to {last:.4}"
+    );
+    let baseline = centre_baseline(&frames);
+    let accuracy = h.last().unwrap().train_accuracy;
+    assert!(
+        accuracy > baseline,
+        "accuracy {accuracy} not above the centre baseline {baseline}"
+    );
+    // The final bundle loads for inference; the curves are on disk.
+    let model = outcome.model.expect("a finished run writes model.bpk");
+    ModelBundle::load_for_inference(
+        &model,
+        Some(ModelKind::ResnetUnimodal),
+        &BackendKind::Flex.device(),
+    )
+    .unwrap();
+    let csv = std::fs::read_to_string(dir.path().join("curves.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 41);
+}
+
+#[test]
+fn resumed_run_takes_the_same_next_step() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let frames = synthetic_frames(4, 5);
+    for kind in [ModelKind::ResnetGrid, ModelKind::Graspnet] {
+        let straight = tempfile::tempdir().unwrap();
+        let interrupted = tempfile::tempdir().unwrap();
+        let run = |out: &std::path::Path, stop_after: Option<usize>, resume: bool| {
+            Trainer {
+                config: config(kind, 2),
+                out: out.to_path_buf(),
+                train: &frames,
+                val: Some(&frames),
+                stop_after,
+            }
+            .run(resume, |_| {})
+            .unwrap()
+        };
+        let full = run(straight.path(), None, false);
+        let first = run(interrupted.path(), Some(1), false);
+        assert_eq!(first.epochs_done, 1);
+        assert!(first.model.is_none());
+        let resumed = run(interrupted.path(), None, true);
+        assert_eq!(resumed.epochs_done, 2);
+        assert_eq!(
+            full.history[1].train_loss, resumed.history[1].train_loss,
+            "{kind}"
+        );
+        // Same weights after the resumed epoch: same outputs on the same input.
+        let device = BackendKind::Flex.device();
+        let outputs = |dir: &std::path::Path| {
+            let b = ModelBundle::load(&dir.join("model.bpk"), Some(kind), &device).unwrap();
+            let side = b.header.config.input_size();
+            let x: Vec<f32> = (0..7 * side * side)
+                .map(|i| (i % 13) as f32 / 13.0)
+                .collect();
+            b.model.forward(&x, 1, side, &device)
+        };
+        assert_eq!(
+            outputs(straight.path()),
+            outputs(interrupted.path()),
+            "{kind}"
+        );
+    }
+}
