@@ -1,7 +1,7 @@
 //! The 7x7 grid of `resnet_grid`: per cell (row-major) a confidence and (x, y, w, h, sin 2θ, cos 2θ),
 //! (x, y) being the centre's offset inside the cell in [0, 1] and (w, h) the size over the input side.
 
-use super::{angle_from_double, Candidate};
+use super::{decode_shape, encode_shape, Candidate};
 use crate::geometry::GraspRect;
 
 /// Candidates of every cell, in input pixels, scored by the cell's confidence.
@@ -13,14 +13,9 @@ pub fn decode(confidence: &[f32], rects: &[f32], grid: usize, side: f64) -> Vec<
             let (row, col) = ((i / grid) as f64, (i % grid) as f64);
             let x = (col + f64::from(v[0]).clamp(0.0, 1.0)) * cell;
             let y = (row + f64::from(v[1]).clamp(0.0, 1.0)) * cell;
+            let (w, h, angle) = decode_shape(&v[2..], side);
             Candidate {
-                rect: GraspRect::new(
-                    x,
-                    y,
-                    f64::from(v[2]).abs() * side,
-                    f64::from(v[3]).abs() * side,
-                    angle_from_double(f64::from(v[4]), f64::from(v[5])),
-                ),
+                rect: GraspRect::new(x, y, w, h, angle),
                 score: confidence[i],
             }
         })
@@ -36,17 +31,10 @@ pub fn encode(rect: &GraspRect, grid: usize, side: f64) -> Option<(usize, [f32; 
         return None;
     }
     let (col, row) = (cx.floor(), cy.floor());
-    let (s, c) = (2.0 * rect.angle).sin_cos();
+    let [w, h, s, c] = encode_shape(rect, side);
     Some((
         row as usize * grid + col as usize,
-        [
-            (cx - col) as f32,
-            (cy - row) as f32,
-            (rect.width / side) as f32,
-            (rect.height / side) as f32,
-            s as f32,
-            c as f32,
-        ],
+        [(cx - col) as f32, (cy - row) as f32, w, h, s, c],
     ))
 }
 

@@ -24,6 +24,27 @@ pub fn angle_from_double(sin2: f64, cos2: f64) -> f64 {
     sin2.atan2(cos2) / 2.0
 }
 
+/// The part every encoding shares after the centre: (w, h) over the input side, sin 2θ, cos 2θ.
+pub(crate) fn encode_shape(rect: &GraspRect, side: f64) -> [f32; 4] {
+    let (s, c) = (2.0 * rect.angle).sin_cos();
+    [
+        (rect.width / side) as f32,
+        (rect.height / side) as f32,
+        s as f32,
+        c as f32,
+    ]
+}
+
+/// The inverse of [`encode_shape`]: width and height in pixels and the angle.
+pub(crate) fn decode_shape(v: &[f32], side: f64) -> (f64, f64, f64) {
+    let f = |i: usize| f64::from(v[i]);
+    (
+        f(0).abs() * side,
+        f(1).abs() * side,
+        angle_from_double(f(2), f(3)),
+    )
+}
+
 /// Decodes image `index` of a batch's output into candidates, best first, in input pixels.
 pub fn decode(output: &ModelOutput, index: usize, config: &ModelConfig) -> Vec<Candidate> {
     let side = config.input_size() as f64;

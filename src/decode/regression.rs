@@ -3,33 +3,20 @@
 //! A regressor gives no confidence; the length of the predicted (sin 2θ, cos 2θ), which training
 //! pushes towards 1, stands in for one, so uncertain angle predictions rank lower.
 
-use super::{angle_from_double, Candidate};
+use super::{decode_shape, encode_shape, Candidate};
 use crate::geometry::GraspRect;
 
 pub fn decode(v: &[f32; 6], side: f64) -> Candidate {
-    let f = |i: usize| f64::from(v[i]);
+    let (w, h, angle) = decode_shape(&v[2..], side);
     Candidate {
-        rect: GraspRect::new(
-            f(0) * side,
-            f(1) * side,
-            f(2).abs() * side,
-            f(3).abs() * side,
-            angle_from_double(f(4), f(5)),
-        ),
-        score: (f(4).hypot(f(5)).min(1.0)) as f32,
+        rect: GraspRect::new(f64::from(v[0]) * side, f64::from(v[1]) * side, w, h, angle),
+        score: (f64::from(v[4]).hypot(f64::from(v[5])).min(1.0)) as f32,
     }
 }
 
 pub fn encode(rect: &GraspRect, side: f64) -> [f32; 6] {
-    let (s, c) = (2.0 * rect.angle).sin_cos();
-    [
-        (rect.x / side) as f32,
-        (rect.y / side) as f32,
-        (rect.width / side) as f32,
-        (rect.height / side) as f32,
-        s as f32,
-        c as f32,
-    ]
+    let [w, h, s, c] = encode_shape(rect, side);
+    [(rect.x / side) as f32, (rect.y / side) as f32, w, h, s, c]
 }
 
 #[cfg(test)]

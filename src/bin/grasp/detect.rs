@@ -1,20 +1,18 @@
+use crate::args::DetectorArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasp_detector::data::read_depth_tiff;
-use grasp_detector::detector::{Detections, Detector, DetectorConfig};
+use grasp_detector::detector::{Detections, Detector};
 use grasp_detector::files::save_png_atomic;
 use grasp_detector::frame::{DepthImage, Intrinsics, RgbdFrame};
-use grasp_detector::models::{BackendKind, ModelBundle};
 use grasp_detector::overlay::{draw_rect, RectStyle};
-use grasp_detector::proposals::{ProposalConfig, ProposalMode};
 use image::Luma;
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct DetectArgs {
-    /// Model bundle (`.bpk`).
-    #[arg(long)]
-    pub model: PathBuf,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// Colour image (PNG or JPEG).
     #[arg(long)]
     pub rgb: PathBuf,
@@ -24,18 +22,9 @@ pub struct DetectArgs {
     /// Camera intrinsics `fx,fy,cx,cy` for 3D grasps; `kinect` for Cornell's camera.
     #[arg(long)]
     pub intrinsics: Option<String>,
-    /// Proposal mode.
-    #[arg(long, default_value = "center")]
-    pub proposals: ProposalMode,
-    /// Side of the centre crop, pixels of a 640-wide frame.
-    #[arg(long, default_value_t = 320.0)]
-    pub crop_size: f64,
     /// Most grasps reported.
     #[arg(long, default_value_t = 5)]
     pub top_k: usize,
-    /// Backend to run the network on.
-    #[arg(long, default_value = "flex")]
-    pub backend: BackendKind,
     /// Write the picture of the grasps here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -83,17 +72,7 @@ pub fn read_depth(path: &Path) -> Result<DepthImage> {
 }
 
 pub fn run(args: DetectArgs) -> Result<()> {
-    let device = args.backend.device();
-    let bundle = ModelBundle::load_for_inference(&args.model, None, &device)?;
-    let config = DetectorConfig {
-        proposals: ProposalConfig {
-            mode: args.proposals,
-            crop_size: args.crop_size,
-        },
-        top_k: args.top_k,
-        ..DetectorConfig::default()
-    };
-    let detector = Detector::new(bundle, device, config).map_err(anyhow::Error::msg)?;
+    let detector = args.detector.detector(args.top_k)?;
     let rgb = image::open(&args.rgb)
         .with_context(|| format!("reading {}", args.rgb.display()))?
         .to_rgb8();

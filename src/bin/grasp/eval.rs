@@ -1,42 +1,22 @@
-use anyhow::{bail, Result};
+use crate::args::{DetectorArgs, SplitArgs};
+use anyhow::Result;
 use clap::Args;
 use grasp_detector::data::{open_dataset, SplitKind};
-use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::detector::DetectorConfig;
 use grasp_detector::eval::{evaluate, test_indices, EvalOptions, EvalReport, FoldChoice};
-use grasp_detector::models::{BackendKind, ModelBundle};
-use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+use grasp_detector::proposals::ProposalMode;
 use serde::Serialize;
 use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Model bundle (`.bpk`).
-    #[arg(long)]
-    pub model: PathBuf,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// Data set folder (Cornell or Jacquard layout).
     #[arg(long)]
     pub data: PathBuf,
-    /// Score only the test images of one fold of this split (without it: every image).
-    #[arg(long)]
-    pub split: Option<SplitKind>,
-    /// Fold whose test images are scored, 0 to folds - 1 (with --split).
-    #[arg(long, default_value_t = 0)]
-    pub fold: usize,
-    /// Number of cross-validation folds (with --split); use the training run's.
-    #[arg(long, default_value_t = 5)]
-    pub folds: usize,
-    /// Seed of the fold shuffle (with --split); use the training run's.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Proposal mode.
-    #[arg(long, default_value = "center")]
-    pub proposals: ProposalMode,
-    /// Side of the centre crop, pixels of a 640-wide frame.
-    #[arg(long, default_value_t = 320.0)]
-    pub crop_size: f64,
-    /// Backend to run the network on.
-    #[arg(long, default_value = "flex")]
-    pub backend: BackendKind,
+    #[command(flatten)]
+    pub split: SplitArgs,
     /// Also list every image's result (the JSON always has them).
     #[arg(long)]
     pub per_image: bool,
@@ -61,27 +41,10 @@ struct Output<'a> {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    if args.split.is_none() && args.fold != 0 {
-        bail!("--fold {} needs --split image|object", args.fold);
-    }
-    let split = args.split.map(|kind| FoldChoice {
-        kind,
-        fold: args.fold,
-        folds: args.folds,
-        seed: args.seed,
-    });
+    let split = args.split.choice()?;
     let data = open_dataset(&args.data)?;
     let indices = test_indices(data.as_ref(), split.as_ref())?;
-    let device = args.backend.device();
-    let bundle = ModelBundle::load_for_inference(&args.model, None, &device)?;
-    let config = DetectorConfig {
-        proposals: ProposalConfig {
-            mode: args.proposals,
-            crop_size: args.crop_size,
-        },
-        ..DetectorConfig::default()
-    };
-    let detector = Detector::new(bundle, device, config).map_err(anyhow::Error::msg)?;
+    let detector = args.detector.detector(DetectorConfig::default().top_k)?;
     let bar = indicatif::ProgressBar::new(indices.len() as u64);
     let report = evaluate(
         &detector,
@@ -92,13 +55,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     let out = Output {
-        model_file: &args.model,
+        model_file: &args.detector.model,
         model: detector.kind().name(),
         data: &args.data,
         dataset: data.kind(),
-        backend: args.backend.name(),
-        proposals: args.proposals,
-        crop_size: args.crop_size,
+        backend: args.detector.backend.name(),
+        proposals: args.detector.proposals,
+        crop_size: args.detector.crop_size,
         split,
         report: &report,
     };

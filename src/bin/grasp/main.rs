@@ -1,5 +1,6 @@
 //! `grasp`: offline tools of grasp_detector: synthetic data, data sets, models, detection.
 
+mod args;
 mod dataset;
 mod detect;
 mod eval;

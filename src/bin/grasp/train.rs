@@ -1,7 +1,8 @@
+use crate::args::SplitArgs;
 use anyhow::{Context, Result};
 use clap::Args;
-use grasp_detector::data::{open_dataset, SplitKind};
-use grasp_detector::eval::{test_indices, FoldChoice};
+use grasp_detector::data::open_dataset;
+use grasp_detector::eval::test_indices;
 use grasp_detector::models::{ModelConfig, ModelKind, Preset};
 use grasp_detector::train::{Frames, Progress, TrainConfig, Trainer};
 use std::path::PathBuf;
@@ -30,17 +31,9 @@ pub struct TrainArgs {
     /// Continue from the checkpoint in `--out`.
     #[arg(long)]
     pub resume: bool,
-    /// Hold out one fold for validation: image or object.
-    #[arg(long)]
-    pub split: Option<SplitKind>,
-    /// The held-out fold.
-    #[arg(long, default_value_t = 0)]
-    pub fold: usize,
-    #[arg(long, default_value_t = 5)]
-    pub folds: usize,
-    /// Seed of the fold shuffle (the training seed is in the config).
-    #[arg(long, default_value_t = 0)]
-    pub split_seed: u64,
+    /// Hold out one fold for validation.
+    #[command(flatten)]
+    pub split: SplitArgs,
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
@@ -53,12 +46,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     config.validate().map_err(anyhow::Error::msg)?;
     let data = open_dataset(&args.data)?;
-    let choice = args.split.map(|kind| FoldChoice {
-        kind,
-        fold: args.fold,
-        folds: args.folds,
-        seed: args.split_seed,
-    });
+    let choice = args.split.choice()?;
     let (train_idx, val_idx) = match &choice {
         Some(c) => {
             let val = test_indices(data.as_ref(), Some(c))?;

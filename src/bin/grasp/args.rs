@@ -1,0 +1,75 @@
+//! Argument groups shared by several commands.
+
+use anyhow::{bail, Result};
+use clap::Args;
+use grasp_detector::data::SplitKind;
+use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::eval::FoldChoice;
+use grasp_detector::models::{BackendKind, ModelBundle};
+use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+use std::path::PathBuf;
+
+/// A model bundle and how to run it on frames.
+#[derive(Args)]
+pub struct DetectorArgs {
+    /// Model bundle (`.bpk`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Proposal mode.
+    #[arg(long, default_value = "center")]
+    pub proposals: ProposalMode,
+    /// Side of the centre crop, pixels of a 640-wide frame.
+    #[arg(long, default_value_t = 320.0)]
+    pub crop_size: f64,
+    /// Backend to run the network on.
+    #[arg(long, default_value = "flex")]
+    pub backend: BackendKind,
+}
+
+impl DetectorArgs {
+    /// Loads the bundle for inference and builds the detector, keeping at most `top_k` grasps.
+    pub fn detector(&self, top_k: usize) -> Result<Detector> {
+        let device = self.backend.device();
+        let bundle = ModelBundle::load_for_inference(&self.model, None, &device)?;
+        let config = DetectorConfig {
+            proposals: ProposalConfig {
+                mode: self.proposals,
+                crop_size: self.crop_size,
+            },
+            top_k,
+            ..DetectorConfig::default()
+        };
+        Detector::new(bundle, device, config).map_err(anyhow::Error::msg)
+    }
+}
+
+/// One fold of a cross-validation split.
+#[derive(Args)]
+pub struct SplitArgs {
+    /// Split the images image-wise or object-wise (without it: every image).
+    #[arg(long)]
+    pub split: Option<SplitKind>,
+    /// The fold, 0 to folds - 1 (with --split).
+    #[arg(long, default_value_t = 0)]
+    pub fold: usize,
+    /// Number of cross-validation folds (with --split); train and evaluate with the same.
+    #[arg(long, default_value_t = 5)]
+    pub folds: usize,
+    /// Seed of the fold shuffle (with --split); train and evaluate with the same.
+    #[arg(long, default_value_t = 0)]
+    pub split_seed: u64,
+}
+
+impl SplitArgs {
+    pub fn choice(&self) -> Result<Option<FoldChoice>> {
+        if self.split.is_none() && self.fold != 0 {
+            bail!("--fold {} needs --split image|object", self.fold);
+        }
+        Ok(self.split.map(|kind| FoldChoice {
+            kind,
+            fold: self.fold,
+            folds: self.folds,
+            seed: self.split_seed,
+        }))
+    }
+}
