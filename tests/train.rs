@@ -154,3 +154,44 @@ fn resumed_run_takes_the_same_next_step() {
         );
     }
 }
+
+#[test]
+fn cross_validation_scores_every_held_out_image_once() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = dir.path().join("synth");
+    let synth = SynthConfig {
+        images: 6,
+        seed: 9,
+        catalogue_size: Some(3),
+        ..SynthConfig::default()
+    };
+    grasp_detector::data::synth::generate(&data_dir, &synth, |_| {}).unwrap();
+    let data = grasp_detector::data::open_dataset(&data_dir).unwrap();
+    let report = grasp_detector::train::cv::cross_validate(
+        data.as_ref(),
+        &config(ModelKind::ResnetUnimodal, 1),
+        grasp_detector::data::SplitKind::Object,
+        3,
+        2,
+        &dir.path().join("cv"),
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(report.results.len(), 6);
+    for repeat in 0..2 {
+        let folds: Vec<_> = report
+            .results
+            .iter()
+            .filter(|r| r.repeat == repeat)
+            .collect();
+        assert_eq!(folds.iter().map(|r| r.test_images).sum::<usize>(), 6);
+        for r in &folds {
+            assert_eq!(r.train_images + r.test_images, 6);
+        }
+        let hits: usize = folds.iter().map(|r| r.successes[0]).sum();
+        assert_eq!(report.repeat_accuracy[repeat], hits as f64 / 6.0);
+    }
+    assert!(report.best >= report.median && report.median >= 0.0);
+    assert!(dir.path().join("cv/repeat1/fold2/model.bpk").is_file());
+}

@@ -11,6 +11,7 @@
 //! `optimizer.bpk` (momentum buffers), `state.json` (epochs done and the curves), `curves.csv`, and
 //! `model.bpk` once training ends. Every file is written atomically.
 
+pub mod cv;
 pub mod loss;
 
 use crate::data::{DataError, GraspDataset};

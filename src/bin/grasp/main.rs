@@ -1,6 +1,7 @@
 //! `grasp`: offline tools of grasp_detector: synthetic data, data sets, models, detection.
 
 mod args;
+mod cv;
 mod dataset;
 mod detect;
 mod eval;
@@ -40,6 +41,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Train a network (the papers' losses, SGD with Nesterov momentum, on-line augmentation).
     Train(train::TrainArgs),
+    /// Cross-validate: train and score every fold, report mean, median and best (Table I).
+    Cv(cv::CvArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -60,6 +63,7 @@ fn main() -> std::process::ExitCode {
         Command::Init(args) => models::init(args),
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
+        Command::Cv(args) => cv::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
