@@ -107,6 +107,10 @@ fn tiny_run_learns_its_training_set() {
     .unwrap();
     let csv = std::fs::read_to_string(dir.path().join("curves.csv")).unwrap();
     assert_eq!(csv.lines().count(), 41);
+    if std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").is_file() {
+        let plot = image::open(dir.path().join("curves.png")).unwrap();
+        assert_eq!((plot.width(), plot.height()), (1200, 450));
+    }
 }
 
 #[test]

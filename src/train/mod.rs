@@ -9,10 +9,12 @@
 //!
 //! An output folder holds `checkpoint.bpk` (the bundle after the last finished epoch),
 //! `optimizer.bpk` (momentum buffers), `state.json` (epochs done and the curves), `curves.csv`, and
-//! `model.bpk` once training ends. Every file is written atomically.
+//! `curves.png` (where a system font is found), and `model.bpk` once training ends. Every file is
+//! written atomically.
 
 pub mod cv;
 pub mod loss;
+pub mod plot;
 
 use crate::data::{DataError, GraspDataset};
 use crate::detector::{Detector, DetectorConfig};
@@ -532,7 +534,14 @@ impl Trainer<'_> {
             }
             Ok(())
         })
-        .map_err(|e| io_err(&path, e))
+        .map_err(|e| io_err(&path, e))?;
+        let path = self.file("curves.png");
+        match plot::plot_curves(&state.history, &path) {
+            Ok(true) => {}
+            Ok(false) => tracing::debug!("no font found: {} not drawn", path.display()),
+            Err(e) => tracing::warn!("{}: {e}", path.display()),
+        }
+        Ok(())
     }
 
     fn resume_from(
