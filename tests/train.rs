@@ -199,3 +199,84 @@ fn cross_validation_scores_every_held_out_image_once() {
     assert!(report.best >= report.median && report.median >= 0.0);
     assert!(dir.path().join("cv/repeat1/fold2/model.bpk").is_file());
 }
+
+#[test]
+fn train_command_writes_a_model_that_eval_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    let bin = || std::process::Command::new(env!("CARGO_BIN_EXE_grasp"));
+    let ok = bin()
+        .args([
+            "synth",
+            "--images",
+            "6",
+            "--objects",
+            "3",
+            "--seed",
+            "4",
+            "--out",
+        ])
+        .arg(&data)
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let out = dir.path().join("run");
+    let run = bin()
+        .args([
+            "train",
+            "--model",
+            "resnet_unimodal",
+            "--preset",
+            "tiny",
+            "--epochs",
+            "2",
+        ])
+        .args(["--split", "object", "--folds", "3", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("model ->"));
+    let eval = bin()
+        .arg("eval")
+        .arg("--model")
+        .arg(out.join("model.bpk"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert_eq!(v["frames"], 6);
+
+    // A config file that is not one is refused with its name.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{\"epochs\": 3}").unwrap();
+    let run = bin()
+        .arg("train")
+        .arg("--model")
+        .arg(&bad)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("bad.json") && !err.contains("panicked"),
+        "{err}"
+    );
+}

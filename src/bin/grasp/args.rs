@@ -5,8 +5,9 @@ use clap::Args;
 use grasp_detector::data::SplitKind;
 use grasp_detector::detector::{Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
-use grasp_detector::models::{BackendKind, ModelBundle};
+use grasp_detector::models::{BackendKind, ModelBundle, ModelConfig, ModelKind, Preset};
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+use grasp_detector::train::TrainConfig;
 use std::path::PathBuf;
 
 /// A model bundle and how to run it on frames.
@@ -71,5 +72,34 @@ impl SplitArgs {
             folds: self.folds,
             seed: self.split_seed,
         }))
+    }
+}
+
+/// What to train: a JSON training config, or a network name with a preset and the first paper's
+/// schedule.
+#[derive(Args)]
+pub struct TrainConfigArgs {
+    /// A training config (JSON, `TrainConfig`) or a network name.
+    #[arg(long, default_value = "resnet_grid")]
+    pub model: String,
+    /// Size preset when `--model` names a network.
+    #[arg(long, default_value = "small")]
+    pub preset: Preset,
+    /// Override the number of epochs.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+}
+
+impl TrainConfigArgs {
+    pub fn config(&self) -> Result<TrainConfig> {
+        let mut config = match self.model.parse::<ModelKind>() {
+            Ok(kind) => TrainConfig::paper(ModelConfig::preset(kind, self.preset)),
+            Err(_) => TrainConfig::read(std::path::Path::new(&self.model))?,
+        };
+        if let Some(e) = self.epochs {
+            config.epochs = e;
+        }
+        config.validate().map_err(anyhow::Error::msg)?;
+        Ok(config)
     }
 }

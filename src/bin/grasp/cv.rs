@@ -1,22 +1,14 @@
+use crate::args::TrainConfigArgs;
 use anyhow::Result;
 use clap::Args;
 use grasp_detector::data::{open_dataset, SplitKind};
-use grasp_detector::models::{ModelConfig, ModelKind, Preset};
 use grasp_detector::train::cv::cross_validate;
-use grasp_detector::train::TrainConfig;
 use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct CvArgs {
-    /// Training config (JSON) or a network name (then `--preset` with the first paper's schedule).
-    #[arg(long)]
-    pub model: String,
-    /// Size preset when `--model` names a network.
-    #[arg(long, default_value = "small")]
-    pub preset: Preset,
-    /// Override the config's number of epochs.
-    #[arg(long)]
-    pub epochs: Option<usize>,
+    #[command(flatten)]
+    pub what: TrainConfigArgs,
     /// Data set folder (Cornell or Jacquard layout).
     #[arg(long)]
     pub data: PathBuf,
@@ -36,14 +28,7 @@ pub struct CvArgs {
 }
 
 pub fn run(args: CvArgs) -> Result<()> {
-    let mut config = match args.model.parse::<ModelKind>() {
-        Ok(kind) => TrainConfig::paper(ModelConfig::preset(kind, args.preset)),
-        Err(_) => TrainConfig::read(std::path::Path::new(&args.model))?,
-    };
-    if let Some(e) = args.epochs {
-        config.epochs = e;
-    }
-    config.validate().map_err(anyhow::Error::msg)?;
+    let config = args.what.config()?;
     let data = open_dataset(&args.data)?;
     let report = cross_validate(
         data.as_ref(),

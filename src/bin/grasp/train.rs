@@ -1,27 +1,15 @@
-use crate::args::SplitArgs;
+use crate::args::{SplitArgs, TrainConfigArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use grasp_detector::data::open_dataset;
 use grasp_detector::eval::test_indices;
-use grasp_detector::models::{ModelConfig, ModelKind, Preset};
-use grasp_detector::train::{Frames, Progress, TrainConfig, Trainer};
+use grasp_detector::train::{Frames, Progress, Trainer};
 use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Training config (JSON, see `TrainConfig`); without it, `--model` and `--preset` with the
-    /// first paper's schedule.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Network to train when no config is given.
-    #[arg(long, default_value = "resnet_grid")]
-    pub model: ModelKind,
-    /// Size preset when no config is given.
-    #[arg(long, default_value = "small")]
-    pub preset: Preset,
-    /// Override the config's number of epochs.
-    #[arg(long)]
-    pub epochs: Option<usize>,
+    #[command(flatten)]
+    pub what: TrainConfigArgs,
     /// Data set folder (Cornell or Jacquard layout).
     #[arg(long)]
     pub data: PathBuf,
@@ -37,14 +25,7 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let mut config = match &args.config {
-        Some(path) => TrainConfig::read(path)?,
-        None => TrainConfig::paper(ModelConfig::preset(args.model, args.preset)),
-    };
-    if let Some(e) = args.epochs {
-        config.epochs = e;
-    }
-    config.validate().map_err(anyhow::Error::msg)?;
+    let config = args.what.config()?;
     let data = open_dataset(&args.data)?;
     let choice = args.split.choice()?;
     let (train_idx, val_idx) = match &choice {
