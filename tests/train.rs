@@ -280,3 +280,23 @@ fn train_command_writes_a_model_that_eval_reads() {
         "{err}"
     );
 }
+
+#[test]
+fn a_diverging_run_stops_with_a_clear_error() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let frames = synthetic_frames(4, 8);
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = config(ModelKind::ResnetGrid, 3);
+    c.learning_rate = 1e6;
+    let err = Trainer {
+        config: c,
+        out: dir.path().to_path_buf(),
+        train: &frames,
+        val: None,
+        stop_after: None,
+    }
+    .run(false, |_| {})
+    .unwrap_err();
+    assert!(err.to_string().contains("diverged"), "{err}");
+    assert!(!dir.path().join("model.bpk").exists());
+}

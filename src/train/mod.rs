@@ -49,6 +49,13 @@ pub enum TrainError {
     Io { path: PathBuf, reason: String },
     #[error("bad training config: {0}")]
     Config(String),
+    #[error("training diverged: the loss became {loss} at epoch {epoch}, batch {batch}; lower learning_rate (now {lr})")]
+    Diverged {
+        epoch: usize,
+        batch: usize,
+        loss: f64,
+        lr: f64,
+    },
     #[error("cannot resume from {path}: {reason}")]
     Resume { path: PathBuf, reason: String },
 }
@@ -441,6 +448,15 @@ impl Trainer<'_> {
                 let outputs: ModelTensors = bundle.model.forward_tensor(x);
                 let l = loss::loss(outputs, &targets, &device);
                 let value = f64::from(l.clone().into_scalar::<f32>());
+                if !value.is_finite() {
+                    // Stop before a non-finite step ruins the weights; the last checkpoint stays.
+                    return Err(TrainError::Diverged {
+                        epoch,
+                        batch: b,
+                        loss: value,
+                        lr,
+                    });
+                }
                 loss_sum += value * chunk.len() as f64;
                 bundle.model = step(bundle.model, &mut optim, lr, l);
                 progress(Progress::Batch {

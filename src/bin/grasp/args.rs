@@ -88,6 +88,12 @@ pub struct TrainConfigArgs {
     /// Override the number of epochs.
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Override the batch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override the initial learning rate.
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
 }
 
 impl TrainConfigArgs {
@@ -98,6 +104,12 @@ impl TrainConfigArgs {
         };
         if let Some(e) = self.epochs {
             config.epochs = e;
+        }
+        if let Some(b) = self.batch_size {
+            config.batch_size = b;
+        }
+        if let Some(lr) = self.learning_rate {
+            config.learning_rate = lr;
         }
         config.validate().map_err(anyhow::Error::msg)?;
         Ok(config)
