@@ -109,7 +109,7 @@ impl GraspNetConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        if self.input_size < 32 || self.input_size % 16 != 0 {
+        if self.input_size < 32 || !self.input_size.is_multiple_of(16) {
             return Err(format!(
                 "graspnet: input_size must be a multiple of 16 and at least 32, not {}",
                 self.input_size
