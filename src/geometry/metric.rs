@@ -82,7 +82,8 @@ impl RectangleMetric {
     pub fn report(&self) -> MetricReport {
         MetricReport {
             frames: self.frames,
-            max_angle_deg: self.max_angle.to_degrees(),
+            // Rounded so 30 degrees given in radians reads back as 30, not 29.999999999999996.
+            max_angle_deg: (self.max_angle.to_degrees() * 1e9).round() / 1e9,
             thresholds: self
                 .iou_thresholds
                 .iter()
@@ -132,6 +133,7 @@ mod tests {
         assert!(!m.add(None, &[truth]));
         let r = m.report();
         assert_eq!(r.frames, 2);
+        assert_eq!(r.max_angle_deg, 30.0);
         let counts: Vec<usize> = r.thresholds.iter().map(|t| t.successes).collect();
         assert_eq!(counts, vec![1, 1, 1, 1, 0]);
         assert_eq!(r.thresholds[0].accuracy, 0.5);
