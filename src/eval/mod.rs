@@ -10,7 +10,8 @@
 mod score;
 mod split;
 
-pub use score::{best_iou, score_predictions};
+pub use crate::geometry::best_iou;
+pub use score::score_predictions;
 pub use split::{test_indices, FoldChoice};
 
 use crate::data::{DataError, GraspDataset};

@@ -1,18 +1,7 @@
 //! Scoring top-ranked predictions with the rectangle metric, apart from any model, so that the
 //! numbers can be checked on hand-made predictions.
 
-use crate::geometry::{angle_difference, iou, GraspRect, MetricReport, RectangleMetric};
-
-/// The largest IoU of `prediction` with a ground truth whose orientation is within `max_angle`
-/// (modulo pi); 0 when none is. The prediction succeeds at threshold `t` when this exceeds `t`,
-/// exactly as [`RectangleMetric`] decides, so the per-image numbers agree with the totals.
-pub fn best_iou(prediction: &GraspRect, truths: &[GraspRect], max_angle: f64) -> f64 {
-    truths
-        .iter()
-        .filter(|t| angle_difference(prediction.angle, t.angle) < max_angle)
-        .map(|t| iou(prediction, t))
-        .fold(0.0, f64::max)
-}
+use crate::geometry::{GraspRect, MetricReport, RectangleMetric};
 
 /// The rectangle metric over a prediction set: `predictions[i]` is image `i`'s top-ranked grasp
 /// (`None`: nothing proposed, a failure) and `truths[i]` its positive rectangles (an image without
@@ -41,7 +30,7 @@ pub fn score_predictions(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::DEFAULT_IOU_THRESHOLDS;
+    use crate::geometry::{best_iou, DEFAULT_IOU_THRESHOLDS};
 
     #[test]
     fn best_iou_ignores_truths_turned_too_far() {

@@ -31,6 +31,16 @@ pub struct MetricReport {
     pub thresholds: Vec<ThresholdAccuracy>,
 }
 
+/// The largest IoU of `prediction` with a ground truth whose orientation is within `max_angle`
+/// (modulo pi); 0 when none is. A prediction succeeds at threshold `t` when this exceeds `t`.
+pub fn best_iou(prediction: &GraspRect, truths: &[GraspRect], max_angle: f64) -> f64 {
+    truths
+        .iter()
+        .filter(|t| angle_difference(prediction.angle, t.angle) < max_angle)
+        .map(|t| iou(prediction, t))
+        .fold(0.0, f64::max)
+}
+
 impl Default for RectangleMetric {
     fn default() -> Self {
         Self::new(30f64.to_radians(), &DEFAULT_IOU_THRESHOLDS)
@@ -54,23 +64,14 @@ impl RectangleMetric {
         max_angle: f64,
         iou_threshold: f64,
     ) -> bool {
-        Self::best_iou(prediction, truths, max_angle) > iou_threshold
-    }
-
-    /// The largest IoU with a ground truth whose orientation is close enough; 0 when none is.
-    fn best_iou(prediction: &GraspRect, truths: &[GraspRect], max_angle: f64) -> f64 {
-        truths
-            .iter()
-            .filter(|t| angle_difference(prediction.angle, t.angle) < max_angle)
-            .map(|t| iou(prediction, t))
-            .fold(0.0, f64::max)
+        best_iou(prediction, truths, max_angle) > iou_threshold
     }
 
     /// Scores one frame's top-ranked prediction (`None`: the model proposed nothing, a failure).
     /// Returns whether it succeeded at the first threshold.
     pub fn add(&mut self, prediction: Option<&GraspRect>, truths: &[GraspRect]) -> bool {
         self.frames += 1;
-        let best = prediction.map_or(0.0, |p| Self::best_iou(p, truths, self.max_angle));
+        let best = prediction.map_or(0.0, |p| best_iou(p, truths, self.max_angle));
         for (count, &t) in self.successes.iter_mut().zip(&self.iou_thresholds) {
             if best > t {
                 *count += 1;

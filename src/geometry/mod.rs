@@ -8,6 +8,8 @@ mod nms;
 mod rect;
 
 pub use iou::{angle_difference, iou};
-pub use metric::{MetricReport, RectangleMetric, ThresholdAccuracy, DEFAULT_IOU_THRESHOLDS};
+pub use metric::{
+    best_iou, MetricReport, RectangleMetric, ThresholdAccuracy, DEFAULT_IOU_THRESHOLDS,
+};
 pub use nms::non_maximum_suppression;
 pub use rect::{normalize_angle, GraspRect, Point};
