@@ -79,6 +79,9 @@ pub struct TrainConfig {
     pub nesterov: bool,
     #[serde(default)]
     pub weight_decay: f32,
+    /// Largest gradient norm per parameter tensor (none: no clipping, as in the papers).
+    #[serde(default)]
+    pub gradient_clip_norm: Option<f32>,
     /// On-line augmentation; its output size must be the model's input size.
     pub augment: AugmentConfig,
     #[serde(default)]
@@ -113,6 +116,7 @@ impl TrainConfig {
             momentum: 0.9,
             nesterov: true,
             weight_decay: 1e-4,
+            gradient_clip_norm: None,
             augment,
             seed: 0,
         }
@@ -134,6 +138,12 @@ impl TrainConfig {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !ok(self.learning_rate) || !ok(self.lr_divisor) {
             return Err("learning_rate and lr_divisor must be positive".into());
+        }
+        if self
+            .gradient_clip_norm
+            .is_some_and(|c| !(c.is_finite() && c > 0.0))
+        {
+            return Err("gradient_clip_norm must be positive".into());
         }
         if !(0.0..1.0).contains(&self.momentum)
             || self.weight_decay.is_nan()
@@ -266,9 +276,13 @@ fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
         nesterov: config.nesterov,
     });
     let decay = (config.weight_decay > 0.0).then_some(WeightDecayConfig::new(config.weight_decay));
+    let clip = config
+        .gradient_clip_norm
+        .map(burn::grad_clipping::GradientClippingConfig::Norm);
     SgdConfig::new()
         .with_momentum(momentum)
         .with_weight_decay(decay)
+        .with_gradient_clipping(clip)
         .init()
 }
 

@@ -94,6 +94,9 @@ pub struct TrainConfigArgs {
     /// Override the initial learning rate.
     #[arg(long)]
     pub learning_rate: Option<f64>,
+    /// Clip each gradient tensor to this norm.
+    #[arg(long)]
+    pub gradient_clip_norm: Option<f32>,
 }
 
 impl TrainConfigArgs {
@@ -110,6 +113,9 @@ impl TrainConfigArgs {
         }
         if let Some(lr) = self.learning_rate {
             config.learning_rate = lr;
+        }
+        if self.gradient_clip_norm.is_some() {
+            config.gradient_clip_norm = self.gradient_clip_norm;
         }
         config.validate().map_err(anyhow::Error::msg)?;
         Ok(config)
