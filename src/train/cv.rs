@@ -7,7 +7,6 @@ use crate::data::{GraspDataset, SplitKind};
 use crate::detector::{Detector, DetectorConfig};
 use crate::eval::{evaluate, test_indices, EvalOptions, FoldChoice};
 use crate::models::{BackendKind, ModelBundle};
-use crate::proposals::{ProposalConfig, ProposalMode};
 use serde::Serialize;
 use std::path::Path;
 
@@ -97,10 +96,7 @@ pub fn cross_validate(
                 bundle,
                 device,
                 DetectorConfig {
-                    proposals: ProposalConfig {
-                        mode: ProposalMode::Center,
-                        crop_size: config.augment.crop_size,
-                    },
+                    proposals: super::centre_proposals(&config.augment),
                     ..DetectorConfig::default()
                 },
             )

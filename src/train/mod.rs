@@ -27,6 +27,7 @@ use crate::models::{
 use crate::preprocess::{
     channel, AugmentConfig, Augmenter, ChannelStats, CropWarp, PreparedFrame, StatsAccumulator,
 };
+use crate::proposals::{propose, ProposalConfig, ProposalMode};
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{decay::WeightDecayConfig, GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::prelude::*;
@@ -212,16 +213,24 @@ impl Frames {
     }
 }
 
+/// The proposals training scores and standardises with: the centre crop the augmentation is built
+/// around, taken exactly as the detector takes it at inference.
+pub fn centre_proposals(augment: &AugmentConfig) -> ProposalConfig {
+    ProposalConfig {
+        mode: ProposalMode::Center,
+        crop_size: augment.crop_size,
+    }
+}
+
+fn centre_warp(frame: &RgbdFrame, augment: &AugmentConfig) -> CropWarp {
+    propose(frame, &centre_proposals(augment))[0].warp(augment.output_size)
+}
+
 /// Per-channel statistics of the training frames as the network sees them (centre crops).
 pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStats {
     let mut acc = StatsAccumulator::new(channel::COUNT);
     for f in &frames.frames {
-        let c = [
-            (f64::from(f.width()) - 1.0) / 2.0,
-            (f64::from(f.height()) - 1.0) / 2.0,
-        ];
-        let warp = CropWarp::crop(c, augment.crop_size, augment.output_size);
-        acc.add(&PreparedFrame::new(f).warp(&warp));
+        acc.add(&PreparedFrame::new(f).warp(&centre_warp(f, augment)));
     }
     acc.finish()
 }
@@ -322,10 +331,7 @@ pub fn score(
         bundle,
         device.clone(),
         DetectorConfig {
-            proposals: crate::proposals::ProposalConfig {
-                mode: crate::proposals::ProposalMode::Center,
-                crop_size: augment.crop_size,
-            },
+            proposals: centre_proposals(augment),
             top_k: 1,
             ..DetectorConfig::default()
         },
@@ -337,11 +343,7 @@ pub fn score(
     for (frame, truths) in frames.frames.iter().zip(&frames.positives) {
         let d = detector.detect(frame, None);
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
-        let c = [
-            (f64::from(frame.width()) - 1.0) / 2.0,
-            (f64::from(frame.height()) - 1.0) / 2.0,
-        ];
-        let warp = CropWarp::crop(c, augment.crop_size, augment.output_size);
+        let warp = centre_warp(frame, augment);
         let mut input = PreparedFrame::new(frame).warp(&warp);
         stats.standardise(&mut input);
         let side = config.input_size();
