@@ -59,6 +59,18 @@ pub struct BundleHeader {
     pub stats: ChannelStats,
 }
 
+/// Environment variable naming the folder of shipped bundles, for installs outside the source tree.
+pub const WEIGHTS_DIR_ENV: &str = "GRASP_WEIGHTS_DIR";
+
+/// Where the shipped bundle of `kind` lives: `$GRASP_WEIGHTS_DIR/<kind>.bpk`, or the repository's
+/// `weights/` folder when the variable is unset.
+pub fn shipped_bundle_path(kind: ModelKind) -> std::path::PathBuf {
+    let dir = std::env::var_os(WEIGHTS_DIR_ENV)
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("weights"));
+    dir.join(format!("{}.bpk", kind.name()))
+}
+
 /// A network with the statistics its inputs are standardised with.
 #[derive(Debug)]
 pub struct ModelBundle {
