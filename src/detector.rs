@@ -28,6 +28,8 @@ pub struct DetectorConfig {
     pub top_k: usize,
     /// NMS drops a grasp overlapping a better one by more than this IoU.
     pub nms_iou: f64,
+    /// Most grasps kept from one proposal (0: no limit); 1 gives one grasp per object.
+    pub max_per_proposal: usize,
 }
 
 impl Default for DetectorConfig {
@@ -37,6 +39,7 @@ impl Default for DetectorConfig {
             score_threshold: f32::NEG_INFINITY,
             top_k: 5,
             nms_iou: 0.3,
+            max_per_proposal: 0,
         }
     }
 }
@@ -120,6 +123,13 @@ impl Detector {
         &self.config
     }
 
+    /// New detection settings for the same network; refused (and nothing changed) if invalid.
+    pub fn set_config(&mut self, config: DetectorConfig) -> Result<(), String> {
+        config.validate()?;
+        self.config = config;
+        Ok(())
+    }
+
     /// Detects grasps in `frame`, inside `crop` when given, else in the configured proposals.
     pub fn detect(&self, frame: &RgbdFrame, crop: Option<Proposal>) -> Detections {
         let mut times = StageTimes::default();
@@ -168,9 +178,21 @@ impl Detector {
         candidates.retain(|(c, _)| c.score >= self.config.score_threshold);
         let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
         let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
-        let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, self.config.top_k);
+        // With a per-proposal limit, grasps past top_k may be needed to fill it.
+        let nms_limit = match self.config.max_per_proposal {
+            0 => self.config.top_k,
+            _ => usize::MAX,
+        };
+        let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, nms_limit);
+        let mut per_proposal = vec![0usize; proposals.len()];
         let grasps: Vec<Grasp> = kept
             .into_iter()
+            .filter(|&i| {
+                let n = &mut per_proposal[candidates[i].1];
+                *n += 1;
+                self.config.max_per_proposal == 0 || *n <= self.config.max_per_proposal
+            })
+            .take(self.config.top_k)
             .map(|i| {
                 let (c, proposal) = candidates[i];
                 Grasp {

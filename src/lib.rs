@@ -2,7 +2,9 @@
 //!
 //! The rooms follow one path per frame (see `ARCHITECTURE.md`): `geometry` knows rectangles and the
 //! metric, `frame` the RGB-D frame, `data` reads and writes data sets, `preprocess` turns frames into
-//! network inputs, `overlay` draws results.
+//! network inputs, `proposals` finds the crops, `models` and `decode` run and read the networks,
+//! `detector` joins them, `train` and `eval` learn and measure, `ros` is the ROS 2 node, `overlay`
+//! draws results.
 
 pub mod data;
 pub mod decode;
@@ -15,4 +17,5 @@ pub mod models;
 pub mod overlay;
 pub mod preprocess;
 pub mod proposals;
+pub mod ros;
 pub mod train;

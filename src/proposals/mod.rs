@@ -1,7 +1,13 @@
 //! Object proposals: the square crops of a frame a network looks at.
 //!
 //! - `center`: the Cornell-style square crop around the image centre (320 px at 640x480);
-//! - `full`: one square covering the whole frame (the short side padded by repeating the edge).
+//! - `full`: one square covering the whole frame (the short side padded by repeating the edge);
+//! - `depth_segment`: the supporting plane is fitted to the depth, and each connected region
+//!   standing above it becomes a square crop around it with a margin (see [`segment`]).
+
+mod segment;
+
+pub use segment::{segment_objects, SegmentConfig};
 
 use crate::frame::RgbdFrame;
 use crate::preprocess::CropWarp;
@@ -12,6 +18,17 @@ use serde::{Deserialize, Serialize};
 pub enum ProposalMode {
     Center,
     Full,
+    DepthSegment,
+}
+
+impl ProposalMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Center => "center",
+            Self::Full => "full",
+            Self::DepthSegment => "depth_segment",
+        }
+    }
 }
 
 impl std::str::FromStr for ProposalMode {
@@ -20,8 +37,9 @@ impl std::str::FromStr for ProposalMode {
         match s {
             "center" => Ok(Self::Center),
             "full" => Ok(Self::Full),
+            "depth_segment" => Ok(Self::DepthSegment),
             _ => Err(format!(
-                "unknown proposal mode `{s}` (expected center or full)"
+                "unknown proposal mode `{s}` (expected center, full or depth_segment)"
             )),
         }
     }
@@ -32,7 +50,10 @@ impl std::str::FromStr for ProposalMode {
 pub struct ProposalConfig {
     pub mode: ProposalMode,
     /// Side of the `center` crop, pixels of a 640x480 frame; scaled with the frame's width.
+    /// `depth_segment` crops are never smaller, so objects keep the scale the networks learnt.
     pub crop_size: f64,
+    /// Settings of `depth_segment`.
+    pub segment: SegmentConfig,
 }
 
 impl Default for ProposalConfig {
@@ -40,6 +61,7 @@ impl Default for ProposalConfig {
         Self {
             mode: ProposalMode::Center,
             crop_size: 320.0,
+            segment: SegmentConfig::default(),
         }
     }
 }
@@ -52,7 +74,7 @@ impl ProposalConfig {
                 self.crop_size
             ));
         }
-        Ok(())
+        self.segment.validate()
     }
 }
 
@@ -101,6 +123,16 @@ pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
             center,
             size: w.max(h),
         }],
+        ProposalMode::DepthSegment => {
+            let min_size = (config.crop_size * w / 640.0).min(w.min(h));
+            segment_objects(&frame.depth, &config.segment)
+                .into_iter()
+                .map(|o| Proposal {
+                    center: o.center,
+                    size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(min_size),
+                })
+                .collect()
+        }
     }
 }
 

@@ -219,6 +219,7 @@ pub fn centre_proposals(augment: &AugmentConfig) -> ProposalConfig {
     ProposalConfig {
         mode: ProposalMode::Center,
         crop_size: augment.crop_size,
+        ..ProposalConfig::default()
     }
 }
 

@@ -36,6 +36,7 @@ impl DetectorArgs {
             proposals: ProposalConfig {
                 mode: self.proposals,
                 crop_size: self.crop_size,
+                ..ProposalConfig::default()
             },
             top_k,
             ..DetectorConfig::default()

@@ -83,6 +83,7 @@ fn print_table(o: &Output, per_image: bool) {
         match o.proposals {
             ProposalMode::Center => format!("center {} px", o.crop_size),
             ProposalMode::Full => "full frame".to_string(),
+            ProposalMode::DepthSegment => format!("depth_segment (at least {} px)", o.crop_size),
         }
     );
     let images = match &o.split {

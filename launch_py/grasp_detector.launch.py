@@ -1,0 +1,49 @@
+"""Launch grasp_detector's grasp_node (for users with a ROS 2 install and launch_ros).
+
+    ros2 launch launch_py/grasp_detector.launch.py params_file:=params/graspnet.yaml \
+        rgb:=/camera/color/image_raw depth:=/camera/aligned_depth_to_color/image_raw \
+        camera_info:=/camera/color/camera_info
+
+grasp_node must be on PATH (cargo install --path .) or given with node_executable:=...
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_PARAMS = os.path.join(HERE, "..", "params", "graspnet.yaml")
+
+
+def generate_launch_description():
+    args = [
+        DeclareLaunchArgument("params_file", default_value=DEFAULT_PARAMS,
+                              description="ROS 2 parameter file of the node (see params/)"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of the node"),
+        DeclareLaunchArgument("rgb", default_value="/camera/color/image_raw",
+                              description="colour image topic (rgb8, bgr8, rgba8, bgra8, mono8)"),
+        DeclareLaunchArgument("depth", default_value="/camera/aligned_depth_to_color/image_raw",
+                              description="registered depth topic (16UC1 mm or 32FC1 m)"),
+        DeclareLaunchArgument("camera_info", default_value="/camera/color/camera_info",
+                              description="camera info of the colour image"),
+        DeclareLaunchArgument("node_executable", default_value="grasp_node",
+                              description="path of the grasp_node binary"),
+    ]
+    node = Node(
+        executable=LaunchConfiguration("node_executable"),
+        name="grasp_detector",
+        namespace=LaunchConfiguration("namespace"),
+        parameters=[LaunchConfiguration("params_file")],
+        remappings=[
+            ("rgb/image", LaunchConfiguration("rgb")),
+            ("depth/image", LaunchConfiguration("depth")),
+            ("rgb/camera_info", LaunchConfiguration("camera_info")),
+        ],
+        output="screen",
+        emulate_tty=True,
+    )
+    return LaunchDescription(args + [node])

@@ -1,0 +1,49 @@
+# grasp_detector with the resnet_multimodal network.
+# ResNet multi-modal regressor: an RGB and a depth backbone, fused; one rectangle per proposal.
+#
+#   grasp_node --ros-args --params-file params/resnet_multimodal.yaml
+#
+# Every parameter can also be set with -p name:=value, or at run time through ROS parameter
+# services (rclpy, ros2 param), except those marked "start-up only".
+grasp_detector:
+  ros__parameters:
+    # Network: resnet_grid, resnet_unimodal, resnet_multimodal or graspnet.
+    model: resnet_multimodal
+    # Bundle (.bpk) to load; empty for the shipped one, weights/resnet_multimodal.bpk.
+    # Setting model or weights at run time loads the new network beside the old one; a bundle
+    # that does not load is refused with the reason and the old network keeps serving.
+    weights: ""
+    # CPU backend: flex (fast, default) or ndarray.
+    backend: flex
+
+    # Proposals: center (Cornell-style square crop at the centre), full (the whole frame) or
+    # depth_segment (objects standing on the fitted table plane, one square crop each).
+    proposal_mode: center
+    # Side of the centre crop in pixels of a 640x480 frame (scaled with the width); also the
+    # smallest depth_segment crop, so objects keep the scale the network was trained at.
+    crop_size: 320.0
+    # depth_segment: most objects per frame, least height above the table (m), box margin.
+    max_proposals: 4
+    segment_min_height: 0.012
+    segment_margin: 0.15
+
+    # Decoding: grasps scoring below score_threshold are dropped; at most top_k are published,
+    # after non-maximum suppression at nms_iou; max_per_proposal > 0 caps grasps per object.
+    score_threshold: 0.0
+    top_k: 5
+    nms_iou: 0.3
+    max_per_proposal: 0
+
+    # RGB and depth are paired when their stamps differ by at most this many milliseconds.
+    sync_slop_ms: 30.0
+    # Camera topics' QoS (start-up only): best_effort (ROS sensor-data profile) or reliable,
+    # and the history depth.
+    qos_reliability: best_effort
+    qos_depth: 5
+    # Inference threads (start-up only); 0 for one per core.
+    threads: 0
+    # Also publish an rgb8 picture of the grasps on "overlay".
+    publish_overlay: false
+    # Network interfaces DDS uses (start-up only): loopback (this host only: the safe default,
+    # see README "DDS and network interfaces"), all, or a list of interface addresses.
+    dds_interfaces: [loopback]

@@ -1,0 +1,66 @@
+//! `grasp_node`: the ROS 2 grasp detection node. Configured the way rclcpp nodes are:
+//! `grasp_node --ros-args --params-file FILE -p name:=value -r from:=to -r __ns:=/ns`.
+
+use clap::Parser;
+use grasp_detector::ros::{self, split_ros_args};
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+use tracing_subscriber::EnvFilter;
+
+/// ROS 2 grasp detection node: RGB-D frames in, oriented grasp rectangles out.
+///
+/// Subscribes to `rgb/image`, `depth/image` and `rgb/camera_info`; publishes `grasps`
+/// (grasp_msgs/GraspDetections), `affordance` (mono8), `grasp_pose` (PoseStamped) and, with
+/// `publish_overlay`, `overlay` (rgb8). ROS arguments follow `--ros-args`:
+///
+///   --params-file FILE   a ROS 2 parameter file (see params/)
+///
+///   -p NAME:=VALUE       set one parameter (model, weights, proposal_mode, top_k, ...)
+///
+///   -r FROM:=TO          remap a topic; `__ns:=/ns` and `__node:=name` set namespace and name
+///
+///   --log-level LEVEL    debug, info, warn or error
+///
+/// ROS_DOMAIN_ID selects the DDS domain. RUST_LOG overrides the log filter.
+#[derive(Parser)]
+#[command(name = "grasp_node", version, verbatim_doc_comment)]
+struct Cli {
+    /// List the parameters with their defaults and exit.
+    #[arg(long)]
+    list_params: bool,
+}
+
+fn main() -> std::process::ExitCode {
+    let (own, ros_args) = match split_ros_args(std::env::args()) {
+        Ok(split) => split,
+        Err(e) => {
+            eprintln!("grasp_node: {e}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    let cli = Cli::parse_from(own);
+    let level = ros_args.log_level.clone().unwrap_or_else(|| "info".into());
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        EnvFilter::new(format!(
+            "{level},ros2_client=warn,rustdds=warn,ros2_client::rosout=off"
+        ))
+    });
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(tracing_subscriber::fmt::layer())
+        .with(ros::logging::RosoutLayer)
+        .init();
+    if cli.list_params {
+        for (name, value) in ros::NodeParams::default().values() {
+            println!("{name}: {value:?}");
+        }
+        return std::process::ExitCode::SUCCESS;
+    }
+    match ros::run(ros_args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,391 @@
+//! sensor_msgs <-> our frames and detections. Every check a camera driver (or a bad publisher)
+//! can fail is made here, before any pixel is read, so that no input can panic the node.
+
+use super::msgs::{
+    CameraInfo, GraspDetections, GraspRectangle, Header, Image, Point, Pose, PoseStamped,
+    Quaternion, RegionOfInterest,
+};
+use crate::detector::{Detections, Grasp};
+use crate::frame::{DepthImage, Intrinsics};
+use crate::overlay::{draw_rect, RectStyle};
+use image::{GrayImage, RgbImage};
+use serde_bytes::ByteBuf;
+use thiserror::Error;
+
+/// Largest frame accepted, in pixels (a 4K frame is 8.3 M).
+pub const MAX_PIXELS: u64 = 16 * 1024 * 1024;
+
+/// Why an incoming image cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum InputError {
+    #[error("{topic}: unsupported encoding `{encoding}` (expected {expected})")]
+    Encoding {
+        topic: &'static str,
+        encoding: String,
+        expected: &'static str,
+    },
+    #[error("{topic}: empty image ({width}x{height})")]
+    Empty {
+        topic: &'static str,
+        width: u32,
+        height: u32,
+    },
+    #[error("{topic}: {width}x{height} is larger than the {MAX_PIXELS}-pixel limit")]
+    TooLarge {
+        topic: &'static str,
+        width: u32,
+        height: u32,
+    },
+    #[error("{topic}: step {step} is shorter than a row ({row} bytes for width {width})")]
+    Step {
+        topic: &'static str,
+        step: u32,
+        row: u64,
+        width: u32,
+    },
+    #[error("{topic}: data holds {len} bytes, step x height is {expected}")]
+    DataLength {
+        topic: &'static str,
+        len: usize,
+        expected: u64,
+    },
+    #[error("RGB is {rgb_w}x{rgb_h} but depth is {depth_w}x{depth_h}")]
+    SizeMismatch {
+        rgb_w: u32,
+        rgb_h: u32,
+        depth_w: u32,
+        depth_h: u32,
+    },
+    #[error("depth has no valid pixel (all NaN, zero or negative)")]
+    NoValidDepth,
+}
+
+impl InputError {
+    /// A short key for counting and rate-limiting warnings of one kind.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Encoding { .. } => "encoding",
+            Self::Empty { .. } => "empty",
+            Self::TooLarge { .. } => "too_large",
+            Self::Step { .. } => "step",
+            Self::DataLength { .. } => "data_length",
+            Self::SizeMismatch { .. } => "size_mismatch",
+            Self::NoValidDepth => "no_valid_depth",
+        }
+    }
+}
+
+/// Checks size, step and data length; returns the row stride in bytes.
+fn check_layout(topic: &'static str, msg: &Image, bytes_per_pixel: u64) -> Result<usize, InputError> {
+    let (width, height) = (msg.width, msg.height);
+    if width == 0 || height == 0 {
+        return Err(InputError::Empty {
+            topic,
+            width,
+            height,
+        });
+    }
+    if u64::from(width) * u64::from(height) > MAX_PIXELS {
+        return Err(InputError::TooLarge {
+            topic,
+            width,
+            height,
+        });
+    }
+    let row = u64::from(width) * bytes_per_pixel;
+    if u64::from(msg.step) < row {
+        return Err(InputError::Step {
+            topic,
+            step: msg.step,
+            row,
+            width,
+        });
+    }
+    let expected = u64::from(msg.step) * u64::from(height);
+    if msg.data.len() as u64 != expected {
+        return Err(InputError::DataLength {
+            topic,
+            len: msg.data.len(),
+            expected,
+        });
+    }
+    Ok(msg.step as usize)
+}
+
+const RGB_ENCODINGS: &str = "rgb8, bgr8, rgba8, bgra8 or mono8";
+
+/// A colour image from rgb8, bgr8, rgba8, bgra8 or mono8.
+pub fn rgb_from_msg(msg: &Image) -> Result<RgbImage, InputError> {
+    const TOPIC: &str = "rgb/image";
+    // (bytes per pixel, index of R, G, B)
+    let (bpp, order): (u64, [usize; 3]) = match msg.encoding.as_str() {
+        "rgb8" => (3, [0, 1, 2]),
+        "bgr8" => (3, [2, 1, 0]),
+        "rgba8" => (4, [0, 1, 2]),
+        "bgra8" => (4, [2, 1, 0]),
+        "mono8" => (1, [0, 0, 0]),
+        other => {
+            return Err(InputError::Encoding {
+                topic: TOPIC,
+                encoding: other.into(),
+                expected: RGB_ENCODINGS,
+            })
+        }
+    };
+    let step = check_layout(TOPIC, msg, bpp)?;
+    let (w, h) = (msg.width as usize, msg.height as usize);
+    let bpp = bpp as usize;
+    let mut out = Vec::with_capacity(w * h * 3);
+    for row in msg.data.chunks_exact(step).take(h) {
+        for px in row[..w * bpp].chunks_exact(bpp) {
+            out.extend_from_slice(&[px[order[0]], px[order[1]], px[order[2]]]);
+        }
+    }
+    Ok(RgbImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height"))
+}
+
+/// Depth in metres (NaN holes) from 16UC1 millimetres (0 = no reading) or 32FC1 metres.
+pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
+    const TOPIC: &str = "depth/image";
+    let millimetres = match msg.encoding.as_str() {
+        "16UC1" | "mono16" => true,
+        "32FC1" => false,
+        other => {
+            return Err(InputError::Encoding {
+                topic: TOPIC,
+                encoding: other.into(),
+                expected: "16UC1 (millimetres) or 32FC1 (metres)",
+            })
+        }
+    };
+    let bpp = if millimetres { 2 } else { 4 };
+    let step = check_layout(TOPIC, msg, bpp)?;
+    let (w, h) = (msg.width as usize, msg.height as usize);
+    let big = msg.is_bigendian != 0;
+    let mut out = Vec::with_capacity(w * h);
+    for row in msg.data.chunks_exact(step).take(h) {
+        if millimetres {
+            for b in row[..w * 2].chunks_exact(2) {
+                let b = [b[0], b[1]];
+                let mm = if big { u16::from_be_bytes(b) } else { u16::from_le_bytes(b) };
+                out.push(if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 });
+            }
+        } else {
+            for b in row[..w * 4].chunks_exact(4) {
+                let b = [b[0], b[1], b[2], b[3]];
+                let m = if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
+                out.push(if m.is_finite() && m > 0.0 { m } else { f32::NAN });
+            }
+        }
+    }
+    let depth =
+        DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height");
+    if !depth.pixels().any(|p| p.0[0].is_finite()) {
+        return Err(InputError::NoValidDepth);
+    }
+    Ok(depth)
+}
+
+/// Intrinsics from a CameraInfo of the image's size; `None` (with the reason) when unusable.
+pub fn intrinsics_from_camera_info(
+    info: &CameraInfo,
+    width: u32,
+    height: u32,
+) -> Result<Intrinsics, String> {
+    if (info.width, info.height) != (width, height) {
+        return Err(format!(
+            "camera_info is for {}x{}, the image is {width}x{height}",
+            info.width, info.height
+        ));
+    }
+    let k = Intrinsics {
+        fx: info.k[0],
+        fy: info.k[4],
+        cx: info.k[2],
+        cy: info.k[5],
+    };
+    k.validate().map_err(|e| format!("camera_info: {e}"))?;
+    Ok(k)
+}
+
+fn rectangle_msg(g: &Grasp) -> GraspRectangle {
+    let r = &g.rect;
+    let mut msg = GraspRectangle {
+        x: r.x,
+        y: r.y,
+        width: r.width,
+        height: r.height,
+        angle: r.angle,
+        score: g.score,
+        proposal_index: g.proposal as u32,
+        ..Default::default()
+    };
+    if let Some(p) = &g.pose {
+        msg.has_pose = true;
+        msg.pose = pose_msg(p);
+        msg.opening_m = p.opening_m;
+        msg.plate_m = p.plate_m;
+    }
+    msg
+}
+
+fn pose_msg(p: &crate::frame::GraspPose) -> Pose {
+    let [x, y, z] = p.position;
+    let [qx, qy, qz, qw] = p.orientation;
+    Pose {
+        position: Point { x, y, z },
+        orientation: Quaternion {
+            x: qx,
+            y: qy,
+            z: qz,
+            w: qw,
+        },
+    }
+}
+
+/// The detections message of one frame, `header` copied from its RGB image.
+pub fn detections_msg(d: &Detections, header: &Header, model: &str, w: u32, h: u32) -> GraspDetections {
+    GraspDetections {
+        header: header.clone(),
+        model: model.into(),
+        rectangles: d.grasps.iter().map(rectangle_msg).collect(),
+        proposals: d
+            .proposals
+            .iter()
+            .map(|p| {
+                let (x, y, width, height) = p.bounds(w, h);
+                RegionOfInterest {
+                    x_offset: x,
+                    y_offset: y,
+                    width,
+                    height,
+                    do_rectify: false,
+                }
+            })
+            .collect(),
+    }
+}
+
+/// The best grasp's pose, when it has one.
+pub fn best_pose_msg(d: &Detections, header: &Header) -> Option<PoseStamped> {
+    let p = d.grasps.first()?.pose.as_ref()?;
+    Some(PoseStamped {
+        header: header.clone(),
+        pose: pose_msg(p),
+    })
+}
+
+/// A mono8 image message.
+pub fn mono8_msg(img: &GrayImage, header: &Header) -> Image {
+    Image {
+        header: header.clone(),
+        height: img.height(),
+        width: img.width(),
+        encoding: "mono8".into(),
+        is_bigendian: 0,
+        step: img.width(),
+        data: ByteBuf::from(img.as_raw().clone()),
+    }
+}
+
+/// The frame with its grasps drawn (best in the positive style), as rgb8.
+pub fn overlay_msg(rgb: &RgbImage, d: &Detections, header: &Header) -> Image {
+    let mut img = rgb.clone();
+    for g in d.grasps.iter().skip(1).rev() {
+        draw_rect(&mut img, &g.rect, RectStyle::NEGATIVE);
+    }
+    if let Some(g) = d.grasps.first() {
+        draw_rect(&mut img, &g.rect, RectStyle::POSITIVE);
+    }
+    Image {
+        header: header.clone(),
+        height: img.height(),
+        width: img.width(),
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: img.width() * 3,
+        data: ByteBuf::from(img.into_raw()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
+        Image {
+            encoding: encoding.into(),
+            width: w,
+            height: h,
+            step,
+            data: ByteBuf::from(data),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn colour_orders_and_padding() {
+        // 2x1 with two bytes of row padding.
+        let rgb = rgb_from_msg(&image("rgb8", 2, 1, 8, vec![1, 2, 3, 4, 5, 6, 0, 0])).unwrap();
+        assert_eq!(rgb.as_raw(), &vec![1, 2, 3, 4, 5, 6]);
+        let bgr = rgb_from_msg(&image("bgr8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        assert_eq!(bgr.as_raw(), &vec![3, 2, 1, 6, 5, 4]);
+        let bgra = rgb_from_msg(&image("bgra8", 1, 1, 4, vec![1, 2, 3, 9])).unwrap();
+        assert_eq!(bgra.as_raw(), &vec![3, 2, 1]);
+        let mono = rgb_from_msg(&image("mono8", 1, 1, 1, vec![7])).unwrap();
+        assert_eq!(mono.as_raw(), &vec![7, 7, 7]);
+    }
+
+    #[test]
+    fn bad_images_are_refused_with_the_reason() {
+        let e = rgb_from_msg(&image("yuv422", 2, 2, 4, vec![0; 8])).unwrap_err();
+        assert_eq!(e.kind(), "encoding");
+        let e = rgb_from_msg(&image("rgb8", 2, 2, 5, vec![0; 10])).unwrap_err();
+        assert_eq!(e.kind(), "step");
+        let e = rgb_from_msg(&image("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
+        assert_eq!(e.kind(), "data_length");
+        let e = rgb_from_msg(&image("rgb8", 0, 2, 0, vec![])).unwrap_err();
+        assert_eq!(e.kind(), "empty");
+        let e = rgb_from_msg(&image("rgb8", 100_000, 100_000, 300_000, vec![])).unwrap_err();
+        assert_eq!(e.kind(), "too_large");
+        // step x height overflowing u32 arithmetic must not wrap.
+        let e = depth_from_msg(&image("32FC1", 70_000, 70_000, u32::MAX, vec![])).unwrap_err();
+        assert_eq!(e.kind(), "too_large");
+    }
+
+    #[test]
+    fn depth_units_holes_and_endianness() {
+        let mm = [1000u16, 0, 250];
+        let data: Vec<u8> = mm.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let d = depth_from_msg(&image("16UC1", 3, 1, 6, data)).unwrap();
+        assert_eq!(d.get_pixel(0, 0).0[0], 1.0);
+        assert!(d.get_pixel(1, 0).0[0].is_nan());
+        assert_eq!(d.get_pixel(2, 0).0[0], 0.25);
+
+        let m = [0.75f32, f32::INFINITY, -1.0];
+        let mut msg = image("32FC1", 3, 1, 12, m.iter().flat_map(|v| v.to_be_bytes()).collect());
+        msg.is_bigendian = 1;
+        let d = depth_from_msg(&msg).unwrap();
+        assert_eq!(d.get_pixel(0, 0).0[0], 0.75);
+        assert!(d.get_pixel(1, 0).0[0].is_nan() && d.get_pixel(2, 0).0[0].is_nan());
+
+        let nan: Vec<u8> = [f32::NAN; 4].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let e = depth_from_msg(&image("32FC1", 2, 2, 8, nan)).unwrap_err();
+        assert_eq!(e, InputError::NoValidDepth);
+    }
+
+    #[test]
+    fn camera_info_must_match_the_image() {
+        let mut info = CameraInfo {
+            width: 640,
+            height: 480,
+            ..Default::default()
+        };
+        info.k = [525.0, 0.0, 319.5, 0.0, 525.0, 239.5, 0.0, 0.0, 1.0];
+        let k = intrinsics_from_camera_info(&info, 640, 480).unwrap();
+        assert_eq!((k.fx, k.cy), (525.0, 239.5));
+        assert!(intrinsics_from_camera_info(&info, 320, 240).is_err());
+        info.k[0] = 0.0;
+        assert!(intrinsics_from_camera_info(&info, 640, 480).is_err());
+    }
+}

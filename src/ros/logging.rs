@@ -1,0 +1,69 @@
+//! Logs go through `tracing`; this layer also sends the node's own events (info and above) to
+//! `/rosout`, as rclcpp nodes do, once the node exists.
+
+use ros2_client::ros2::LogLevel;
+use ros2_client::{NodeLoggingHandle, RosoutRaw};
+use std::fmt::Write;
+use std::sync::OnceLock;
+use tracing::field::{Field, Visit};
+use tracing::{Event, Level, Subscriber};
+use tracing_subscriber::layer::Context;
+use tracing_subscriber::Layer;
+
+static ROSOUT: OnceLock<NodeLoggingHandle> = OnceLock::new();
+
+/// Starts forwarding to `/rosout` through `handle` (the first call wins).
+pub fn attach_rosout(handle: NodeLoggingHandle) {
+    let _ = ROSOUT.set(handle);
+}
+
+/// Forwards events of targets under `grasp_detector` to `/rosout`.
+pub struct RosoutLayer;
+
+struct MessageVisitor(String);
+
+impl Visit for MessageVisitor {
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            let _ = write!(self.0, "{value:?}");
+        } else {
+            let _ = write!(self.0, " {}={value:?}", field.name());
+        }
+    }
+
+    fn record_str(&mut self, field: &Field, value: &str) {
+        if field.name() == "message" {
+            self.0.push_str(value);
+        } else {
+            let _ = write!(self.0, " {}={value}", field.name());
+        }
+    }
+}
+
+impl<S: Subscriber> Layer<S> for RosoutLayer {
+    fn on_event(&self, event: &Event<'_>, _ctx: Context<'_, S>) {
+        let meta = event.metadata();
+        if !meta.target().starts_with("grasp_detector") || *meta.level() > Level::INFO {
+            return;
+        }
+        let Some(handle) = ROSOUT.get() else {
+            return;
+        };
+        let level = match *meta.level() {
+            Level::ERROR => LogLevel::Error,
+            Level::WARN => LogLevel::Warn,
+            _ => LogLevel::Info,
+        };
+        let mut msg = MessageVisitor(String::new());
+        event.record(&mut msg);
+        handle.rosout_raw(
+            ros2_client::builtin_interfaces::Time::now(),
+            level,
+            handle.base_name(),
+            &msg.0,
+            meta.file().unwrap_or_default(),
+            meta.module_path().unwrap_or_default(),
+            meta.line().unwrap_or_default(),
+        );
+    }
+}

@@ -1,0 +1,173 @@
+//! Rust mirrors of the messages the node speaks, field by field and in `.msg` order, so that
+//! serde's CDR encoding matches what rclpy and rclcpp put on the wire. `grasp_msgs` mirrors
+//! `msg/msg/*.msg` (checked by `tests/ros_msgs.rs`); the rest are the standard ROS 2 messages.
+
+use serde::{Deserialize, Serialize};
+use serde_bytes::ByteBuf;
+
+/// builtin_interfaces/Time
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    pub fn from_nanos(nanos: i64) -> Self {
+        Self {
+            sec: nanos.div_euclid(1_000_000_000) as i32,
+            nanosec: nanos.rem_euclid(1_000_000_000) as u32,
+        }
+    }
+
+    pub fn to_nanos(self) -> i64 {
+        i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec)
+    }
+
+    pub fn now() -> Self {
+        let d = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        Self::from_nanos(d.as_nanos() as i64)
+    }
+}
+
+/// std_msgs/Header
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+/// sensor_msgs/Image
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Image {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: String,
+    pub is_bigendian: u8,
+    pub step: u32,
+    /// `uint8[]`, serialised as one block rather than byte by byte.
+    pub data: ByteBuf,
+}
+
+/// sensor_msgs/RegionOfInterest
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RegionOfInterest {
+    pub x_offset: u32,
+    pub y_offset: u32,
+    pub height: u32,
+    pub width: u32,
+    pub do_rectify: bool,
+}
+
+/// sensor_msgs/CameraInfo
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CameraInfo {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub distortion_model: String,
+    pub d: Vec<f64>,
+    pub k: [f64; 9],
+    pub r: [f64; 9],
+    pub p: [f64; 12],
+    pub binning_x: u32,
+    pub binning_y: u32,
+    pub roi: RegionOfInterest,
+}
+
+/// geometry_msgs/Point
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Point {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// geometry_msgs/Quaternion
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Default for Quaternion {
+    /// The identity, as ROS's own default.
+    fn default() -> Self {
+        Self {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
+    }
+}
+
+/// geometry_msgs/Pose
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub position: Point,
+    pub orientation: Quaternion,
+}
+
+/// geometry_msgs/PoseStamped
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
+/// grasp_msgs/GraspRectangle
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct GraspRectangle {
+    pub x: f64,
+    pub y: f64,
+    pub width: f64,
+    pub height: f64,
+    pub angle: f64,
+    pub score: f32,
+    pub proposal_index: u32,
+    pub has_pose: bool,
+    pub pose: Pose,
+    pub opening_m: f64,
+    pub plate_m: f64,
+}
+
+/// grasp_msgs/GraspDetections
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct GraspDetections {
+    pub header: Header,
+    pub model: String,
+    pub rectangles: Vec<GraspRectangle>,
+    pub proposals: Vec<RegionOfInterest>,
+}
+
+impl ros2_client::Message for Image {}
+impl ros2_client::Message for CameraInfo {}
+impl ros2_client::Message for PoseStamped {}
+impl ros2_client::Message for GraspDetections {}
+
+/// ROS type names of the topics' messages.
+pub mod type_names {
+    pub const IMAGE: (&str, &str) = ("sensor_msgs", "Image");
+    pub const CAMERA_INFO: (&str, &str) = ("sensor_msgs", "CameraInfo");
+    pub const POSE_STAMPED: (&str, &str) = ("geometry_msgs", "PoseStamped");
+    pub const GRASP_DETECTIONS: (&str, &str) = ("grasp_msgs", "GraspDetections");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_nanos_round_trip() {
+        for n in [0i64, 1, 999_999_999, 1_000_000_000, 1_765_000_000_123_456_789] {
+            assert_eq!(Time::from_nanos(n).to_nanos(), n);
+        }
+        assert_eq!(Time::from_nanos(1_500_000_000), Time { sec: 1, nanosec: 500_000_000 });
+    }
+}

@@ -1,0 +1,624 @@
+//! `grasp_node`: subscribes to RGB, depth and camera info, pairs them by stamp, runs the
+//! detector off the DDS thread on the newest pair, and publishes grasps, the affordance mask,
+//! the best grasp's pose and (on request) an overlay.
+
+use super::convert::{self, InputError};
+use super::msgs::{type_names, CameraInfo, GraspDetections, Header, Image, PoseStamped};
+use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, STARTUP_ONLY};
+use super::sync::{LatestSlot, StampPairer, Stamped};
+use super::{RosArgs, RosError};
+use crate::detector::Detector;
+use crate::frame::RgbdFrame;
+use crate::models::ModelBundle;
+use futures::StreamExt;
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
+use ros2_client::{
+    Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher,
+    QosProfile,
+};
+use std::collections::HashMap;
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+/// The node's name when `__node` does not rename it.
+pub const DEFAULT_NODE_NAME: &str = "grasp_detector";
+/// Kernel receive buffer asked for: a 640x480 RGB frame is 0.9 MB in ~15 fragments.
+const SOCKET_RECEIVE_BUFFER: usize = 8 * 1024 * 1024;
+/// Seconds between two warnings of one kind (the rest are counted and summarised).
+const WARN_INTERVAL: Duration = Duration::from_secs(5);
+/// Seconds between two statistics lines.
+const STATS_INTERVAL: Duration = Duration::from_secs(10);
+
+impl Stamped for Image {
+    fn stamp_nanos(&self) -> i64 {
+        self.header.stamp.to_nanos()
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic elsewhere must not take the node down with a poisoned lock.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Warnings of one kind at most every `WARN_INTERVAL`, with a count of those held back.
+#[derive(Default)]
+struct WarnLimiter {
+    last: Mutex<HashMap<&'static str, (Instant, u64)>>,
+}
+
+impl WarnLimiter {
+    fn warn(&self, kind: &'static str, message: &str) {
+        let mut last = lock(&self.last);
+        let now = Instant::now();
+        match last.get_mut(kind) {
+            Some((at, held)) if now.duration_since(*at) < WARN_INTERVAL => *held += 1,
+            Some((at, held)) => {
+                warn!(kind, "{message} (and {held} more like it since the last warning)");
+                *at = now;
+                *held = 0;
+            }
+            None => {
+                warn!(kind, "{message}");
+                last.insert(kind, (now, 0));
+            }
+        }
+    }
+}
+
+/// Counters of what happened to the frames.
+#[derive(Default)]
+struct Counters {
+    rgb: AtomicU64,
+    depth: AtomicU64,
+    processed: AtomicU64,
+    skipped: AtomicU64,
+    inference_us: AtomicU64,
+}
+
+/// State shared by the DDS tasks, the inference thread and the parameter callbacks.
+struct Shared {
+    params: Mutex<NodeParams>,
+    detector: Mutex<Detector>,
+    pairer: Mutex<StampPairer<Image, Image>>,
+    camera_info: Mutex<Option<CameraInfo>>,
+    frames: LatestSlot<(Image, Image)>,
+    counters: Counters,
+    warnings: WarnLimiter,
+    shutdown: AtomicBool,
+}
+
+/// Loads the bundle `params` name and builds a detector with their settings.
+fn load_detector(params: &NodeParams) -> Result<Detector, String> {
+    let path = params.bundle_path();
+    let device = params.backend.device();
+    let bundle = ModelBundle::load_for_inference(&path, Some(params.model), &device)
+        .map_err(|e| e.to_string())?;
+    Detector::new(bundle, device, params.detector_config())
+}
+
+impl Shared {
+    /// Applies one parameter change: a new network is loaded beside the old one and swapped in
+    /// only once it loaded; any failure leaves the node as it was and is reported to the caller.
+    fn apply(&self, name: &str, value: &ParameterValue) -> Result<(), String> {
+        let mut next = lock(&self.params).clone();
+        next.set(name, value)?;
+        let current = lock(&self.params).clone();
+        if next == current {
+            return Ok(());
+        }
+        if STARTUP_ONLY.contains(&name) {
+            return Err(format!("`{name}` is read at start-up only; restart the node"));
+        }
+        let reload = next.model != current.model
+            || next.weights != current.weights
+            || next.backend != current.backend;
+        if reload {
+            let detector = load_detector(&next).map_err(|e| {
+                warn!("refused {name} = {value:?}: {e}; {} keeps serving", current.model.name());
+                e
+            })?;
+            *lock(&self.detector) = detector;
+            info!(
+                "now serving {} from {}",
+                next.model.name(),
+                next.bundle_path().display()
+            );
+        } else {
+            lock(&self.detector).set_config(next.detector_config())?;
+        }
+        lock(&self.pairer).set_slop(Duration::from_secs_f64(next.sync_slop_ms / 1000.0));
+        *lock(&self.params) = next;
+        Ok(())
+    }
+}
+
+/// The ROS domain from `ROS_DOMAIN_ID` (ros2-client's `Context::new()` ignores it).
+pub fn domain_id_from_env() -> Result<u16, RosError> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => match s.trim().parse::<u16>() {
+            Ok(d) if d <= 232 => Ok(d),
+            _ => Err(RosError::DomainId(s)),
+        },
+    }
+}
+
+/// Parameters from defaults, then the files, then `-p` overrides.
+pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParams, RosError> {
+    let mut params = NodeParams::default();
+    let bad = |name: &str, reason: String| RosError::Param {
+        name: name.into(),
+        reason,
+    };
+    for file in &args.params_files {
+        for (name, value) in read_params_file(file, fully_qualified)? {
+            if name == "use_sim_time" {
+                continue;
+            }
+            params.set(&name, &value).map_err(|e| RosError::ParamsFile {
+                path: file.display().to_string(),
+                reason: e,
+            })?;
+        }
+    }
+    for (name, text) in &args.params {
+        let yaml: serde_yaml::Value =
+            serde_yaml::from_str(text).map_err(|e| bad(name, e.to_string()))?;
+        let value = yaml_to_value(&yaml).map_err(|e| bad(name, e))?;
+        params.set(name, &value).map_err(|e| bad(name, e))?;
+    }
+    Ok(params)
+}
+
+fn remap(args: &RosArgs, namespace: &str, name: &str) -> String {
+    let absolute = format!("{}/{name}", namespace.trim_end_matches('/'));
+    args.remaps
+        .iter()
+        .rev()
+        .find(|(from, _)| from == name || *from == absolute)
+        .map_or_else(|| name.to_string(), |(_, to)| to.clone())
+}
+
+fn topic_name(to: &str) -> Result<Name, RosError> {
+    Name::parse(to).map_err(|e| RosError::Name(format!("`{to}`: {e:?}")))
+}
+
+fn camera_qos(params: &NodeParams) -> QosProfile {
+    let base = QosProfile::subscription_default().history(History::KeepLast {
+        depth: params.qos_depth,
+    });
+    match params.qos_reliability {
+        Reliability::BestEffort => base,
+        Reliability::Reliable => base.reliability(QosReliability::Reliable {
+            when_full: WhenFull::DEFAULT,
+        }),
+    }
+}
+
+fn output_qos() -> QosProfile {
+    // Reliable writers match reliable and best-effort readers alike; keep-last never blocks.
+    QosProfile::publisher_default().history(History::KeepLast { depth: 5 })
+}
+
+struct Outputs {
+    grasps: Publisher<GraspDetections>,
+    affordance: Publisher<Image>,
+    pose: Publisher<PoseStamped>,
+    overlay: Publisher<Image>,
+}
+
+/// Runs the node until SIGINT or SIGTERM.
+pub fn run(args: RosArgs) -> Result<(), RosError> {
+    let base = args.node_name.clone().unwrap_or(DEFAULT_NODE_NAME.into());
+    let namespace = args.namespace.clone().unwrap_or("/".into());
+    let node_name =
+        NodeName::new(&namespace, &base).map_err(|e| RosError::Name(format!("{e:?}")))?;
+    let fully_qualified = node_name.fully_qualified_name();
+    let params = resolve_params(&args, &fully_qualified)?;
+    params.validate().map_err(|e| RosError::Param {
+        name: "(all)".into(),
+        reason: e,
+    })?;
+    if params.threads > 0 {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(params.threads)
+            .build_global()
+        {
+            warn!("threads = {}: {e}", params.threads);
+        }
+    }
+    let detector = load_detector(&params).map_err(RosError::Model)?;
+    info!(
+        "{fully_qualified}: serving {} from {}",
+        params.model.name(),
+        params.bundle_path().display()
+    );
+
+    let domain = domain_id_from_env()?;
+    let mut builder =
+        DomainParticipantBuilder::new(domain).socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER);
+    let network = params.dds_network().map_err(|e| RosError::Param {
+        name: "dds_interfaces".into(),
+        reason: e,
+    })?;
+    if let Some(addrs) = &network {
+        builder = builder.with_only_networks(addrs.clone());
+    }
+    let participant = builder.build().map_err(|e| RosError::Dds(e.to_string()))?;
+    let context =
+        Context::from_domain_participant(participant).map_err(|e| RosError::Dds(e.to_string()))?;
+    info!(
+        "DDS domain {domain}, interfaces {}",
+        network.map_or("all".to_string(), |a| format!("{a:?}"))
+    );
+
+    let shared = Arc::new(Shared {
+        pairer: Mutex::new(StampPairer::new(
+            Duration::from_secs_f64(params.sync_slop_ms / 1000.0),
+            8,
+        )),
+        params: Mutex::new(params.clone()),
+        detector: Mutex::new(detector),
+        camera_info: Mutex::new(None),
+        frames: LatestSlot::default(),
+        counters: Counters::default(),
+        warnings: WarnLimiter::default(),
+        shutdown: AtomicBool::new(false),
+    });
+
+    let mut options = NodeOptions::new().enable_rosout(true);
+    for (name, value) in params.values() {
+        options = options.declare_parameter(name, value);
+    }
+    let check = Arc::clone(&shared);
+    let apply_to = Arc::clone(&shared);
+    let options = options
+        .parameter_validator(Box::new(move |name, value| {
+            if name == "use_sim_time" {
+                return Ok(());
+            }
+            let current = lock(&check.params).clone();
+            let mut next = current.clone();
+            next.set(name, value)?;
+            if next != current && STARTUP_ONLY.contains(&name) {
+                return Err(format!("`{name}` is read at start-up only; restart the node"));
+            }
+            Ok(())
+        }))
+        .parameter_set_action(Box::new(move |name, value| {
+            if name == "use_sim_time" {
+                return Ok(());
+            }
+            apply_to.apply(name, value)
+        }));
+    let mut node = context
+        .new_node(node_name, options)
+        .map_err(|e| RosError::Dds(format!("{e:?}")))?;
+    super::logging::attach_rosout(node.logging_handle());
+
+    let ns = node.namespace().to_string();
+    let sub_qos = camera_qos(&params);
+    let subscribe = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
+        let resolved = remap(&args, &ns, name);
+        let topic = node
+            .create_topic(
+                &topic_name(&resolved)?,
+                MessageTypeName::new(ty.0, ty.1),
+                &sub_qos,
+            )
+            .map_err(|e| RosError::Dds(e.to_string()))?;
+        info!("subscribing to {resolved}");
+        Ok(topic)
+    };
+    let rgb_topic = subscribe("rgb/image", type_names::IMAGE)?;
+    let depth_topic = subscribe("depth/image", type_names::IMAGE)?;
+    let info_topic = subscribe("rgb/camera_info", type_names::CAMERA_INFO)?;
+    let rgb_sub = node
+        .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
+        .map_err(|e| RosError::Dds(e.to_string()))?;
+    let depth_sub = node
+        .create_subscription::<Image>(&depth_topic, Some(sub_qos.clone()))
+        .map_err(|e| RosError::Dds(e.to_string()))?;
+    let info_sub = node
+        .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
+        .map_err(|e| RosError::Dds(e.to_string()))?;
+
+    let out_qos = output_qos();
+    let publisher = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
+        let resolved = remap(&args, &ns, name);
+        let topic = node
+            .create_topic(&topic_name(&resolved)?, MessageTypeName::new(ty.0, ty.1), &out_qos)
+            .map_err(|e| RosError::Dds(e.to_string()))?;
+        info!("publishing {resolved}");
+        Ok(topic)
+    };
+    let grasps_topic = publisher("grasps", type_names::GRASP_DETECTIONS)?;
+    let affordance_topic = publisher("affordance", type_names::IMAGE)?;
+    let pose_topic = publisher("grasp_pose", type_names::POSE_STAMPED)?;
+    let overlay_topic = publisher("overlay", type_names::IMAGE)?;
+    let dds = |e: ros2_client::CreateError| RosError::Dds(e.to_string());
+    let outputs = Outputs {
+        grasps: node
+            .create_publisher(&grasps_topic, Some(out_qos.clone()))
+            .map_err(dds)?,
+        affordance: node
+            .create_publisher(&affordance_topic, Some(out_qos.clone()))
+            .map_err(dds)?,
+        pose: node
+            .create_publisher(&pose_topic, Some(out_qos.clone()))
+            .map_err(dds)?,
+        overlay: node
+            .create_publisher(&overlay_topic, Some(out_qos.clone()))
+            .map_err(dds)?,
+    };
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("grasp-dds")
+        .enable_all()
+        .build()
+        .map_err(|e| RosError::Dds(e.to_string()))?;
+    let spinner = node.spinner().map_err(dds)?;
+    runtime.spawn(async move {
+        if let Err(e) = spinner.spin().await {
+            error!("ROS spinner stopped: {e:?}");
+        }
+    });
+
+    let s = Arc::clone(&shared);
+    runtime.spawn(async move {
+        let mut stream = std::pin::pin!(rgb_sub.async_stream());
+        while let Some(r) = stream.next().await {
+            match r {
+                Ok((msg, _)) => {
+                    s.counters.rgb.fetch_add(1, Ordering::Relaxed);
+                    let pair = lock(&s.pairer).push_a(msg);
+                    if let Some(pair) = pair {
+                        s.frames.put(pair);
+                    }
+                }
+                Err(e) => s.warnings.warn("rgb_read", &format!("rgb/image: {e:?}")),
+            }
+        }
+    });
+    let s = Arc::clone(&shared);
+    runtime.spawn(async move {
+        let mut stream = std::pin::pin!(depth_sub.async_stream());
+        while let Some(r) = stream.next().await {
+            match r {
+                Ok((msg, _)) => {
+                    s.counters.depth.fetch_add(1, Ordering::Relaxed);
+                    let pair = lock(&s.pairer).push_b(msg);
+                    if let Some(pair) = pair {
+                        s.frames.put(pair);
+                    }
+                }
+                Err(e) => s.warnings.warn("depth_read", &format!("depth/image: {e:?}")),
+            }
+        }
+    });
+    let s = Arc::clone(&shared);
+    runtime.spawn(async move {
+        let mut stream = std::pin::pin!(info_sub.async_stream());
+        while let Some(r) = stream.next().await {
+            match r {
+                Ok((msg, _)) => *lock(&s.camera_info) = Some(msg),
+                Err(e) => s.warnings.warn("info_read", &format!("rgb/camera_info: {e:?}")),
+            }
+        }
+    });
+
+    let s = Arc::clone(&shared);
+    let worker = std::thread::Builder::new()
+        .name("grasp-inference".into())
+        .spawn(move || inference_loop(&s, &outputs))
+        .map_err(|e| RosError::Dds(e.to_string()))?;
+
+    info!("{fully_qualified} ready");
+    runtime.block_on(wait_for_signal());
+    info!("shutting down");
+    shared.shutdown.store(true, Ordering::SeqCst);
+    shared.frames.wake();
+    if worker.join().is_err() {
+        error!("the inference thread panicked");
+    }
+    node.stop_spinner();
+    runtime.shutdown_timeout(Duration::from_secs(2));
+    log_stats(&shared);
+    Ok(())
+}
+
+async fn wait_for_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn log_stats(s: &Shared) {
+    let c = &s.counters;
+    let processed = c.processed.load(Ordering::Relaxed);
+    let mean_ms = match processed {
+        0 => 0.0,
+        n => c.inference_us.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0,
+    };
+    info!(
+        "frames: rgb {} depth {} processed {} dropped {} unpaired {} skipped {}; mean detection {:.1} ms",
+        c.rgb.load(Ordering::Relaxed),
+        c.depth.load(Ordering::Relaxed),
+        processed,
+        s.frames.dropped(),
+        lock(&s.pairer).unmatched,
+        c.skipped.load(Ordering::Relaxed),
+        mean_ms
+    );
+}
+
+fn inference_loop(s: &Shared, out: &Outputs) {
+    let mut last_stats = Instant::now();
+    while !s.shutdown.load(Ordering::SeqCst) {
+        if last_stats.elapsed() >= STATS_INTERVAL {
+            log_stats(s);
+            last_stats = Instant::now();
+        }
+        let Some((rgb, depth)) = s.frames.take(Duration::from_millis(200)) else {
+            continue;
+        };
+        // Whatever goes wrong with one frame, the node keeps serving the next.
+        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, &rgb, &depth)));
+        match outcome {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                s.counters.skipped.fetch_add(1, Ordering::Relaxed);
+                s.warnings
+                    .warn(e.kind(), &format!("frame skipped: {e}"));
+            }
+            Err(_) => {
+                s.counters.skipped.fetch_add(1, Ordering::Relaxed);
+                s.warnings.warn("panic", "frame skipped: detection panicked");
+            }
+        }
+    }
+}
+
+/// Why one frame produced no detections.
+enum FrameSkip {
+    Input(InputError),
+    Frame(String),
+}
+
+impl FrameSkip {
+    fn kind(&self) -> &'static str {
+        match self {
+            Self::Input(e) => e.kind(),
+            Self::Frame(_) => "frame",
+        }
+    }
+}
+
+impl std::fmt::Display for FrameSkip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Input(e) => e.fmt(f),
+            Self::Frame(e) => f.write_str(e),
+        }
+    }
+}
+
+fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Result<(), FrameSkip> {
+    let start = Instant::now();
+    let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
+    let depth = convert::depth_from_msg(depth_msg).map_err(FrameSkip::Input)?;
+    if rgb.dimensions() != depth.dimensions() {
+        return Err(FrameSkip::Input(InputError::SizeMismatch {
+            rgb_w: rgb.width(),
+            rgb_h: rgb.height(),
+            depth_w: depth.width(),
+            depth_h: depth.height(),
+        }));
+    }
+    let (w, h) = rgb.dimensions();
+    let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
+        convert::intrinsics_from_camera_info(info, w, h)
+            .map_err(|e| s.warnings.warn("camera_info", &format!("{e}; no 3D grasps")))
+            .ok()
+    });
+    let header: Header = rgb_msg.header.clone();
+    let publish_overlay = lock(&s.params).publish_overlay;
+    let overlay_rgb = publish_overlay.then(|| rgb.clone());
+    let frame =
+        RgbdFrame::new(rgb, depth, intrinsics).map_err(|e| FrameSkip::Frame(e.to_string()))?;
+    let (detections, model) = {
+        let detector = lock(&s.detector);
+        (detector.detect(&frame, None), detector.kind().name())
+    };
+    let msg = convert::detections_msg(&detections, &header, model, w, h);
+    let publish = |r: Result<(), String>, topic: &'static str| {
+        if let Err(e) = r {
+            s.warnings.warn(topic, &format!("publishing {topic}: {e}"));
+        }
+    };
+    publish(out.grasps.publish(msg).map_err(|e| format!("{e:?}")), "grasps");
+    publish(
+        out.affordance
+            .publish(convert::mono8_msg(&detections.affordance, &header))
+            .map_err(|e| format!("{e:?}")),
+        "affordance",
+    );
+    if let Some(pose) = convert::best_pose_msg(&detections, &header) {
+        publish(out.pose.publish(pose).map_err(|e| format!("{e:?}")), "grasp_pose");
+    }
+    if let Some(img) = overlay_rgb {
+        publish(
+            out.overlay
+                .publish(convert::overlay_msg(&img, &detections, &header))
+                .map_err(|e| format!("{e:?}")),
+            "overlay",
+        );
+    }
+    s.counters.processed.fetch_add(1, Ordering::Relaxed);
+    s.counters
+        .inference_us
+        .fetch_add(start.elapsed().as_micros() as u64, Ordering::Relaxed);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn remapping_matches_relative_and_resolved_names() {
+        let args = RosArgs {
+            remaps: vec![
+                ("rgb/image".into(), "/camera/color/image_raw".into()),
+                ("/robot/depth/image".into(), "/camera/depth".into()),
+            ],
+            ..Default::default()
+        };
+        assert_eq!(remap(&args, "/robot", "rgb/image"), "/camera/color/image_raw");
+        assert_eq!(remap(&args, "/robot", "depth/image"), "/camera/depth");
+        assert_eq!(remap(&args, "/", "depth/image"), "depth/image");
+        assert_eq!(remap(&args, "/robot", "grasps"), "grasps");
+    }
+
+    #[test]
+    fn overrides_beat_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("p.yaml");
+        std::fs::write(&file, "grasp_detector:\n  ros__parameters:\n    top_k: 2\n    model: resnet_grid\n").unwrap();
+        let args = RosArgs {
+            params_files: vec![file],
+            params: vec![("top_k".into(), "4".into()), ("publish_overlay".into(), "true".into())],
+            ..Default::default()
+        };
+        let p = resolve_params(&args, "/grasp_detector").unwrap();
+        assert_eq!((p.top_k, p.publish_overlay), (4, true));
+        assert_eq!(p.model, crate::models::ModelKind::ResnetGrid);
+        let bad = RosArgs {
+            params: vec![("top_k".into(), "many".into())],
+            ..Default::default()
+        };
+        assert!(resolve_params(&bad, "/grasp_detector").is_err());
+    }
+}

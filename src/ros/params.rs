@@ -1,0 +1,404 @@
+//! The node's ROS parameters: one typed struct with defaults, filled from parameter files
+//! (`grasp_detector: ros__parameters: ...`), then `-p name:=value`, then set at run time.
+
+use super::RosError;
+use crate::detector::DetectorConfig;
+use crate::models::{shipped_bundle_path, BackendKind, ModelKind};
+use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
+use ros2_client::ParameterValue;
+use std::path::{Path, PathBuf};
+
+/// The model served when no parameter names one.
+pub const DEFAULT_MODEL: ModelKind = ModelKind::Graspnet;
+
+/// How DDS reliability is asked of the camera topics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reliability {
+    /// The ROS sensor-data profile: best effort, newest first.
+    BestEffort,
+    Reliable,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeParams {
+    pub model: ModelKind,
+    /// Bundle path; empty for the shipped bundle of `model`.
+    pub weights: String,
+    pub backend: BackendKind,
+    pub proposal_mode: ProposalMode,
+    pub crop_size: f64,
+    pub max_proposals: usize,
+    pub segment_min_height: f64,
+    pub segment_margin: f64,
+    pub score_threshold: f64,
+    pub top_k: usize,
+    pub nms_iou: f64,
+    pub max_per_proposal: usize,
+    pub sync_slop_ms: f64,
+    pub qos_reliability: Reliability,
+    pub qos_depth: usize,
+    pub threads: usize,
+    pub publish_overlay: bool,
+    /// Addresses of the interfaces DDS may use; `loopback` for this host only, `all` for every one.
+    pub dds_interfaces: Vec<String>,
+}
+
+impl Default for NodeParams {
+    fn default() -> Self {
+        let d = DetectorConfig::default();
+        let s = SegmentConfig::default();
+        Self {
+            model: DEFAULT_MODEL,
+            weights: String::new(),
+            backend: BackendKind::Flex,
+            proposal_mode: d.proposals.mode,
+            crop_size: d.proposals.crop_size,
+            max_proposals: s.max_objects,
+            segment_min_height: s.min_height,
+            segment_margin: s.margin,
+            score_threshold: 0.0,
+            top_k: d.top_k,
+            nms_iou: d.nms_iou,
+            max_per_proposal: d.max_per_proposal,
+            sync_slop_ms: 30.0,
+            qos_reliability: Reliability::BestEffort,
+            qos_depth: 5,
+            threads: 0,
+            publish_overlay: false,
+            dds_interfaces: vec!["loopback".into()],
+        }
+    }
+}
+
+/// Parameters read once at start-up (they shape DDS entities or thread pools).
+pub const STARTUP_ONLY: &[&str] = &["qos_reliability", "qos_depth", "threads", "dds_interfaces"];
+
+fn as_f64(name: &str, v: &ParameterValue) -> Result<f64, String> {
+    match v {
+        ParameterValue::Double(x) => Ok(*x),
+        ParameterValue::Integer(i) => Ok(*i as f64),
+        other => Err(format!("`{name}` must be a number, not {other:?}")),
+    }
+}
+
+fn as_count(name: &str, v: &ParameterValue) -> Result<usize, String> {
+    match v {
+        ParameterValue::Integer(i) if *i >= 0 => Ok(*i as usize),
+        other => Err(format!("`{name}` must be a non-negative integer, not {other:?}")),
+    }
+}
+
+fn as_str<'a>(name: &str, v: &'a ParameterValue) -> Result<&'a str, String> {
+    match v {
+        ParameterValue::String(s) => Ok(s),
+        other => Err(format!("`{name}` must be a string, not {other:?}")),
+    }
+}
+
+impl NodeParams {
+    /// Every parameter with its current value, as declared to ROS.
+    pub fn values(&self) -> Vec<(&'static str, ParameterValue)> {
+        use ParameterValue::*;
+        vec![
+            ("model", String(self.model.name().into())),
+            ("weights", String(self.weights.clone())),
+            ("backend", String(self.backend.name().into())),
+            ("proposal_mode", String(self.proposal_mode.name().into())),
+            ("crop_size", Double(self.crop_size)),
+            ("max_proposals", Integer(self.max_proposals as i64)),
+            ("segment_min_height", Double(self.segment_min_height)),
+            ("segment_margin", Double(self.segment_margin)),
+            ("score_threshold", Double(self.score_threshold)),
+            ("top_k", Integer(self.top_k as i64)),
+            ("nms_iou", Double(self.nms_iou)),
+            ("max_per_proposal", Integer(self.max_per_proposal as i64)),
+            ("sync_slop_ms", Double(self.sync_slop_ms)),
+            (
+                "qos_reliability",
+                String(
+                    match self.qos_reliability {
+                        Reliability::BestEffort => "best_effort",
+                        Reliability::Reliable => "reliable",
+                    }
+                    .into(),
+                ),
+            ),
+            ("qos_depth", Integer(self.qos_depth as i64)),
+            ("threads", Integer(self.threads as i64)),
+            ("publish_overlay", Boolean(self.publish_overlay)),
+            ("dds_interfaces", StringArray(self.dds_interfaces.clone())),
+        ]
+    }
+
+    /// Sets one parameter, checking its type and range; the struct is unchanged on error.
+    pub fn set(&mut self, name: &str, v: &ParameterValue) -> Result<(), String> {
+        let mut next = self.clone();
+        match name {
+            "model" => next.model = as_str(name, v)?.parse()?,
+            "weights" => next.weights = as_str(name, v)?.into(),
+            "backend" => next.backend = as_str(name, v)?.parse()?,
+            "proposal_mode" => next.proposal_mode = as_str(name, v)?.parse()?,
+            "crop_size" => next.crop_size = as_f64(name, v)?,
+            "max_proposals" => next.max_proposals = as_count(name, v)?,
+            "segment_min_height" => next.segment_min_height = as_f64(name, v)?,
+            "segment_margin" => next.segment_margin = as_f64(name, v)?,
+            "score_threshold" => next.score_threshold = as_f64(name, v)?,
+            "top_k" => next.top_k = as_count(name, v)?,
+            "nms_iou" => next.nms_iou = as_f64(name, v)?,
+            "max_per_proposal" => next.max_per_proposal = as_count(name, v)?,
+            "sync_slop_ms" => next.sync_slop_ms = as_f64(name, v)?,
+            "qos_reliability" => {
+                next.qos_reliability = match as_str(name, v)? {
+                    "best_effort" | "sensor_data" => Reliability::BestEffort,
+                    "reliable" => Reliability::Reliable,
+                    other => {
+                        return Err(format!(
+                            "`qos_reliability` is best_effort or reliable, not `{other}`"
+                        ))
+                    }
+                }
+            }
+            "qos_depth" => next.qos_depth = as_count(name, v)?,
+            "threads" => next.threads = as_count(name, v)?,
+            "publish_overlay" => match v {
+                ParameterValue::Boolean(b) => next.publish_overlay = *b,
+                other => return Err(format!("`publish_overlay` must be a bool, not {other:?}")),
+            },
+            "dds_interfaces" => match v {
+                ParameterValue::StringArray(a) => next.dds_interfaces = a.clone(),
+                ParameterValue::String(s) => next.dds_interfaces = vec![s.clone()],
+                other => {
+                    return Err(format!(
+                        "`dds_interfaces` must be a list of strings, not {other:?}"
+                    ))
+                }
+            },
+            _ => return Err(format!("unknown parameter `{name}`")),
+        }
+        next.validate()?;
+        *self = next;
+        Ok(())
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.detector_config().validate()?;
+        if !(self.sync_slop_ms.is_finite() && self.sync_slop_ms >= 0.0) {
+            return Err(format!("`sync_slop_ms` must be >= 0, not {}", self.sync_slop_ms));
+        }
+        if self.qos_depth == 0 {
+            return Err("`qos_depth` must be at least 1".into());
+        }
+        self.dds_network()?;
+        Ok(())
+    }
+
+    pub fn detector_config(&self) -> DetectorConfig {
+        DetectorConfig {
+            proposals: ProposalConfig {
+                mode: self.proposal_mode,
+                crop_size: self.crop_size,
+                segment: SegmentConfig {
+                    max_objects: self.max_proposals,
+                    min_height: self.segment_min_height,
+                    margin: self.segment_margin,
+                    ..SegmentConfig::default()
+                },
+            },
+            score_threshold: self.score_threshold as f32,
+            top_k: self.top_k,
+            nms_iou: self.nms_iou,
+            max_per_proposal: self.max_per_proposal,
+        }
+    }
+
+    /// The bundle to load: `weights`, or the shipped one for `model`.
+    pub fn bundle_path(&self) -> PathBuf {
+        if self.weights.is_empty() {
+            shipped_bundle_path(self.model)
+        } else {
+            PathBuf::from(&self.weights)
+        }
+    }
+
+    /// The interface addresses for DDS: `None` for all of them.
+    pub fn dds_network(&self) -> Result<Option<Vec<std::net::IpAddr>>, String> {
+        let mut out = Vec::new();
+        for s in &self.dds_interfaces {
+            match s.as_str() {
+                "all" => return Ok(None),
+                "loopback" | "localhost" => out.push(std::net::Ipv4Addr::LOCALHOST.into()),
+                ip => out.push(ip.parse().map_err(|_| {
+                    format!("`dds_interfaces`: `{ip}` is not an IP address, `loopback` or `all`")
+                })?),
+            }
+        }
+        if out.is_empty() {
+            return Err("`dds_interfaces` is empty (use `all` for every interface)".into());
+        }
+        Ok(Some(out))
+    }
+}
+
+/// A YAML scalar or list as a ROS parameter value.
+pub fn yaml_to_value(v: &serde_yaml::Value) -> Result<ParameterValue, String> {
+    use serde_yaml::Value as Y;
+    Ok(match v {
+        Y::Bool(b) => ParameterValue::Boolean(*b),
+        Y::Number(n) if n.is_i64() => ParameterValue::Integer(n.as_i64().unwrap_or_default()),
+        Y::Number(n) => ParameterValue::Double(n.as_f64().unwrap_or(f64::NAN)),
+        Y::String(s) => ParameterValue::String(s.clone()),
+        Y::Sequence(items) => {
+            let vals: Vec<ParameterValue> =
+                items.iter().map(yaml_to_value).collect::<Result<_, _>>()?;
+            if vals.iter().all(|v| matches!(v, ParameterValue::String(_))) {
+                ParameterValue::StringArray(
+                    vals.into_iter()
+                        .filter_map(|v| match v {
+                            ParameterValue::String(s) => Some(s),
+                            _ => None,
+                        })
+                        .collect(),
+                )
+            } else if vals.iter().all(|v| matches!(v, ParameterValue::Integer(_))) {
+                ParameterValue::IntegerArray(
+                    vals.into_iter()
+                        .filter_map(|v| match v {
+                            ParameterValue::Integer(i) => Some(i),
+                            _ => None,
+                        })
+                        .collect(),
+                )
+            } else {
+                return Err(format!("unsupported list {v:?}"));
+            }
+        }
+        Y::Null => ParameterValue::NotSet,
+        other => return Err(format!("unsupported value {other:?}")),
+    })
+}
+
+/// The parameters a file gives this node: sections `/**`, `node`, `/node`, `/ns/node` and
+/// `/**/node`, in that order, each under `ros__parameters`; nested maps join names with `.`.
+pub fn read_params_file(
+    path: &Path,
+    fully_qualified_node: &str,
+) -> Result<Vec<(String, ParameterValue)>, RosError> {
+    let bad = |reason: String| RosError::ParamsFile {
+        path: path.display().to_string(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let doc: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let map = doc
+        .as_mapping()
+        .ok_or_else(|| bad("expected a map of node names".into()))?;
+    let base = fully_qualified_node.rsplit('/').next().unwrap_or_default();
+    let wanted = [
+        "/**".to_string(),
+        base.to_string(),
+        format!("/{base}"),
+        fully_qualified_node.to_string(),
+        format!("/**/{base}"),
+    ];
+    let mut out = Vec::new();
+    let mut found = false;
+    for key in &wanted {
+        let Some(section) = map.get(serde_yaml::Value::String(key.clone())) else {
+            continue;
+        };
+        found = true;
+        let params = section
+            .get("ros__parameters")
+            .ok_or_else(|| bad(format!("section `{key}` has no `ros__parameters`")))?;
+        flatten("", params, &mut out).map_err(bad)?;
+    }
+    if !found {
+        return Err(bad(format!(
+            "no section for node `{fully_qualified_node}` (expected `{base}:` or `/**:`)"
+        )));
+    }
+    Ok(out)
+}
+
+fn flatten(
+    prefix: &str,
+    v: &serde_yaml::Value,
+    out: &mut Vec<(String, ParameterValue)>,
+) -> Result<(), String> {
+    let map = v
+        .as_mapping()
+        .ok_or_else(|| format!("`{prefix}` should hold a map of parameters"))?;
+    for (k, v) in map {
+        let k = k.as_str().ok_or_else(|| format!("bad parameter name {k:?}"))?;
+        let name = if prefix.is_empty() {
+            k.to_string()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        if v.is_mapping() {
+            flatten(&name, v, out)?;
+        } else {
+            out.push((name.clone(), yaml_to_value(v).map_err(|e| format!("`{name}`: {e}"))?));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_value_reads_back() {
+        let p = NodeParams::default();
+        let mut q = NodeParams {
+            top_k: 1,
+            publish_overlay: true,
+            ..Default::default()
+        };
+        for (name, v) in p.values() {
+            q.set(name, &v).unwrap();
+        }
+        assert_eq!(p, q);
+    }
+
+    #[test]
+    fn bad_values_leave_the_params_alone() {
+        let mut p = NodeParams::default();
+        let before = p.clone();
+        assert!(p.set("top_k", &ParameterValue::Integer(0)).is_err());
+        assert!(p.set("top_k", &ParameterValue::String("3".into())).is_err());
+        assert!(p.set("model", &ParameterValue::String("alexnet".into())).is_err());
+        assert!(p.set("nms_iou", &ParameterValue::Double(1.5)).is_err());
+        assert!(p.set("dds_interfaces", &ParameterValue::StringArray(vec!["eth0".into()])).is_err());
+        assert!(p.set("no_such", &ParameterValue::Boolean(true)).is_err());
+        assert_eq!(p, before);
+        p.set("crop_size", &ParameterValue::Integer(300)).unwrap();
+        assert_eq!(p.crop_size, 300.0);
+    }
+
+    #[test]
+    fn reads_a_ros_parameter_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.yaml");
+        std::fs::write(
+            &path,
+            "/**:\n  ros__parameters:\n    top_k: 2\ngrasp_detector:\n  ros__parameters:\n    \
+             model: resnet_grid\n    top_k: 3\n    dds_interfaces: [all]\nother:\n  ros__parameters:\n    x: 1\n",
+        )
+        .unwrap();
+        let values = read_params_file(&path, "/grasp_detector").unwrap();
+        let mut p = NodeParams::default();
+        for (n, v) in &values {
+            p.set(n, v).unwrap();
+        }
+        assert_eq!(p.model, ModelKind::ResnetGrid);
+        assert_eq!(p.top_k, 3, "the node's own section wins over /**");
+        assert_eq!(p.dds_network().unwrap(), None);
+        assert!(read_params_file(&path, "/elsewhere/nobody").is_ok(), "/** applies to all");
+        std::fs::write(&path, "other:\n  ros__parameters:\n    x: 1\n").unwrap();
+        assert!(read_params_file(&path, "/grasp_detector").is_err());
+        std::fs::write(&path, "grasp_detector: [").unwrap();
+        assert!(read_params_file(&path, "/grasp_detector").is_err());
+    }
+}
