@@ -42,7 +42,7 @@ fn main() -> std::process::ExitCode {
     let level = ros_args.log_level.clone().unwrap_or_else(|| "info".into());
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         EnvFilter::new(format!(
-            "{level},ros2_client=warn,rustdds=warn,ros2_client::rosout=off"
+            "{level},ros2_client=warn,ros2_client::rosout=off,rustdds=error,rustdds::network::udp_listener=off"
         ))
     });
     tracing_subscriber::registry()

@@ -175,13 +175,23 @@ pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParam
     Ok(params)
 }
 
-fn remap(args: &RosArgs, namespace: &str, name: &str) -> String {
-    let absolute = format!("{}/{name}", namespace.trim_end_matches('/'));
-    args.remaps
+/// The fully qualified name of topic `name` after remapping. Names are resolved here because
+/// ros2-client joins a relative name to the root namespace as `//name`.
+fn resolve_topic(args: &RosArgs, namespace: &str, node: &str, name: &str) -> String {
+    let ns = namespace.trim_end_matches('/');
+    let absolute = |n: &str| match n {
+        n if n.starts_with('/') => n.to_string(),
+        n if n.starts_with("~/") => format!("{ns}/{node}/{}", &n[2..]),
+        n => format!("{ns}/{n}"),
+    };
+    let own = absolute(name);
+    let target = args
+        .remaps
         .iter()
         .rev()
-        .find(|(from, _)| from == name || *from == absolute)
-        .map_or_else(|| name.to_string(), |(_, to)| to.clone())
+        .find(|(from, _)| from == name || absolute(from) == own)
+        .map_or(name, |(_, to)| to.as_str());
+    absolute(target)
 }
 
 fn topic_name(to: &str) -> Result<Name, RosError> {
@@ -304,7 +314,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let ns = node.namespace().to_string();
     let sub_qos = camera_qos(&params);
     let subscribe = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
-        let resolved = remap(&args, &ns, name);
+        let resolved = resolve_topic(&args, &ns, &base, name);
         let topic = node
             .create_topic(
                 &topic_name(&resolved)?,
@@ -330,7 +340,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     let out_qos = output_qos();
     let publisher = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
-        let resolved = remap(&args, &ns, name);
+        let resolved = resolve_topic(&args, &ns, &base, name);
         let topic = node
             .create_topic(&topic_name(&resolved)?, MessageTypeName::new(ty.0, ty.1), &out_qos)
             .map_err(|e| RosError::Dds(e.to_string()))?;
@@ -427,7 +437,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     if worker.join().is_err() {
         error!("the inference thread panicked");
     }
-    node.stop_spinner();
+    drop(node);
     runtime.shutdown_timeout(Duration::from_secs(2));
     log_stats(&shared);
     Ok(())
@@ -592,14 +602,16 @@ mod tests {
         let args = RosArgs {
             remaps: vec![
                 ("rgb/image".into(), "/camera/color/image_raw".into()),
-                ("/robot/depth/image".into(), "/camera/depth".into()),
+                ("/robot/depth/image".into(), "camera/depth".into()),
             ],
             ..Default::default()
         };
-        assert_eq!(remap(&args, "/robot", "rgb/image"), "/camera/color/image_raw");
-        assert_eq!(remap(&args, "/robot", "depth/image"), "/camera/depth");
-        assert_eq!(remap(&args, "/", "depth/image"), "depth/image");
-        assert_eq!(remap(&args, "/robot", "grasps"), "grasps");
+        let r = |ns, name| resolve_topic(&args, ns, "grasp_detector", name);
+        assert_eq!(r("/robot", "rgb/image"), "/camera/color/image_raw");
+        assert_eq!(r("/robot", "depth/image"), "/robot/camera/depth");
+        assert_eq!(r("/", "depth/image"), "/depth/image");
+        assert_eq!(r("/", "grasps"), "/grasps");
+        assert_eq!(r("/robot", "~/status"), "/robot/grasp_detector/status");
     }
 
     #[test]

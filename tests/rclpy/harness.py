@@ -1,0 +1,240 @@
+"""Shared pieces of the rclpy tests: the node as a process, an rclpy client that publishes
+frames and collects what comes back, Cornell frames and the rectangle metric."""
+
+import math
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from PIL import Image as PilImage
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from shapely.geometry import Polygon
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from grasp_msgs.msg import GraspDetections
+from sensor_msgs.msg import CameraInfo, Image
+
+REPO = Path(__file__).resolve().parents[2]
+CORNELL = (REPO / ".." / "shared" / "data" / "cornell").resolve()
+KINECT = (525.0, 525.0, 319.5, 239.5)
+
+
+def node_binary():
+    if os.environ.get("GRASP_NODE_BIN"):
+        return os.environ["GRASP_NODE_BIN"]
+    target = os.environ.get("CARGO_TARGET_DIR", str(REPO / "target"))
+    return str(Path(target) / "debug" / "grasp_node")
+
+
+class NodeProcess:
+    """grasp_node started with ROS arguments; always stopped by `stop` (the fixture calls it)."""
+
+    def __init__(self, *ros_args, env=None):
+        self.log = tempfile.NamedTemporaryFile("w+", prefix="grasp_node_", suffix=".log", delete=False)
+        cmd = [node_binary(), "--ros-args", *ros_args]
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
+                                     env={**os.environ, **(env or {})})
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def output(self):
+        with open(self.log.name) as f:
+            return f.read()
+
+    def wait_for_log(self, text, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.output():
+                return True
+            if not self.alive():
+                return False
+            time.sleep(0.05)
+        return False
+
+    def stop(self):
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+def stamp_of(ns):
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def image_msg(array, encoding, stamp, frame_id="camera_color_optical_frame"):
+    msg = Image()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = array.shape[:2]
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    data = np.ascontiguousarray(array)
+    msg.step = data.strides[0]
+    msg.data = data.tobytes()
+    return msg
+
+
+def raw_image(width, height, encoding, step, data, stamp, frame_id="camera"):
+    msg = Image()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.width, msg.height, msg.encoding, msg.step = width, height, encoding, step
+    msg.data = bytes(data)
+    return msg
+
+
+def camera_info_msg(width, height, stamp, k=KINECT, frame_id="camera_color_optical_frame"):
+    fx, fy, cx, cy = k
+    info = CameraInfo()
+    info.header.stamp = stamp
+    info.header.frame_id = frame_id
+    info.width, info.height = width, height
+    info.distortion_model = "plumb_bob"
+    info.d = [0.0] * 5
+    info.k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.p = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return info
+
+
+def read_cpos(path):
+    pts = [tuple(map(float, line.split())) for line in open(path) if line.strip()]
+    rects = [pts[i:i + 4] for i in range(0, len(pts) - 3, 4)]
+    return [r for r in rects if all(math.isfinite(c) for p in r for c in p)]
+
+
+def cornell_frame(stem):
+    """(rgb HxWx3 uint8, depth HxW float32 z-metres with NaN holes, positive rectangles)."""
+    rgb = np.array(PilImage.open(CORNELL / f"{stem}r.png").convert("RGB"))
+    rng = np.array(PilImage.open(CORNELL / f"{stem}d.tiff"), dtype=np.float32)
+    # The TIFFs hold distance from the camera centre; ROS depth images hold z.
+    h, w = rng.shape
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    fx, fy, cx, cy = KINECT
+    ray = np.sqrt(((u - cx) / fx) ** 2 + ((v - cy) / fy) ** 2 + 1.0)
+    depth = (rng / ray).astype(np.float32)
+    depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+    return rgb, depth, read_cpos(CORNELL / f"{stem}cpos.txt")
+
+
+def rect_corners(r):
+    c, s = math.cos(r.angle), math.sin(r.angle)
+    d = (c * r.width / 2, s * r.width / 2)
+    n = (-s * r.height / 2, c * r.height / 2)
+    return [(r.x + a * d[0] + b * n[0], r.y + a * d[1] + b * n[1])
+            for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+
+
+def label_angle(corners):
+    (x1, y1), (x2, y2) = corners[0], corners[1]
+    return math.atan2(y2 - y1, x2 - x1)
+
+
+def rectangle_metric(rect, labels, iou_min=0.25, angle_max_deg=30.0):
+    """True when `rect` (a GraspRectangle) matches one label (four corners) as the papers do."""
+    p = Polygon(rect_corners(rect))
+    for corners in labels:
+        d = abs(rect.angle - label_angle(corners)) % math.pi
+        d = min(d, math.pi - d)
+        if math.degrees(d) >= angle_max_deg:
+            continue
+        q = Polygon(corners)
+        union = p.union(q).area
+        if union > 0 and p.intersection(q).area / union > iou_min:
+            return True
+    return False
+
+
+class Client:
+    """An rclpy node that talks to grasp_node the way a camera driver and a robot would."""
+
+    def __init__(self, name="grasp_test_client", namespace="", reliable_camera=False):
+        self.node = Node(name, namespace=namespace)
+        cam_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.rgb = self.node.create_publisher(Image, "rgb/image", cam_qos)
+        self.depth = self.node.create_publisher(Image, "depth/image", cam_qos)
+        self.info = self.node.create_publisher(CameraInfo, "rgb/camera_info", cam_qos)
+        out_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.detections = []
+        self.affordances = []
+        self.poses = []
+        self.overlays = []
+        self.subs = [
+            self.node.create_subscription(GraspDetections, "grasps", self.detections.append, out_qos),
+            self.node.create_subscription(Image, "affordance", self.affordances.append, out_qos),
+            self.node.create_subscription(PoseStamped, "grasp_pose", self.poses.append, out_qos),
+            self.node.create_subscription(Image, "overlay", self.overlays.append, out_qos),
+        ]
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            rclpy.spin_once(self.node, timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def wait_matched(self, node_proc=None, timeout=60.0):
+        """Until the node's subscriptions match our publishers and its publishers our
+        subscriptions (DDS discovery), or the node died."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if node_proc is not None and not node_proc.alive():
+                raise AssertionError("grasp_node exited:\n" + node_proc.output())
+            pubs_ok = all(p.get_subscription_count() > 0 for p in (self.rgb, self.depth, self.info))
+            subs_ok = self.subs[0].get_publisher_count() > 0 and self.subs[1].get_publisher_count() > 0
+            if pubs_ok and subs_ok:
+                return
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+        raise AssertionError("no DDS match with grasp_node within %.0f s" % timeout)
+
+    def publish_frame(self, rgb_msg, depth_msg, info_msg=None):
+        if info_msg is not None:
+            self.info.publish(info_msg)
+        self.rgb.publish(rgb_msg)
+        self.depth.publish(depth_msg)
+
+    def detect(self, make_msgs, timeout=30.0, resend=2.0):
+        """Publishes `make_msgs(stamp)` = (rgb, depth, info) until a GraspDetections with one of
+        the published stamps comes back (best-effort camera topics may lose a frame)."""
+        deadline = time.monotonic() + timeout
+        sent = {}
+        while time.monotonic() < deadline:
+            ns = time.time_ns()
+            rgb, depth, info = make_msgs(stamp_of(ns))
+            sent[(rgb.header.stamp.sec, rgb.header.stamp.nanosec)] = rgb
+            self.publish_frame(rgb, depth, info)
+            until = time.monotonic() + resend
+            while time.monotonic() < min(until, deadline):
+                rclpy.spin_once(self.node, timeout_sec=0.05)
+                for d in self.detections:
+                    key = (d.header.stamp.sec, d.header.stamp.nanosec)
+                    if key in sent:
+                        return d
+        raise AssertionError("no detections within %.0f s" % timeout)
+
+    def wait_for(self, items, predicate, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for x in items:
+                if predicate(x):
+                    return x
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+        return None
+
+    def destroy(self):
+        self.node.destroy_node()
+
+
