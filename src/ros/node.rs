@@ -148,6 +148,22 @@ pub fn domain_id_from_env() -> Result<u16, RosError> {
     }
 }
 
+/// A DDS context in `ROS_DOMAIN_ID`, on the given interfaces only (`None`: all of them).
+pub fn dds_context(interfaces: Option<&[std::net::IpAddr]>) -> Result<Context, RosError> {
+    let domain = domain_id_from_env()?;
+    let mut builder =
+        DomainParticipantBuilder::new(domain).socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER);
+    if let Some(addrs) = interfaces {
+        builder = builder.with_only_networks(addrs.to_vec());
+    }
+    let participant = builder.build().map_err(|e| RosError::Dds(e.to_string()))?;
+    info!(
+        "DDS domain {domain}, interfaces {}",
+        interfaces.map_or("all".to_string(), |a| format!("{a:?}"))
+    );
+    Context::from_domain_participant(participant).map_err(|e| RosError::Dds(e.to_string()))
+}
+
 /// Parameters from defaults, then the files, then `-p` overrides.
 pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParams, RosError> {
     let mut params = NodeParams::default();
@@ -249,23 +265,11 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         params.bundle_path().display()
     );
 
-    let domain = domain_id_from_env()?;
-    let mut builder =
-        DomainParticipantBuilder::new(domain).socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER);
     let network = params.dds_network().map_err(|e| RosError::Param {
         name: "dds_interfaces".into(),
         reason: e,
     })?;
-    if let Some(addrs) = &network {
-        builder = builder.with_only_networks(addrs.clone());
-    }
-    let participant = builder.build().map_err(|e| RosError::Dds(e.to_string()))?;
-    let context =
-        Context::from_domain_participant(participant).map_err(|e| RosError::Dds(e.to_string()))?;
-    info!(
-        "DDS domain {domain}, interfaces {}",
-        network.map_or("all".to_string(), |a| format!("{a:?}"))
-    );
+    let context = dds_context(network.as_deref())?;
 
     let shared = Arc::new(Shared {
         pairer: Mutex::new(StampPairer::new(
