@@ -5,7 +5,7 @@
 # msg/ changes. Prints nothing but progress; source `$GRASP_ROS_VENV/ros_env` afterwards.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CACHE="${GRASP_CACHE:-$HOME/.cache/grasp_detector}"
+CACHE="${GRASP_CACHE_DIR:-$HOME/.cache/grasp_detector}"
 VENV="${GRASP_ROS_VENV:-$CACHE/ros-venv}"
 PY="${PYTHON:-python3.11}"
 WHEELS=(

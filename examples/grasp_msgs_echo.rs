@@ -17,12 +17,19 @@ fn main() -> anyhow::Result<()> {
         )
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let qos = QosProfile::publisher_default();
-    let ty = || MessageTypeName::new(type_names::GRASP_DETECTIONS.0, type_names::GRASP_DETECTIONS.1);
+    let ty = || {
+        MessageTypeName::new(
+            type_names::GRASP_DETECTIONS.0,
+            type_names::GRASP_DETECTIONS.1,
+        )
+    };
     let input = node.create_topic(&Name::parse("/grasp_echo/in")?, ty(), &qos)?;
     let output = node.create_topic(&Name::parse("/grasp_echo/out")?, ty(), &qos)?;
     let sub = node.create_subscription::<GraspDetections>(&input, Some(qos.clone()))?;
     let publisher = node.create_publisher::<GraspDetections>(&output, Some(qos.clone()))?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     let spinner = node.spinner()?;
     runtime.spawn(spinner.spin());
     runtime.block_on(async {

@@ -17,7 +17,10 @@ const STANDARD: &[(&str, &str)] = &[
         "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify",
     ),
     ("Point", "float64 x\nfloat64 y\nfloat64 z"),
-    ("Quaternion", "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1"),
+    (
+        "Quaternion",
+        "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1",
+    ),
     ("Pose", "Point position\nQuaternion orientation"),
     ("PoseStamped", "std_msgs/Header header\nPose pose"),
     (
@@ -120,7 +123,10 @@ fn grasp_msgs_structs_mirror_the_msg_files() {
     // The CMake package lists exactly these files.
     let cmake = std::fs::read_to_string(dir.parent().unwrap().join("CMakeLists.txt")).unwrap();
     for name in seen.keys() {
-        assert!(cmake.contains(&format!("\"msg/{name}.msg\"")), "{name} not in CMakeLists.txt");
+        assert!(
+            cmake.contains(&format!("\"msg/{name}.msg\"")),
+            "{name} not in CMakeLists.txt"
+        );
     }
 }
 
@@ -138,5 +144,11 @@ fn the_parser_sees_mismatches() {
     let a = parse_msg("float64 x\nfloat32 y");
     assert_ne!(a, parse_msg("float32 y\nfloat64 x"));
     assert_ne!(a, parse_msg("float64 x\nfloat64 y"));
-    assert_eq!(format_of("float64[9]"), Format::TupleArray { content: Box::new(Format::F64), size: 9 });
+    assert_eq!(
+        format_of("float64[9]"),
+        Format::TupleArray {
+            content: Box::new(Format::F64),
+            size: 9
+        }
+    );
 }

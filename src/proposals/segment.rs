@@ -89,7 +89,9 @@ impl Plane {
         );
         let w = nalgebra::Vector3::new(p[0][2], p[1][2], p[2][2]);
         let x = m.lu().solve(&w)?;
-        x.iter().all(|v| v.is_finite()).then(|| Self([x[0], x[1], x[2]]))
+        x.iter()
+            .all(|v| v.is_finite())
+            .then(|| Self([x[0], x[1], x[2]]))
     }
 
     fn depth_at(&self, u: f64, v: f64) -> f64 {
@@ -107,7 +109,9 @@ fn refit(samples: &[[f64; 3]]) -> Option<Plane> {
         atb += r * s[2];
     }
     let x = ata.lu().solve(&atb)?;
-    x.iter().all(|v| v.is_finite()).then(|| Plane([x[0], x[1], x[2]]))
+    x.iter()
+        .all(|v| v.is_finite())
+        .then(|| Plane([x[0], x[1], x[2]]))
 }
 
 fn fit_plane(depth: &DepthImage, config: &SegmentConfig) -> Option<Plane> {
@@ -194,15 +198,12 @@ pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<Segmen
         .iter()
         .filter(|b| b[4] > 0 && b[4] >= min_area)
         .map(|b| SegmentedObject {
-            center: [
-                f64::from(b[0] + b[2]) / 2.0,
-                f64::from(b[1] + b[3]) / 2.0,
-            ],
+            center: [f64::from(b[0] + b[2]) / 2.0, f64::from(b[1] + b[3]) / 2.0],
             size: f64::from((b[2] - b[0] + 1).max(b[3] - b[1] + 1)),
             area: b[4] as usize,
         })
         .collect();
-    objects.sort_by(|a, b| b.area.cmp(&a.area));
+    objects.sort_by_key(|o| std::cmp::Reverse(o.area));
     objects.truncate(config.max_objects);
     objects
 }

@@ -18,7 +18,9 @@ pub struct RosArgs {
 }
 
 /// Splits the command line into the program's own arguments and the ROS arguments.
-pub fn split_ros_args(args: impl IntoIterator<Item = String>) -> Result<(Vec<String>, RosArgs), RosError> {
+pub fn split_ros_args(
+    args: impl IntoIterator<Item = String>,
+) -> Result<(Vec<String>, RosArgs), RosError> {
     let mut own = Vec::new();
     let mut ros = RosArgs::default();
     let mut it = args.into_iter();
@@ -40,12 +42,13 @@ pub fn split_ros_args(args: impl IntoIterator<Item = String>) -> Result<(Vec<Str
         match a.as_str() {
             "--ros-args" => {}
             "--" => in_ros = false,
-            "--params-file" => ros.params_files.push(PathBuf::from(value("--params-file")?)),
+            "--params-file" => ros
+                .params_files
+                .push(PathBuf::from(value("--params-file")?)),
             "-p" | "--param" => {
                 let v = value(&a)?;
-                let (name, val) = split_assignment(&v).ok_or_else(|| {
-                    bad(format!("`{a} {v}`: expected name:=value"))
-                })?;
+                let (name, val) = split_assignment(&v)
+                    .ok_or_else(|| bad(format!("`{a} {v}`: expected name:=value")))?;
                 ros.params.push((name.into(), val.into()));
             }
             "-r" | "--remap" => {
@@ -64,8 +67,11 @@ pub fn split_ros_args(args: impl IntoIterator<Item = String>) -> Result<(Vec<Str
                 }
             }
             "--log-level" => ros.log_level = Some(value("--log-level")?),
-            "--enable-rosout-logs" | "--disable-rosout-logs" | "--enable-stdout-logs"
-            | "--disable-stdout-logs" | "--enable-external-lib-logs"
+            "--enable-rosout-logs"
+            | "--disable-rosout-logs"
+            | "--enable-stdout-logs"
+            | "--disable-stdout-logs"
+            | "--enable-external-lib-logs"
             | "--disable-external-lib-logs" => {}
             other => return Err(bad(format!("unknown ROS argument `{other}`"))),
         }
@@ -104,8 +110,7 @@ mod tests {
 
     #[test]
     fn sections_and_terminator() {
-        let (own, ros) =
-            split("node --ros-args -p a:=1 -- --help --ros-args -p b:=x:=y").unwrap();
+        let (own, ros) = split("node --ros-args -p a:=1 -- --help --ros-args -p b:=x:=y").unwrap();
         assert_eq!(own, vec!["node", "--help"]);
         assert_eq!(ros.params[1], ("b".into(), "x:=y".into()));
     }

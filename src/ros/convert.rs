@@ -76,7 +76,11 @@ impl InputError {
 }
 
 /// Checks size, step and data length; returns the row stride in bytes.
-fn check_layout(topic: &'static str, msg: &Image, bytes_per_pixel: u64) -> Result<usize, InputError> {
+fn check_layout(
+    topic: &'static str,
+    msg: &Image,
+    bytes_per_pixel: u64,
+) -> Result<usize, InputError> {
     let (width, height) = (msg.width, msg.height);
     if width == 0 || height == 0 {
         return Err(InputError::Empty {
@@ -167,14 +171,30 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
         if millimetres {
             for b in row[..w * 2].chunks_exact(2) {
                 let b = [b[0], b[1]];
-                let mm = if big { u16::from_be_bytes(b) } else { u16::from_le_bytes(b) };
-                out.push(if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 });
+                let mm = if big {
+                    u16::from_be_bytes(b)
+                } else {
+                    u16::from_le_bytes(b)
+                };
+                out.push(if mm == 0 {
+                    f32::NAN
+                } else {
+                    f32::from(mm) / 1000.0
+                });
             }
         } else {
             for b in row[..w * 4].chunks_exact(4) {
                 let b = [b[0], b[1], b[2], b[3]];
-                let m = if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
-                out.push(if m.is_finite() && m > 0.0 { m } else { f32::NAN });
+                let m = if big {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+                out.push(if m.is_finite() && m > 0.0 {
+                    m
+                } else {
+                    f32::NAN
+                });
             }
         }
     }
@@ -244,7 +264,13 @@ fn pose_msg(p: &crate::frame::GraspPose) -> Pose {
 }
 
 /// The detections message of one frame, `header` copied from its RGB image.
-pub fn detections_msg(d: &Detections, header: &Header, model: &str, w: u32, h: u32) -> GraspDetections {
+pub fn detections_msg(
+    d: &Detections,
+    header: &Header,
+    model: &str,
+    w: u32,
+    h: u32,
+) -> GraspDetections {
     GraspDetections {
         header: header.clone(),
         model: model.into(),
@@ -363,7 +389,13 @@ mod tests {
         assert_eq!(d.get_pixel(2, 0).0[0], 0.25);
 
         let m = [0.75f32, f32::INFINITY, -1.0];
-        let mut msg = image("32FC1", 3, 1, 12, m.iter().flat_map(|v| v.to_be_bytes()).collect());
+        let mut msg = image(
+            "32FC1",
+            3,
+            1,
+            12,
+            m.iter().flat_map(|v| v.to_be_bytes()).collect(),
+        );
         msg.is_bigendian = 1;
         let d = depth_from_msg(&msg).unwrap();
         assert_eq!(d.get_pixel(0, 0).0[0], 0.75);

@@ -165,9 +165,21 @@ mod tests {
 
     #[test]
     fn time_nanos_round_trip() {
-        for n in [0i64, 1, 999_999_999, 1_000_000_000, 1_765_000_000_123_456_789] {
+        for n in [
+            0i64,
+            1,
+            999_999_999,
+            1_000_000_000,
+            1_765_000_000_123_456_789,
+        ] {
             assert_eq!(Time::from_nanos(n).to_nanos(), n);
         }
-        assert_eq!(Time::from_nanos(1_500_000_000), Time { sec: 1, nanosec: 500_000_000 });
+        assert_eq!(
+            Time::from_nanos(1_500_000_000),
+            Time {
+                sec: 1,
+                nanosec: 500_000_000
+            }
+        );
     }
 }

@@ -14,8 +14,7 @@ use futures::StreamExt;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
-    Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher,
-    QosProfile,
+    Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile,
 };
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -57,7 +56,10 @@ impl WarnLimiter {
         match last.get_mut(kind) {
             Some((at, held)) if now.duration_since(*at) < WARN_INTERVAL => *held += 1,
             Some((at, held)) => {
-                warn!(kind, "{message} (and {held} more like it since the last warning)");
+                warn!(
+                    kind,
+                    "{message} (and {held} more like it since the last warning)"
+                );
                 *at = now;
                 *held = 0;
             }
@@ -111,14 +113,19 @@ impl Shared {
             return Ok(());
         }
         if STARTUP_ONLY.contains(&name) {
-            return Err(format!("`{name}` is read at start-up only; restart the node"));
+            return Err(format!(
+                "`{name}` is read at start-up only; restart the node"
+            ));
         }
         let reload = next.model != current.model
             || next.weights != current.weights
             || next.backend != current.backend;
         if reload {
             let detector = load_detector(&next).map_err(|e| {
-                warn!("refused {name} = {value:?}: {e}; {} keeps serving", current.model.name());
+                warn!(
+                    "refused {name} = {value:?}: {e}; {} keeps serving",
+                    current.model.name()
+                );
                 e
             })?;
             *lock(&self.detector) = detector;
@@ -176,10 +183,12 @@ pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParam
             if name == "use_sim_time" {
                 continue;
             }
-            params.set(&name, &value).map_err(|e| RosError::ParamsFile {
-                path: file.display().to_string(),
-                reason: e,
-            })?;
+            params
+                .set(&name, &value)
+                .map_err(|e| RosError::ParamsFile {
+                    path: file.display().to_string(),
+                    reason: e,
+                })?;
         }
     }
     for (name, text) in &args.params {
@@ -300,7 +309,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
             let mut next = current.clone();
             next.set(name, value)?;
             if next != current && STARTUP_ONLY.contains(&name) {
-                return Err(format!("`{name}` is read at start-up only; restart the node"));
+                return Err(format!(
+                    "`{name}` is read at start-up only; restart the node"
+                ));
             }
             Ok(())
         }))
@@ -346,7 +357,11 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let publisher = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
         let resolved = resolve_topic(&args, &ns, &base, name);
         let topic = node
-            .create_topic(&topic_name(&resolved)?, MessageTypeName::new(ty.0, ty.1), &out_qos)
+            .create_topic(
+                &topic_name(&resolved)?,
+                MessageTypeName::new(ty.0, ty.1),
+                &out_qos,
+            )
             .map_err(|e| RosError::Dds(e.to_string()))?;
         info!("publishing {resolved}");
         Ok(topic)
@@ -412,7 +427,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                         s.frames.put(pair);
                     }
                 }
-                Err(e) => s.warnings.warn("depth_read", &format!("depth/image: {e:?}")),
+                Err(e) => s
+                    .warnings
+                    .warn("depth_read", &format!("depth/image: {e:?}")),
             }
         }
     });
@@ -422,7 +439,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         while let Some(r) = stream.next().await {
             match r {
                 Ok((msg, _)) => *lock(&s.camera_info) = Some(msg),
-                Err(e) => s.warnings.warn("info_read", &format!("rgb/camera_info: {e:?}")),
+                Err(e) => s
+                    .warnings
+                    .warn("info_read", &format!("rgb/camera_info: {e:?}")),
             }
         }
     });
@@ -504,12 +523,12 @@ fn inference_loop(s: &Shared, out: &Outputs) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
                 s.counters.skipped.fetch_add(1, Ordering::Relaxed);
-                s.warnings
-                    .warn(e.kind(), &format!("frame skipped: {e}"));
+                s.warnings.warn(e.kind(), &format!("frame skipped: {e}"));
             }
             Err(_) => {
                 s.counters.skipped.fetch_add(1, Ordering::Relaxed);
-                s.warnings.warn("panic", "frame skipped: detection panicked");
+                s.warnings
+                    .warn("panic", "frame skipped: detection panicked");
             }
         }
     }
@@ -554,7 +573,10 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
     let (w, h) = rgb.dimensions();
     let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
         convert::intrinsics_from_camera_info(info, w, h)
-            .map_err(|e| s.warnings.warn("camera_info", &format!("{e}; no 3D grasps")))
+            .map_err(|e| {
+                s.warnings
+                    .warn("camera_info", &format!("{e}; no 3D grasps"))
+            })
             .ok()
     });
     let header: Header = rgb_msg.header.clone();
@@ -572,7 +594,10 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
             s.warnings.warn(topic, &format!("publishing {topic}: {e}"));
         }
     };
-    publish(out.grasps.publish(msg).map_err(|e| format!("{e:?}")), "grasps");
+    publish(
+        out.grasps.publish(msg).map_err(|e| format!("{e:?}")),
+        "grasps",
+    );
     publish(
         out.affordance
             .publish(convert::mono8_msg(&detections.affordance, &header))
@@ -580,7 +605,10 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
         "affordance",
     );
     if let Some(pose) = convert::best_pose_msg(&detections, &header) {
-        publish(out.pose.publish(pose).map_err(|e| format!("{e:?}")), "grasp_pose");
+        publish(
+            out.pose.publish(pose).map_err(|e| format!("{e:?}")),
+            "grasp_pose",
+        );
     }
     if let Some(img) = overlay_rgb {
         publish(
@@ -622,10 +650,17 @@ mod tests {
     fn overrides_beat_files() {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("p.yaml");
-        std::fs::write(&file, "grasp_detector:\n  ros__parameters:\n    top_k: 2\n    model: resnet_grid\n").unwrap();
+        std::fs::write(
+            &file,
+            "grasp_detector:\n  ros__parameters:\n    top_k: 2\n    model: resnet_grid\n",
+        )
+        .unwrap();
         let args = RosArgs {
             params_files: vec![file],
-            params: vec![("top_k".into(), "4".into()), ("publish_overlay".into(), "true".into())],
+            params: vec![
+                ("top_k".into(), "4".into()),
+                ("publish_overlay".into(), "true".into()),
+            ],
             ..Default::default()
         };
         let p = resolve_params(&args, "/grasp_detector").unwrap();

@@ -84,7 +84,9 @@ fn as_f64(name: &str, v: &ParameterValue) -> Result<f64, String> {
 fn as_count(name: &str, v: &ParameterValue) -> Result<usize, String> {
     match v {
         ParameterValue::Integer(i) if *i >= 0 => Ok(*i as usize),
-        other => Err(format!("`{name}` must be a non-negative integer, not {other:?}")),
+        other => Err(format!(
+            "`{name}` must be a non-negative integer, not {other:?}"
+        )),
     }
 }
 
@@ -183,7 +185,10 @@ impl NodeParams {
     pub fn validate(&self) -> Result<(), String> {
         self.detector_config().validate()?;
         if !(self.sync_slop_ms.is_finite() && self.sync_slop_ms >= 0.0) {
-            return Err(format!("`sync_slop_ms` must be >= 0, not {}", self.sync_slop_ms));
+            return Err(format!(
+                "`sync_slop_ms` must be >= 0, not {}",
+                self.sync_slop_ms
+            ));
         }
         if self.qos_depth == 0 {
             return Err("`qos_depth` must be at least 1".into());
@@ -329,7 +334,9 @@ fn flatten(
         .as_mapping()
         .ok_or_else(|| format!("`{prefix}` should hold a map of parameters"))?;
     for (k, v) in map {
-        let k = k.as_str().ok_or_else(|| format!("bad parameter name {k:?}"))?;
+        let k = k
+            .as_str()
+            .ok_or_else(|| format!("bad parameter name {k:?}"))?;
         let name = if prefix.is_empty() {
             k.to_string()
         } else {
@@ -338,7 +345,10 @@ fn flatten(
         if v.is_mapping() {
             flatten(&name, v, out)?;
         } else {
-            out.push((name.clone(), yaml_to_value(v).map_err(|e| format!("`{name}`: {e}"))?));
+            out.push((
+                name.clone(),
+                yaml_to_value(v).map_err(|e| format!("`{name}`: {e}"))?,
+            ));
         }
     }
     Ok(())
@@ -368,9 +378,16 @@ mod tests {
         let before = p.clone();
         assert!(p.set("top_k", &ParameterValue::Integer(0)).is_err());
         assert!(p.set("top_k", &ParameterValue::String("3".into())).is_err());
-        assert!(p.set("model", &ParameterValue::String("alexnet".into())).is_err());
+        assert!(p
+            .set("model", &ParameterValue::String("alexnet".into()))
+            .is_err());
         assert!(p.set("nms_iou", &ParameterValue::Double(1.5)).is_err());
-        assert!(p.set("dds_interfaces", &ParameterValue::StringArray(vec!["eth0".into()])).is_err());
+        assert!(p
+            .set(
+                "dds_interfaces",
+                &ParameterValue::StringArray(vec!["eth0".into()])
+            )
+            .is_err());
         assert!(p.set("no_such", &ParameterValue::Boolean(true)).is_err());
         assert_eq!(p, before);
         p.set("crop_size", &ParameterValue::Integer(300)).unwrap();
@@ -395,7 +412,10 @@ mod tests {
         assert_eq!(p.model, ModelKind::ResnetGrid);
         assert_eq!(p.top_k, 3, "the node's own section wins over /**");
         assert_eq!(p.dds_network().unwrap(), None);
-        assert!(read_params_file(&path, "/elsewhere/nobody").is_ok(), "/** applies to all");
+        assert!(
+            read_params_file(&path, "/elsewhere/nobody").is_ok(),
+            "/** applies to all"
+        );
         std::fs::write(&path, "other:\n  ros__parameters:\n    x: 1\n").unwrap();
         assert!(read_params_file(&path, "/grasp_detector").is_err());
         std::fs::write(&path, "grasp_detector: [").unwrap();

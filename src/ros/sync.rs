@@ -39,7 +39,12 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     }
 
     pub fn push_a(&mut self, a: A) -> Option<(A, B)> {
-        match take_closest(&mut self.b, a.stamp_nanos(), self.slop_ns, &mut self.unmatched) {
+        match take_closest(
+            &mut self.b,
+            a.stamp_nanos(),
+            self.slop_ns,
+            &mut self.unmatched,
+        ) {
             Some(b) => Some((a, b)),
             None => {
                 push_bounded(&mut self.a, a, self.capacity, &mut self.unmatched);
@@ -49,7 +54,12 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     }
 
     pub fn push_b(&mut self, b: B) -> Option<(A, B)> {
-        match take_closest(&mut self.a, b.stamp_nanos(), self.slop_ns, &mut self.unmatched) {
+        match take_closest(
+            &mut self.a,
+            b.stamp_nanos(),
+            self.slop_ns,
+            &mut self.unmatched,
+        ) {
             Some(a) => Some((a, b)),
             None => {
                 push_bounded(&mut self.b, b, self.capacity, &mut self.unmatched);

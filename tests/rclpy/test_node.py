@@ -176,7 +176,8 @@ def test_depth_segment_gives_one_grasp_per_object(start_node, client):
 
 
 def test_custom_messages_round_trip_every_field(client):
-    echo_bin = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "debug" / "examples" / "grasp_msgs_echo"
+    echo_bin = os.environ.get("GRASP_ECHO_BIN") or \
+        Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "debug" / "examples" / "grasp_msgs_echo"
     proc = subprocess.Popen([str(echo_bin)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
