@@ -39,7 +39,7 @@ def main():
     from harness import Client, NodeProcess, camera_info_msg, cornell_frame, image_msg, stamp_of
 
     node_args = list(args.node_args)
-    if args.all_interfaces:
+    if args.all_interfaces and not any(a.startswith("dds_interfaces:=") for a in node_args):
         node_args += ["-p", "dds_interfaces:=[all]"]
     rclpy.init()
     node = NodeProcess(*node_args)
