@@ -9,7 +9,7 @@ use ros2_client::ParameterValue;
 use std::path::{Path, PathBuf};
 
 /// The model served when no parameter names one.
-pub const DEFAULT_MODEL: ModelKind = ModelKind::Graspnet;
+pub const DEFAULT_MODEL: ModelKind = ModelKind::ResnetUnimodal;
 
 /// How DDS reliability is asked of the camera topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -51,9 +51,13 @@ def check_cornell_answer(client, d, stem, depth):
     assert aff is not None and (aff.width, aff.height, aff.encoding) == (640, 480, "mono8")
     pose = client.wait_for(client.poses, lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp)
     assert pose is not None and best.has_pose
-    table = float(np.nanmedian(depth))
+    # The table around the grasp (the frame's table is tilted, so its depth varies across it).
+    x, y = int(round(best.x)), int(round(best.y))
+    window = depth[max(0, y - 100):y + 100, max(0, x - 100):x + 100]
+    table = float(np.nanmedian(window))
     z = pose.pose.position.z
-    assert z > 0 and abs(z - table) < 0.15, f"grasp at z={z:.3f} m, table at {table:.3f} m"
+    assert 0 < z < table + 0.02, f"grasp at z={z:.3f} m is not in front of the table at {table:.3f} m"
+    assert table - z < 0.12, f"grasp at z={z:.3f} m floats far above the table at {table:.3f} m"
     assert 0.0 < best.opening_m < 0.3
 
 
