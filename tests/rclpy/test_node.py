@@ -89,7 +89,7 @@ def get_param(client_node, target, name, timeout=20.0):
 
 
 @pytest.mark.parametrize("params_file", PARAMS, ids=[p.stem for p in PARAMS])
-def test_params_file_model_switch_and_bad_weights(start_node, client, params_file):
+def test_params_file_model_switch_and_bad_weights(start_node, client, params_file, tmp_path):
     model = yaml.safe_load(params_file.read_text())["grasp_detector"]["ros__parameters"]["model"]
     node = start_node("--params-file", str(params_file))
     client.wait_matched(node)
@@ -109,6 +109,14 @@ def test_params_file_model_switch_and_bad_weights(start_node, client, params_fil
     assert not results[0].successful
     assert "nonexistent" in results[0].reason
     assert get_param(client.node, "/grasp_detector", "weights").string_value == ""
+    corrupt = tmp_path / "corrupt.bpk"
+    corrupt.write_bytes(b"not a bundle" * 100)
+    results = set_params(client.node, "/grasp_detector", [Parameter("weights", value=str(corrupt))])
+    assert not results[0].successful and "corrupt.bpk" in results[0].reason
+    for bad in [Parameter("top_k", value=0), Parameter("nms_iou", value=2.0),
+                Parameter("proposal_mode", value="everywhere"), Parameter("qos_depth", value=9)]:
+        results = set_params(client.node, "/grasp_detector", [bad])
+        assert not results[0].successful, bad.name
     client.detections.clear()
     assert client.detect(make).model == other, "the old model must keep serving"
     assert node.alive()
