@@ -78,7 +78,27 @@ struct Counters {
     depth: AtomicU64,
     processed: AtomicU64,
     skipped: AtomicU64,
-    inference_us: AtomicU64,
+    /// Microseconds summed over processed frames, per stage: image conversion, proposals,
+    /// pre-processing, inference, decoding, publishing, and the whole.
+    stage_us: [AtomicU64; STAGES.len()],
+}
+
+const STAGES: [&str; 7] = [
+    "convert",
+    "proposals",
+    "preprocess",
+    "inference",
+    "decode",
+    "publish",
+    "total",
+];
+
+impl Counters {
+    fn add_stages(&self, times: [Duration; STAGES.len()]) {
+        for (sum, t) in self.stage_us.iter().zip(times) {
+            sum.fetch_add(t.as_micros() as u64, Ordering::Relaxed);
+        }
+    }
 }
 
 /// State shared by the DDS tasks, the inference thread and the parameter callbacks.
@@ -491,19 +511,26 @@ async fn wait_for_signal() {
 fn log_stats(s: &Shared) {
     let c = &s.counters;
     let processed = c.processed.load(Ordering::Relaxed);
-    let mean_ms = match processed {
+    let mean_ms = |i: usize| match processed {
         0 => 0.0,
-        n => c.inference_us.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0,
+        n => c.stage_us[i].load(Ordering::Relaxed) as f64 / n as f64 / 1000.0,
     };
+    let stages: Vec<String> = STAGES
+        .iter()
+        .enumerate()
+        .take(STAGES.len() - 1)
+        .map(|(i, name)| format!("{name} {:.1}", mean_ms(i)))
+        .collect();
     info!(
-        "frames: rgb {} depth {} processed {} dropped {} unpaired {} skipped {}; mean detection {:.1} ms",
+        "frames: rgb {} depth {} processed {} dropped {} unpaired {} skipped {}; mean detection {:.1} ms ({} ms)",
         c.rgb.load(Ordering::Relaxed),
         c.depth.load(Ordering::Relaxed),
         processed,
         s.frames.dropped(),
         lock(&s.pairer).unmatched,
         c.skipped.load(Ordering::Relaxed),
-        mean_ms
+        mean_ms(STAGES.len() - 1),
+        stages.join(", ")
     );
 }
 
@@ -579,6 +606,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
             })
             .ok()
     });
+    let converted = start.elapsed();
     let header: Header = rgb_msg.header.clone();
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
@@ -588,6 +616,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())
     };
+    let publish_start = Instant::now();
     let msg = convert::detections_msg(&detections, &header, model, w, h);
     let publish = |r: Result<(), String>, topic: &'static str| {
         if let Err(e) = r {
@@ -618,10 +647,17 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
             "overlay",
         );
     }
+    let t = &detections.times;
+    s.counters.add_stages([
+        converted,
+        t.proposals,
+        t.preprocess,
+        t.inference,
+        t.decode,
+        publish_start.elapsed(),
+        start.elapsed(),
+    ]);
     s.counters.processed.fetch_add(1, Ordering::Relaxed);
-    s.counters
-        .inference_us
-        .fetch_add(start.elapsed().as_micros() as u64, Ordering::Relaxed);
     Ok(())
 }
 

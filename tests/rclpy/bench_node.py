@@ -99,8 +99,11 @@ def main():
         if len(lat):
             print(f"latency        p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
                   f"max {lat.max():.1f} ms (publish -> GraspDetections received)")
+        split = re.findall(r"mean detection [0-9.]+ ms \((.*?) ms\)", log)
         if mean:
             print(f"detection      {float(mean[-1]):.1f} ms mean inside the node (conversion to publish)")
+        if split:
+            print(f"  per stage    {split[-1]} ms")
         if rss:
             print(f"node RSS       start {rss[0]:.0f} MiB, max {max(rss):.0f} MiB, end {rss[-1]:.0f} MiB")
     finally:
