@@ -139,6 +139,11 @@ pub fn rgb_from_msg(msg: &Image) -> Result<RgbImage, InputError> {
     let step = check_layout(TOPIC, msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
     let bpp = bpp as usize;
+    if msg.encoding == "rgb8" && step == w * 3 {
+        // The common case is already our layout: one copy.
+        return Ok(RgbImage::from_raw(msg.width, msg.height, msg.data.to_vec())
+            .expect("length checked against step x height"));
+    }
     let mut out = Vec::with_capacity(w * h * 3);
     for row in msg.data.chunks_exact(step).take(h) {
         for px in row[..w * bpp].chunks_exact(bpp) {
