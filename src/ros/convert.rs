@@ -359,6 +359,8 @@ mod tests {
         // 2x1 with two bytes of row padding.
         let rgb = rgb_from_msg(&image("rgb8", 2, 1, 8, vec![1, 2, 3, 4, 5, 6, 0, 0])).unwrap();
         assert_eq!(rgb.as_raw(), &vec![1, 2, 3, 4, 5, 6]);
+        let packed = rgb_from_msg(&image("rgb8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        assert_eq!(packed, rgb);
         let bgr = rgb_from_msg(&image("bgr8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
         assert_eq!(bgr.as_raw(), &vec![3, 2, 1, 6, 5, 4]);
         let bgra = rgb_from_msg(&image("bgra8", 1, 1, 4, vec![1, 2, 3, 9])).unwrap();
