@@ -1,6 +1,7 @@
 //! `grasp`: offline tools of grasp_detector: synthetic data, data sets, models, detection.
 
 mod args;
+mod bench;
 mod cv;
 mod dataset;
 mod detect;
@@ -43,6 +44,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Cross-validate: train and score every fold, report mean, median and best (Table I).
     Cv(cv::CvArgs),
+    /// Single-frame latency of network presets (random weights, folded), with their configs.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -64,6 +67,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
         Command::Cv(args) => cv::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
