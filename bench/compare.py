@@ -22,6 +22,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -569,6 +570,88 @@ def measure(a, kind, preset, onnx_dir):
     return ours, py, summarise(ours_samples), summarise(torch_samples), summarise(ort_samples)
 
 
+def layer_specs(model: nn.Module, x: torch.Tensor):
+    """Each convolution, transposed convolution and max-pool of one forward pass, in order, with
+    its input shape: [(name, module, input, spec)]."""
+    found = []
+
+    def hook(name):
+        def f(m, inp, out):
+            i = inp[0]
+            spec = {"h": i.shape[2], "w": i.shape[3], "cin": i.shape[1]}
+            if isinstance(m, nn.MaxPool2d):
+                spec.update(op="max_pool", k=m.kernel_size, stride=m.stride, pad=m.padding)
+            else:
+                spec.update(
+                    op="conv" if isinstance(m, nn.Conv2d) else "conv_transpose",
+                    cout=m.out_channels, k=m.kernel_size[0], stride=m.stride[0],
+                    pad=m.padding[0], dil=m.dilation[0], bias=m.bias is not None,
+                )
+            found.append((name, m, i.clone(), spec))
+        return f
+
+    handles = [m.register_forward_hook(hook(n)) for n, m in model.named_modules()
+               if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.MaxPool2d))]
+    with torch.inference_mode():
+        model(x)
+    for h in handles:
+        h.remove()
+    return found
+
+
+def profile_layers(a):
+    """`--layers KIND/PRESET`: ours (examples/layer_latency on burn-flex) and PyTorch per layer,
+    against each whole forward pass."""
+    kind, preset = a.layers.split("/")
+    ours_row = run_grasp(a.grasp, kind, preset, a.threads, a.warmup, a.runs, a.max_seconds,
+                         "flex")
+    side = PythonSide(ours_row["config"], a.threads, a.seed, tempfile.mkdtemp())
+    whole_torch = summarise(time_samples(side.run_torch, a.warmup, a.runs, a.max_seconds))
+    layers = layer_specs(side.model, side.x)
+    spec_path = Path(tempfile.mkdtemp()) / "layers.json"
+    spec_path.write_text(json.dumps([l[3] for l in layers]))
+    out = subprocess.run([a.layer_bin, str(spec_path), str(a.threads), str(max(a.runs, 5))],
+                         check=True, capture_output=True, text=True).stdout
+    ours_ms = json.loads(out)
+    rows = []
+    with torch.inference_mode():
+        for (name, m, i, spec), ms in zip(layers, ours_ms):
+            t = summarise(time_samples(lambda: m(i), 2, max(a.runs, 5), 0))["median_ms"]
+            if spec["op"] == "max_pool":
+                macs = 0
+            elif spec["op"] == "conv":
+                oh = (spec["h"] + 2 * spec["pad"] - spec["dil"] * (spec["k"] - 1) - 1) // spec["stride"] + 1
+                macs = spec["cout"] * oh * oh * spec["cin"] * spec["k"] ** 2
+            else:
+                macs = spec["h"] * spec["w"] * spec["cin"] * spec["cout"] * spec["k"] ** 2
+            rows.append({"layer": name, **spec, "ours_ms": ms, "torch_ms": t, "mmacs": macs / 1e6})
+    total_ours = sum(r["ours_ms"] for r in rows)
+    total_torch = sum(r["torch_ms"] for r in rows)
+    result = {
+        "network": a.layers, "threads": a.threads,
+        "whole_ours_ms": ours_row["median_ms"], "whole_torch_ms": whole_torch["median_ms"],
+        "layers_ours_ms": total_ours, "layers_torch_ms": total_torch, "layers": rows,
+    }
+    if a.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{a.layers}: whole forward ours {ours_row['median_ms']:.1f} ms, torch "
+              f"{whole_torch['median_ms']:.1f} ms; sum of its conv/pool layers alone: ours "
+              f"{total_ours:.1f} ms, torch {total_torch:.1f} ms")
+        print(f"{'layer':<28} {'op':<14} {'in':>14} {'out':>5} {'k/s/p/d':>9} {'MMAC':>7} "
+              f"{'ours ms':>8} {'torch ms':>8} {'ours/torch':>10} {'ours GF/s':>9}")
+        for r in sorted(rows, key=lambda r: -r["ours_ms"])[: a.top]:
+            shape = f"{r['cin']}x{r['h']}x{r['w']}"
+            ksp = f"{r['k']}/{r['stride']}/{r['pad']}/{r.get('dil', 1)}"
+            gf = 2 * r["mmacs"] / 1e3 / (r["ours_ms"] / 1e3) if r["mmacs"] else 0.0
+            print(f"{r['layer']:<28} {r['op']:<14} {shape:>14} {r.get('cout', r['cin']):>5} "
+                  f"{ksp:>9} {r['mmacs']:>7.1f} {r['ours_ms']:>8.2f} {r['torch_ms']:>8.2f} "
+                  f"{r['ours_ms'] / max(r['torch_ms'], 1e-9):>10.1f} {gf:>9.1f}")
+    if a.out:
+        Path(a.out).write_text(json.dumps(result, indent=2))
+    return 0
+
+
 def conditions():
     info = {"python": platform.python_version(), "torch": torch.__version__}
     try:
@@ -617,9 +700,18 @@ def main(argv=None):
         "--check-only", action="store_true",
         help="only build each net and check its parameter count against ours (no timing)",
     )
+    ap.add_argument(
+        "--layers", metavar="KIND/PRESET",
+        help="instead: time each conv/pool layer of one net, ours (examples/layer_latency) and torch",
+    )
+    ap.add_argument("--layer-bin", default=os.environ.get(
+        "GRASP_LAYER_BIN",
+        str(Path(default_grasp).parent / "examples" / "layer_latency")),
+        help="the layer_latency example binary (env GRASP_LAYER_BIN)")
+    ap.add_argument("--top", type=int, default=15, help="layers listed with --layers")
     a = ap.parse_args(argv)
-
-    import tempfile
+    if a.layers:
+        return profile_layers(a)
 
     onnx_dir = a.onnx_dir or tempfile.mkdtemp(prefix="grasp-bench-onnx-")
     Path(onnx_dir).mkdir(parents=True, exist_ok=True)
