@@ -122,6 +122,21 @@ impl Detector {
 
     /// Detects grasps in `frame`, inside `crop` when given, else in the configured proposals.
     pub fn detect(&self, frame: &RgbdFrame, crop: Option<Proposal>) -> Detections {
+        let t = Instant::now();
+        let prepared = PreparedFrame::new(frame);
+        let mut d = self.detect_prepared(frame, &prepared, crop);
+        d.times.preprocess += t.elapsed();
+        d
+    }
+
+    /// [`Detector::detect`] on a frame already prepared (colour as floats, holes filled) by
+    /// [`PreparedFrame::new`] from `frame`: training scores the same frames every epoch.
+    pub fn detect_prepared(
+        &self,
+        frame: &RgbdFrame,
+        prepared: &PreparedFrame,
+        crop: Option<Proposal>,
+    ) -> Detections {
         let mut times = StageTimes::default();
         let t = Instant::now();
         let proposals = match crop {
@@ -132,7 +147,6 @@ impl Detector {
 
         let t = Instant::now();
         let side = self.bundle.header.config.input_size();
-        let prepared = PreparedFrame::new(frame);
         let warps: Vec<CropWarp> = proposals.iter().map(|p| p.warp(side as u32)).collect();
         let mut batch =
             Vec::with_capacity(warps.len() * crate::models::INPUT_CHANNELS * side * side);

@@ -17,16 +17,10 @@ fn synthetic_frames(images: usize, seed: u64) -> Frames {
         catalogue_size: Some(images),
         ..SynthConfig::default()
     };
-    let mut f = Frames {
-        names: Vec::new(),
-        frames: Vec::new(),
-        positives: Vec::new(),
-    };
+    let mut f = Frames::new();
     for i in 0..images {
         let s = render_scene(&config, i);
-        f.names.push(format!("synth{i}"));
-        f.frames.push(s.frame);
-        f.positives.push(s.positives);
+        f.push(format!("synth{i}"), s.frame, s.positives);
     }
     f
 }
@@ -53,11 +47,11 @@ fn config(kind: ModelKind, epochs: usize) -> TrainConfig {
 
 /// Accuracy of always answering a horizontal rectangle of the mean labelled size at the centre.
 fn centre_baseline(frames: &Frames) -> f64 {
-    let all: Vec<&GraspRect> = frames.positives.iter().flatten().collect();
+    let all: Vec<&GraspRect> = frames.positives().iter().flatten().collect();
     let w = all.iter().map(|r| r.width).sum::<f64>() / all.len() as f64;
     let h = all.iter().map(|r| r.height).sum::<f64>() / all.len() as f64;
     let mut m = RectangleMetric::default();
-    for (f, truths) in frames.frames.iter().zip(&frames.positives) {
+    for (f, truths) in frames.frames().iter().zip(frames.positives()) {
         let c = GraspRect::new(
             (f64::from(f.width()) - 1.0) / 2.0,
             (f64::from(f.height()) - 1.0) / 2.0,

@@ -176,32 +176,66 @@ impl TrainConfig {
     }
 }
 
-/// Labelled frames held in memory for training or validation.
+/// Labelled frames held in memory for training or validation, each prepared once (colour as
+/// floats, depth holes filled) so that epochs only warp them.
+#[derive(Default)]
 pub struct Frames {
-    pub names: Vec<String>,
-    pub frames: Vec<RgbdFrame>,
-    pub positives: Vec<Vec<GraspRect>>,
+    names: Vec<String>,
+    frames: Vec<RgbdFrame>,
+    prepared: Vec<PreparedFrame>,
+    positives: Vec<Vec<GraspRect>>,
 }
 
 impl Frames {
+    /// No frames yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one labelled frame, preparing it.
+    pub fn push(&mut self, name: String, frame: RgbdFrame, positives: Vec<GraspRect>) {
+        self.prepared.push(PreparedFrame::new(&frame));
+        self.names.push(name);
+        self.frames.push(frame);
+        self.positives.push(positives);
+    }
+
     /// Loads images `indices` of a data set; images without a positive rectangle are left out.
     pub fn load(data: &dyn GraspDataset, indices: &[usize]) -> Result<Self, DataError> {
-        let mut out = Self {
-            names: Vec::new(),
-            frames: Vec::new(),
-            positives: Vec::new(),
-        };
+        let mut out = Self::new();
         for &i in indices {
             let s = data.load(i)?;
             if s.positives.is_empty() {
                 tracing::warn!("{}: no positive rectangle, left out", s.name);
                 continue;
             }
-            out.names.push(s.name);
-            out.frames.push(s.frame);
-            out.positives.push(s.positives);
+            out.push(s.name, s.frame, s.positives);
         }
         Ok(out)
+    }
+
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    pub fn frames(&self) -> &[RgbdFrame] {
+        &self.frames
+    }
+
+    pub fn positives(&self) -> &[Vec<GraspRect>] {
+        &self.positives
+    }
+
+    /// The frames at `indices`, sharing nothing with `self` (copies).
+    pub fn subset(&self, indices: &[usize]) -> Self {
+        let mut out = Self::new();
+        for &i in indices {
+            out.names.push(self.names[i].clone());
+            out.frames.push(self.frames[i].clone());
+            out.prepared.push(self.prepared[i].clone());
+            out.positives.push(self.positives[i].clone());
+        }
+        out
     }
 
     pub fn len(&self) -> usize {
@@ -229,8 +263,8 @@ fn centre_warp(frame: &RgbdFrame, augment: &AugmentConfig) -> CropWarp {
 /// Per-channel statistics of the training frames as the network sees them (centre crops).
 pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStats {
     let mut acc = StatsAccumulator::new(channel::COUNT);
-    for f in &frames.frames {
-        acc.add(&PreparedFrame::new(f).warp(&centre_warp(f, augment)));
+    for (f, p) in frames.frames.iter().zip(&frames.prepared) {
+        acc.add(&p.warp(&centre_warp(f, augment)));
     }
     acc.finish()
 }
@@ -340,11 +374,16 @@ pub fn score(
     let mut metric = RectangleMetric::default();
     let mut loss_sum = 0.0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for (frame, truths) in frames.frames.iter().zip(&frames.positives) {
-        let d = detector.detect(frame, None);
+    for ((frame, prepared), truths) in frames
+        .frames
+        .iter()
+        .zip(&frames.prepared)
+        .zip(&frames.positives)
+    {
+        let d = detector.detect_prepared(frame, prepared, None);
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
         let warp = centre_warp(frame, augment);
-        let mut input = PreparedFrame::new(frame).warp(&warp);
+        let mut input = prepared.warp(&warp);
         stats.standardise(&mut input);
         let side = config.input_size();
         let rects: Vec<GraspRect> = truths
@@ -370,6 +409,9 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
         reason: e.to_string(),
     }
 }
+
+/// How many training images the per-epoch training accuracy is scored on.
+pub const TRAIN_SCORE_IMAGES: usize = 64;
 
 /// A training run writing into one folder.
 pub struct Trainer<'a> {
@@ -427,6 +469,16 @@ impl Trainer<'_> {
         let augmenter = Augmenter::new(config.augment.clone(), bundle.header.stats.clone())
             .map_err(TrainError::Config)?;
         let side = config.model.input_size();
+        // Training accuracy is scored on a fixed, evenly spread subset: a curve, not a result.
+        let n = self.train.len();
+        let picked: Vec<usize> = if n <= TRAIN_SCORE_IMAGES {
+            (0..n).collect()
+        } else {
+            (0..TRAIN_SCORE_IMAGES)
+                .map(|k| k * n / TRAIN_SCORE_IMAGES)
+                .collect()
+        };
+        let train_scored = self.train.subset(&picked);
         let mut run_epochs = 0;
         while state.epochs_done < config.epochs {
             if self.stop_after.is_some_and(|n| run_epochs >= n) {
@@ -449,8 +501,11 @@ impl Trainer<'_> {
                 for &i in chunk.iter() {
                     let mut rng =
                         ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
-                    let prepared = PreparedFrame::new(&self.train.frames[i]);
-                    let a = augmenter.augment(&prepared, &self.train.positives[i], &mut rng);
+                    let a = augmenter.augment(
+                        &self.train.prepared[i],
+                        &self.train.positives[i],
+                        &mut rng,
+                    );
                     data.extend_from_slice(&a.input.data);
                     rects.push(a.rects);
                 }
@@ -492,8 +547,12 @@ impl Trainer<'_> {
                     &burn::tensor::Device::flex(),
                 )?)
             };
-            let (train_accuracy, _) =
-                score(snapshot(&bundle)?, self.train, &config.augment, config.seed);
+            let (train_accuracy, _) = score(
+                snapshot(&bundle)?,
+                &train_scored,
+                &config.augment,
+                config.seed,
+            );
             let (val_accuracy, val_loss) = match self.val {
                 Some(v) if !v.is_empty() => {
                     let (a, l) = score(snapshot(&bundle)?, v, &config.augment, config.seed);
