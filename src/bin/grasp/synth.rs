@@ -23,6 +23,15 @@ pub struct SynthArgs {
     /// Distinct objects to draw scenes from (default: a quarter of the images).
     #[arg(long)]
     pub objects: Option<usize>,
+    /// Single-object scenes: most pixels the object lands from the image centre, each axis.
+    #[arg(long, default_value_t = 50.0)]
+    pub centre_offset: f64,
+    /// Camera to table distance, metres: MIN,MAX.
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.6, 1.2])]
+    pub camera_distance: Vec<f64>,
+    /// Angle of the optical axis from straight down, degrees: MIN,MAX.
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.0, 45.0])]
+    pub tilt: Vec<f64>,
     /// Also write Cornell's PCD point clouds (about 10 MB per image).
     #[arg(long)]
     pub point_clouds: bool,
@@ -39,6 +48,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
         max_objects: args.max_objects,
         write_point_clouds: args.point_clouds,
         catalogue_size: args.objects,
+        centre_offset_px: args.centre_offset,
+        camera_distance_m: [args.camera_distance[0], args.camera_distance[1]],
+        tilt_deg: [args.tilt[0], args.tilt[1]],
         threads: args.threads,
         ..SynthConfig::default()
     };

@@ -59,6 +59,9 @@ pub struct SynthConfig {
     pub tilt_deg: [f64; 2],
     /// Largest roll about the optical axis, degrees either way.
     pub max_roll_deg: f64,
+    /// Single-object scenes: the object's footprint centre lands this many pixels at most from the
+    /// image centre, along each axis (real frames seldom centre their object exactly).
+    pub centre_offset_px: f64,
     /// Scale of the Kinect-like depth noise; 0 gives exact depth (no noise, no quantisation).
     pub depth_noise: f64,
     /// Kinect-like holes: projector shadows, ragged edges, dropouts, dead border bands.
@@ -79,6 +82,7 @@ impl Default for SynthConfig {
             camera_distance_m: [0.6, 1.2],
             tilt_deg: [0.0, 45.0],
             max_roll_deg: 5.0,
+            centre_offset_px: 50.0,
             depth_noise: 1.0,
             depth_holes: true,
             threads: 0,
@@ -122,6 +126,12 @@ impl SynthConfig {
                 self.max_roll_deg
             ));
         }
+        if !(0.0..=200.0).contains(&self.centre_offset_px) {
+            return Err(format!(
+                "centre_offset_px must be 0..=200, got {}",
+                self.centre_offset_px
+            ));
+        }
         if !(0.0..=10.0).contains(&self.depth_noise) {
             return Err(format!(
                 "depth_noise must be 0..=10, got {}",
@@ -152,6 +162,11 @@ impl SynthConfig {
                 self.max_roll_deg.clamp(0.0, 30.0)
             } else {
                 d.max_roll_deg
+            },
+            centre_offset_px: if self.centre_offset_px.is_finite() {
+                self.centre_offset_px.clamp(0.0, 200.0)
+            } else {
+                d.centre_offset_px
             },
             depth_noise: if self.depth_noise.is_finite() {
                 self.depth_noise.clamp(0.0, 10.0)

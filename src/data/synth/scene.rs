@@ -284,6 +284,7 @@ fn place_objects(
     table: &Table,
     objects: &[&CatalogueObject],
     spread: bool,
+    centre_offset: f64,
 ) -> Vec<Thing> {
     let (cx, cy) = (camera.intrinsics.cx, camera.intrinsics.cy);
     let mut placed: Vec<Thing> = Vec::new();
@@ -295,10 +296,14 @@ fn place_objects(
             let (u, v) = if spread {
                 (rng.random_range(70.0..570.0), rng.random_range(60.0..420.0))
             } else {
-                (
-                    cx + rng.random_range(-50.0..50.0),
-                    cy + rng.random_range(-50.0..50.0),
-                )
+                let mut off = || {
+                    if centre_offset > 0.0 {
+                        rng.random_range(-centre_offset..centre_offset)
+                    } else {
+                        0.0
+                    }
+                };
+                (cx + off(), cy + off())
             };
             let Some(position) = camera.on_plane(u, v, 0.0) else {
                 continue;
@@ -501,7 +506,14 @@ pub fn sample_scene(
     // Auto-exposure keyed on the table top, which fills most of a Cornell frame.
     let exposure = rng.random_range(0.95..1.12) / (ambient + (1.0 - ambient) * elevation.sin());
 
-    let placed = place_objects(rng, &camera, &table, objects, config.multi_object);
+    let placed = place_objects(
+        rng,
+        &camera,
+        &table,
+        objects,
+        config.multi_object,
+        config.centre_offset_px,
+    );
     let clutter = place_clutter(rng, &camera, &table, floor_z, wall.as_ref(), &placed);
     let sensor = SensorParams {
         colour_noise: rng.random_range(1.5..5.0) / 255.0,
