@@ -5,17 +5,27 @@ use clap::Args;
 use grasp_detector::data::SplitKind;
 use grasp_detector::detector::{Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
-use grasp_detector::models::{BackendKind, ModelBundle, ModelConfig, ModelKind, Preset};
+use grasp_detector::models::{
+    shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset,
+};
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
 use grasp_detector::train::TrainConfig;
 use std::path::PathBuf;
 
+/// The shipped model `--kind` picks when `--model` is left out: the best of the four on held-out
+/// synthetic objects and the real frames (README, "Shipped models").
+pub const DEFAULT_KIND: ModelKind = ModelKind::ResnetGrid;
+
 /// A model bundle and how to run it on frames.
 #[derive(Args)]
 pub struct DetectorArgs {
-    /// Model bundle (`.bpk`).
+    /// Model bundle (`.bpk`); without it, the shipped bundle of `--kind` in `weights/`
+    /// (`GRASP_WEIGHTS_DIR` overrides the folder).
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
+    /// Which shipped model to run when `--model` is left out.
+    #[arg(long, default_value_t = DEFAULT_KIND)]
+    pub kind: ModelKind,
     /// Proposal mode.
     #[arg(long, default_value = "center")]
     pub proposals: ProposalMode,
@@ -28,10 +38,19 @@ pub struct DetectorArgs {
 }
 
 impl DetectorArgs {
+    /// The bundle file: `--model`, or the shipped bundle of `--kind`.
+    pub fn model_path(&self) -> PathBuf {
+        self.model
+            .clone()
+            .unwrap_or_else(|| shipped_bundle_path(self.kind))
+    }
+
     /// Loads the bundle for inference and builds the detector, keeping at most `top_k` grasps.
     pub fn detector(&self, top_k: usize) -> Result<Detector> {
         let device = self.backend.device();
-        let bundle = ModelBundle::load_for_inference(&self.model, None, &device)?;
+        let path = self.model_path();
+        let kind = self.model.is_none().then_some(self.kind);
+        let bundle = ModelBundle::load_for_inference(&path, kind, &device)?;
         let config = DetectorConfig {
             proposals: ProposalConfig {
                 mode: self.proposals,
@@ -97,6 +116,15 @@ pub struct TrainConfigArgs {
     /// Clip each gradient tensor to this norm.
     #[arg(long)]
     pub gradient_clip_norm: Option<f32>,
+    /// Override the network's input side (and the augmentation's output size).
+    #[arg(long)]
+    pub input_size: Option<usize>,
+    /// Override the epochs at which the learning rate is divided (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    pub lr_steps: Option<Vec<usize>>,
+    /// Override the seed of the weights, order and augmentation.
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 impl TrainConfigArgs {
@@ -116,6 +144,21 @@ impl TrainConfigArgs {
         }
         if self.gradient_clip_norm.is_some() {
             config.gradient_clip_norm = self.gradient_clip_norm;
+        }
+        if let Some(n) = self.input_size {
+            match &mut config.model {
+                ModelConfig::ResnetGrid(c) => c.input_size = n,
+                ModelConfig::ResnetUnimodal(c) => c.input_size = n,
+                ModelConfig::ResnetMultimodal(c) => c.input_size = n,
+                ModelConfig::Graspnet(c) => c.input_size = n,
+            }
+            config.augment.output_size = n as u32;
+        }
+        if let Some(steps) = &self.lr_steps {
+            config.lr_steps = steps.clone();
+        }
+        if let Some(s) = self.seed {
+            config.seed = s;
         }
         config.validate().map_err(anyhow::Error::msg)?;
         Ok(config)

@@ -28,7 +28,7 @@ pub struct EvalArgs {
 /// The report with what it was a report of.
 #[derive(Serialize)]
 struct Output<'a> {
-    model_file: &'a PathBuf,
+    model_file: PathBuf,
     model: &'static str,
     data: &'a PathBuf,
     dataset: &'static str,
@@ -55,7 +55,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     let out = Output {
-        model_file: &args.detector.model,
+        model_file: args.detector.model_path(),
         model: detector.kind().name(),
         data: &args.data,
         dataset: data.kind(),
