@@ -10,6 +10,11 @@
 //! 1024 and 512 for the multi-modal one), dropout 0.5, and the output encoding: (x, y, w, h) over the
 //! input side, then (sin 2θ, cos 2θ). The paper fine-tunes ImageNet weights; none can be had here,
 //! so every preset trains from scratch (full presets: ResNet-152 uni-modal, 2 x ResNet-50 multi-modal).
+//! - The multi-modal features are L2-normalised and then scaled by the square root of their length,
+//!   so each feature keeps a root mean square of 1. Trained from scratch, plain unit-length features
+//!   (about 0.09 each for 128 channels) left the head's signal so small that SGD sat at the mean
+//!   grasp for ten epochs at any learning rate tried (0.02 to 0.2); with ImageNet weights, as in the
+//!   paper, the backbone already separates images and the scale matters little.
 
 use super::blocks::{Backbone, BackboneConfig, BlockKind};
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
@@ -232,9 +237,12 @@ pub struct ResnetMultimodal {
 }
 
 /// Rows scaled to unit length (L2 normalisation of feature vectors).
+/// `x` over its L2 norm, times the square root of its length (root mean square 1, see the module
+/// doc).
 fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
+    let [_, d] = x.dims();
     let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-6);
-    x / norm
+    x / norm * (d as f32).sqrt()
 }
 
 impl ResnetMultimodal {
