@@ -1,0 +1,69 @@
+//! The shipped models in `weights/`: each one, run as the detector runs it (centre proposal, no
+//! labels), finds a grasp on both real Cornell frames that passes the rectangle metric against the
+//! hand labels. This is the check that the committed weights work on real data; the one known
+//! failure is listed here and in the README.
+
+/// (network, frame) pairs whose top grasp is known to miss, as the README states.
+const KNOWN_FAILURES: [(&str, &str); 1] = [("resnet_multimodal", "pcd0100")];
+
+mod common;
+
+use common::real_cornell_dir;
+use grasp_detector::data::open_dataset;
+use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::eval::{evaluate, EvalOptions};
+use grasp_detector::models::{shipped_bundle_path, ModelBundle, ModelKind};
+use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+
+#[test]
+fn shipped_models_grasp_the_real_frames() {
+    let data = open_dataset(&real_cornell_dir()).unwrap();
+    assert_eq!(data.len(), 2);
+    let indices: Vec<usize> = (0..data.len()).collect();
+    let mut failures = Vec::new();
+    let mut total_bytes = 0;
+    for kind in ModelKind::ALL {
+        let path = shipped_bundle_path(kind);
+        total_bytes += std::fs::metadata(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .len();
+        let device = burn::tensor::Device::flex();
+        let bundle = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
+        // The centre proposal the models were trained with (as `grasp detect` runs by default).
+        let config = DetectorConfig {
+            proposals: ProposalConfig {
+                mode: ProposalMode::Center,
+                crop_size: 320.0,
+            },
+            ..DetectorConfig::default()
+        };
+        let detector = Detector::new(bundle, device, config).unwrap();
+        let report = evaluate(
+            &detector,
+            data.as_ref(),
+            &indices,
+            &EvalOptions::default(),
+            |_| {},
+        )
+        .unwrap();
+        for image in &report.images {
+            let known = KNOWN_FAILURES.contains(&(kind.name(), image.name.as_str()));
+            assert!(
+                image.prediction.is_some(),
+                "{kind}: no grasp on {}",
+                image.name
+            );
+            if !image.success && !known {
+                failures.push(format!(
+                    "{kind}: {} top grasp {:?}, best IoU {:.3}",
+                    image.name, image.prediction, image.best_iou
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    assert!(
+        total_bytes < 30_000_000,
+        "weights/ holds {total_bytes} bytes"
+    );
+}
