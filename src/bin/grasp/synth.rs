@@ -26,11 +26,11 @@ pub struct SynthArgs {
     /// Single-object scenes: most pixels the object lands from the image centre, each axis.
     #[arg(long, default_value_t = 50.0)]
     pub centre_offset: f64,
-    /// Camera to table distance, metres: MIN,MAX.
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.6, 1.2])]
+    /// Camera to table distance, metres: MIN MAX.
+    #[arg(long, num_args = 2, default_values_t = [0.6, 1.2])]
     pub camera_distance: Vec<f64>,
-    /// Angle of the optical axis from straight down, degrees: MIN,MAX.
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.0, 45.0])]
+    /// Angle of the optical axis from straight down, degrees: MIN MAX.
+    #[arg(long, num_args = 2, default_values_t = [0.0, 45.0])]
     pub tilt: Vec<f64>,
     /// Also write Cornell's PCD point clouds (about 10 MB per image).
     #[arg(long)]
