@@ -15,7 +15,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_PARAMS = os.path.join(HERE, "..", "params", "graspnet.yaml")
+DEFAULT_PARAMS = os.path.join(HERE, "..", "params", "resnet_grid.yaml")
 
 
 def generate_launch_description():
