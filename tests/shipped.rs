@@ -34,6 +34,7 @@ fn shipped_models_grasp_the_real_frames() {
             proposals: ProposalConfig {
                 mode: ProposalMode::Center,
                 crop_size: 320.0,
+                ..ProposalConfig::default()
             },
             ..DetectorConfig::default()
         };

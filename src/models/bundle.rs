@@ -59,6 +59,10 @@ pub struct BundleHeader {
     pub stats: ChannelStats,
 }
 
+/// The shipped model used when none is named (the CLI's `--kind`, the node's `model`): the best of
+/// the four on held-out synthetic data that also passes both real Cornell frames (README).
+pub const DEFAULT_MODEL: ModelKind = ModelKind::ResnetGrid;
+
 /// Environment variable naming the folder of shipped bundles, for installs outside the source tree.
 pub const WEIGHTS_DIR_ENV: &str = "GRASP_WEIGHTS_DIR";
 

@@ -9,7 +9,9 @@ pub mod graspnet;
 pub mod resnet_grid;
 pub mod resnet_regress;
 
-pub use bundle::{shipped_bundle_path, ModelBundle, ModelError, BUNDLE_VERSION, WEIGHTS_DIR_ENV};
+pub use bundle::{
+    shipped_bundle_path, ModelBundle, ModelError, BUNDLE_VERSION, DEFAULT_MODEL, WEIGHTS_DIR_ENV,
+};
 pub use graspnet::{BlobGraspConfig, GraspNet, GraspNetConfig};
 pub use resnet_grid::{ResnetGrid, ResnetGridConfig};
 pub use resnet_regress::{

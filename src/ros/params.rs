@@ -3,13 +3,10 @@
 
 use super::RosError;
 use crate::detector::DetectorConfig;
-use crate::models::{shipped_bundle_path, BackendKind, ModelKind};
+use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
 use ros2_client::ParameterValue;
 use std::path::{Path, PathBuf};
-
-/// The model served when no parameter names one.
-pub const DEFAULT_MODEL: ModelKind = ModelKind::ResnetGrid;
 
 /// How DDS reliability is asked of the camera topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

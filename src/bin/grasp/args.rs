@@ -6,15 +6,11 @@ use grasp_detector::data::SplitKind;
 use grasp_detector::detector::{Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
 use grasp_detector::models::{
-    shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset,
+    shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset, DEFAULT_MODEL,
 };
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
 use grasp_detector::train::TrainConfig;
 use std::path::PathBuf;
-
-/// The shipped model `--kind` picks when `--model` is left out: the best of the four on held-out
-/// synthetic objects and the real frames (README, "Shipped models").
-pub const DEFAULT_KIND: ModelKind = ModelKind::ResnetGrid;
 
 /// A model bundle and how to run it on frames.
 #[derive(Args)]
@@ -24,7 +20,7 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Which shipped model to run when `--model` is left out.
-    #[arg(long, default_value_t = DEFAULT_KIND)]
+    #[arg(long, default_value_t = DEFAULT_MODEL)]
     pub kind: ModelKind,
     /// Proposal mode.
     #[arg(long, default_value = "center")]
