@@ -227,3 +227,21 @@ def test_custom_messages_round_trip_every_field(client):
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def test_node_logs_reach_rosout(start_node, client):
+    from rcl_interfaces.msg import Log
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    logs = []
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    client.node.create_subscription(Log, "/rosout", logs.append, qos)
+    node = start_node()
+    client.wait_matched(node)
+    # A bad frame makes the node warn; the warning must reach /rosout from our node's name.
+    stamp = stamp_of(time.time_ns())
+    client.publish_frame(raw_image(4, 4, "yuv422", 8, bytes(32), stamp),
+                         raw_image(4, 4, "32FC1", 16, bytes(64), stamp))
+    warning = client.wait_for(logs, lambda m: m.name == "grasp_detector" and m.level == Log.WARN
+                              and "yuv422" in m.msg, timeout=20)
+    assert warning is not None, [(m.name, m.msg) for m in logs]
