@@ -134,8 +134,9 @@ impl Detector {
     pub fn detect(&self, frame: &RgbdFrame, crop: Option<Proposal>) -> Detections {
         let t = Instant::now();
         let prepared = PreparedFrame::new(frame);
+        let preparing = t.elapsed();
         let mut d = self.detect_prepared(frame, &prepared, crop);
-        d.times.preprocess += t.elapsed();
+        d.times.preprocess += preparing;
         d
     }
 
