@@ -49,15 +49,6 @@ pub enum InputError {
         len: usize,
         expected: u64,
     },
-    #[error("RGB is {rgb_w}x{rgb_h} but depth is {depth_w}x{depth_h}")]
-    SizeMismatch {
-        rgb_w: u32,
-        rgb_h: u32,
-        depth_w: u32,
-        depth_h: u32,
-    },
-    #[error("depth has no valid pixel (all NaN, zero or negative)")]
-    NoValidDepth,
 }
 
 impl InputError {
@@ -69,8 +60,6 @@ impl InputError {
             Self::TooLarge { .. } => "too_large",
             Self::Step { .. } => "step",
             Self::DataLength { .. } => "data_length",
-            Self::SizeMismatch { .. } => "size_mismatch",
-            Self::NoValidDepth => "no_valid_depth",
         }
     }
 }
@@ -203,12 +192,8 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
             }
         }
     }
-    let depth =
-        DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height");
-    if !depth.pixels().any(|p| p.0[0].is_finite()) {
-        return Err(InputError::NoValidDepth);
-    }
-    Ok(depth)
+    // An all-NaN depth is refused with the frame (`FrameError::NoValidDepth`).
+    Ok(DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height"))
 }
 
 /// Intrinsics from a CameraInfo of the image's size; `None` (with the reason) when unusable.
@@ -407,10 +392,6 @@ mod tests {
         let d = depth_from_msg(&msg).unwrap();
         assert_eq!(d.get_pixel(0, 0).0[0], 0.75);
         assert!(d.get_pixel(1, 0).0[0].is_nan() && d.get_pixel(2, 0).0[0].is_nan());
-
-        let nan: Vec<u8> = [f32::NAN; 4].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let e = depth_from_msg(&image("32FC1", 2, 2, 8, nan)).unwrap_err();
-        assert_eq!(e, InputError::NoValidDepth);
     }
 
     #[test]

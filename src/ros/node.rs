@@ -8,7 +8,7 @@ use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, ST
 use super::sync::{LatestSlot, StampPairer, Stamped};
 use super::{RosArgs, RosError};
 use crate::detector::Detector;
-use crate::frame::RgbdFrame;
+use crate::frame::{FrameError, RgbdFrame};
 use crate::models::ModelBundle;
 use futures::StreamExt;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
@@ -348,49 +348,39 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     let ns = node.namespace().to_string();
     let sub_qos = camera_qos(&params);
-    let subscribe = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
+    let out_qos = output_qos();
+    let make_topic = |name: &str, ty: (&str, &str), qos: &QosProfile, role: &str| {
         let resolved = resolve_topic(&args, &ns, &base, name);
         let topic = node
             .create_topic(
                 &topic_name(&resolved)?,
                 MessageTypeName::new(ty.0, ty.1),
-                &sub_qos,
+                qos,
             )
             .map_err(|e| RosError::Dds(e.to_string()))?;
-        info!("subscribing to {resolved}");
-        Ok(topic)
+        info!("{role} {resolved}");
+        Ok::<_, RosError>(topic)
     };
+    let subscribe = |name: &str, ty| make_topic(name, ty, &sub_qos, "subscribing to");
+    let publisher = |name: &str, ty| make_topic(name, ty, &out_qos, "publishing");
     let rgb_topic = subscribe("rgb/image", type_names::IMAGE)?;
     let depth_topic = subscribe("depth/image", type_names::IMAGE)?;
     let info_topic = subscribe("rgb/camera_info", type_names::CAMERA_INFO)?;
-    let rgb_sub = node
-        .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
-        .map_err(|e| RosError::Dds(e.to_string()))?;
-    let depth_sub = node
-        .create_subscription::<Image>(&depth_topic, Some(sub_qos.clone()))
-        .map_err(|e| RosError::Dds(e.to_string()))?;
-    let info_sub = node
-        .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
-        .map_err(|e| RosError::Dds(e.to_string()))?;
-
-    let out_qos = output_qos();
-    let publisher = |name: &str, ty: (&str, &str)| -> Result<_, RosError> {
-        let resolved = resolve_topic(&args, &ns, &base, name);
-        let topic = node
-            .create_topic(
-                &topic_name(&resolved)?,
-                MessageTypeName::new(ty.0, ty.1),
-                &out_qos,
-            )
-            .map_err(|e| RosError::Dds(e.to_string()))?;
-        info!("publishing {resolved}");
-        Ok(topic)
-    };
     let grasps_topic = publisher("grasps", type_names::GRASP_DETECTIONS)?;
     let affordance_topic = publisher("affordance", type_names::IMAGE)?;
     let pose_topic = publisher("grasp_pose", type_names::POSE_STAMPED)?;
     let overlay_topic = publisher("overlay", type_names::IMAGE)?;
     let dds = |e: ros2_client::CreateError| RosError::Dds(e.to_string());
+    let rgb_sub = node
+        .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
+        .map_err(dds)?;
+    let depth_sub = node
+        .create_subscription::<Image>(&depth_topic, Some(sub_qos.clone()))
+        .map_err(dds)?;
+    let info_sub = node
+        .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
+        .map_err(dds)?;
+
     let outputs = Outputs {
         grasps: node
             .create_publisher(&grasps_topic, Some(out_qos.clone()))
@@ -564,14 +554,17 @@ fn inference_loop(s: &Shared, out: &Outputs) {
 /// Why one frame produced no detections.
 enum FrameSkip {
     Input(InputError),
-    Frame(String),
+    Frame(FrameError),
 }
 
 impl FrameSkip {
     fn kind(&self) -> &'static str {
         match self {
             Self::Input(e) => e.kind(),
-            Self::Frame(_) => "frame",
+            Self::Frame(FrameError::Empty { .. }) => "empty",
+            Self::Frame(FrameError::SizeMismatch { .. }) => "size_mismatch",
+            Self::Frame(FrameError::NoValidDepth) => "no_valid_depth",
+            Self::Frame(FrameError::BadIntrinsics(_)) => "intrinsics",
         }
     }
 }
@@ -580,7 +573,7 @@ impl std::fmt::Display for FrameSkip {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Input(e) => e.fmt(f),
-            Self::Frame(e) => f.write_str(e),
+            Self::Frame(e) => e.fmt(f),
         }
     }
 }
@@ -589,14 +582,6 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
     let start = Instant::now();
     let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
     let depth = convert::depth_from_msg(depth_msg).map_err(FrameSkip::Input)?;
-    if rgb.dimensions() != depth.dimensions() {
-        return Err(FrameSkip::Input(InputError::SizeMismatch {
-            rgb_w: rgb.width(),
-            rgb_h: rgb.height(),
-            depth_w: depth.width(),
-            depth_h: depth.height(),
-        }));
-    }
     let (w, h) = rgb.dimensions();
     let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
         convert::intrinsics_from_camera_info(info, w, h)
@@ -610,8 +595,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
     let header: Header = rgb_msg.header.clone();
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
-    let frame =
-        RgbdFrame::new(rgb, depth, intrinsics).map_err(|e| FrameSkip::Frame(e.to_string()))?;
+    let frame = RgbdFrame::new(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
     let (detections, model) = {
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())
