@@ -15,6 +15,7 @@ use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile,
+    Subscription,
 };
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -409,51 +410,22 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         }
     });
 
-    let s = Arc::clone(&shared);
-    runtime.spawn(async move {
-        let mut stream = std::pin::pin!(rgb_sub.async_stream());
-        while let Some(r) = stream.next().await {
-            match r {
-                Ok((msg, _)) => {
-                    s.counters.rgb.fetch_add(1, Ordering::Relaxed);
-                    let pair = lock(&s.pairer).push_a(msg);
-                    if let Some(pair) = pair {
-                        s.frames.put(pair);
-                    }
-                }
-                Err(e) => s.warnings.warn("rgb_read", &format!("rgb/image: {e:?}")),
-            }
+    spawn_reader(&runtime, rgb_sub, &shared, "rgb/image", |s, msg| {
+        s.counters.rgb.fetch_add(1, Ordering::Relaxed);
+        let pair = lock(&s.pairer).push_a(msg);
+        if let Some(pair) = pair {
+            s.frames.put(pair);
         }
     });
-    let s = Arc::clone(&shared);
-    runtime.spawn(async move {
-        let mut stream = std::pin::pin!(depth_sub.async_stream());
-        while let Some(r) = stream.next().await {
-            match r {
-                Ok((msg, _)) => {
-                    s.counters.depth.fetch_add(1, Ordering::Relaxed);
-                    let pair = lock(&s.pairer).push_b(msg);
-                    if let Some(pair) = pair {
-                        s.frames.put(pair);
-                    }
-                }
-                Err(e) => s
-                    .warnings
-                    .warn("depth_read", &format!("depth/image: {e:?}")),
-            }
+    spawn_reader(&runtime, depth_sub, &shared, "depth/image", |s, msg| {
+        s.counters.depth.fetch_add(1, Ordering::Relaxed);
+        let pair = lock(&s.pairer).push_b(msg);
+        if let Some(pair) = pair {
+            s.frames.put(pair);
         }
     });
-    let s = Arc::clone(&shared);
-    runtime.spawn(async move {
-        let mut stream = std::pin::pin!(info_sub.async_stream());
-        while let Some(r) = stream.next().await {
-            match r {
-                Ok((msg, _)) => *lock(&s.camera_info) = Some(msg),
-                Err(e) => s
-                    .warnings
-                    .warn("info_read", &format!("rgb/camera_info: {e:?}")),
-            }
-        }
+    spawn_reader(&runtime, info_sub, &shared, "rgb/camera_info", |s, msg| {
+        *lock(&s.camera_info) = Some(msg);
     });
 
     let s = Arc::clone(&shared);
@@ -474,6 +446,28 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     runtime.shutdown_timeout(Duration::from_secs(2));
     log_stats(&shared);
     Ok(())
+}
+
+/// Hands every sample of `sub` to `on_message` on the DDS runtime; read errors become warnings.
+fn spawn_reader<M>(
+    runtime: &tokio::runtime::Runtime,
+    sub: Subscription<M>,
+    shared: &Arc<Shared>,
+    topic: &'static str,
+    on_message: impl Fn(&Shared, M) + Send + 'static,
+) where
+    M: serde::de::DeserializeOwned + Send + Sync + 'static,
+{
+    let s = Arc::clone(shared);
+    runtime.spawn(async move {
+        let mut stream = std::pin::pin!(sub.async_stream());
+        while let Some(r) = stream.next().await {
+            match r {
+                Ok((msg, _)) => on_message(&s, msg),
+                Err(e) => s.warnings.warn(topic, &format!("{topic}: {e:?}")),
+            }
+        }
+    });
 }
 
 async fn wait_for_signal() {

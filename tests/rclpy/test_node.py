@@ -239,9 +239,14 @@ def test_node_logs_reach_rosout(start_node, client):
     node = start_node()
     client.wait_matched(node)
     # A bad frame makes the node warn; the warning must reach /rosout from our node's name.
-    stamp = stamp_of(time.time_ns())
-    client.publish_frame(raw_image(4, 4, "yuv422", 8, bytes(32), stamp),
-                         raw_image(4, 4, "32FC1", 16, bytes(64), stamp))
-    warning = client.wait_for(logs, lambda m: m.name == "grasp_detector" and m.level == Log.WARN
-                              and "yuv422" in m.msg, timeout=20)
+    # Best-effort camera topics may lose a frame, so the bad frame is sent until the node warns.
+    def warned(m):
+        return m.name == "grasp_detector" and m.level == Log.WARN and "yuv422" in m.msg
+    warning = None
+    deadline = time.monotonic() + 20
+    while warning is None and time.monotonic() < deadline:
+        stamp = stamp_of(time.time_ns())
+        client.publish_frame(raw_image(4, 4, "yuv422", 8, bytes(32), stamp),
+                             raw_image(4, 4, "32FC1", 16, bytes(64), stamp))
+        warning = client.wait_for(logs, warned, timeout=1.0)
     assert warning is not None, [(m.name, m.msg) for m in logs]
