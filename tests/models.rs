@@ -231,11 +231,18 @@ fn detector_maps_grasps_into_the_real_frame() {
         for g in &d.grasps {
             assert_eq!(g.proposal, 0);
             assert!(g.rect.is_valid(), "{kind}: {g:?}");
-            let pose = g.pose.expect("Cornell frames carry intrinsics");
-            assert!(
-                pose.position[2] > 0.3 && pose.position[2] < 2.0,
-                "{kind}: {pose:?}"
-            );
+            // Cornell frames carry intrinsics: every grasp on valid depth has a pose (a random
+            // tiny network may put one off the frame or in a hole, which has none).
+            match g.pose {
+                Some(pose) => assert!(
+                    pose.position[2] > 0.3 && pose.position[2] < 2.0,
+                    "{kind}: {pose:?}"
+                ),
+                None => assert!(
+                    frame.depth_near(g.rect.x, g.rect.y, 2).is_none(),
+                    "{kind}: no pose for a grasp on valid depth: {g:?}"
+                ),
+            }
         }
         if kind != ModelKind::Graspnet {
             assert!(
