@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{grasp_bin, real_cornell_dir};
+use common::{grasp_bin, init_tiny_bundle, real_cornell_dir};
 use grasp_detector::data::{object_ids, open_dataset, Folds};
 use grasp_detector::eval::{best_iou, score_predictions};
 use grasp_detector::geometry::{iou, GraspRect, MetricReport, DEFAULT_IOU_THRESHOLDS};
@@ -64,24 +64,6 @@ fn hand_made_predictions_give_the_accuracy_known_by_construction() {
     assert!(best_iou(&slight, &[t], max_angle()) > 0.25);
 }
 
-fn tiny_bundle(dir: &Path) -> std::path::PathBuf {
-    let bundle = dir.join("m.bpk");
-    let status = grasp_bin()
-        .args([
-            "init",
-            "--model",
-            "resnet_unimodal",
-            "--preset",
-            "tiny",
-            "--out",
-        ])
-        .arg(&bundle)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    bundle
-}
-
 fn eval(bundle: &Path, data: &Path, extra: &[&str]) -> Output {
     grasp_bin()
         .arg("eval")
@@ -106,7 +88,7 @@ fn json(out: &Output) -> serde_json::Value {
 #[test]
 fn eval_command_scores_the_real_frames() {
     let dir = tempfile::tempdir().unwrap();
-    let bundle = tiny_bundle(dir.path());
+    let bundle = init_tiny_bundle(dir.path(), "resnet_unimodal");
     let v = json(&eval(&bundle, &real_cornell_dir(), &["--json"]));
     assert_eq!(v["frames"], 2);
     assert_eq!(v["model"], "resnet_unimodal");
@@ -138,7 +120,7 @@ fn eval_command_scores_the_real_frames() {
 #[test]
 fn eval_command_scores_one_object_fold_and_refuses_bad_folds() {
     let dir = tempfile::tempdir().unwrap();
-    let bundle = tiny_bundle(dir.path());
+    let bundle = init_tiny_bundle(dir.path(), "resnet_unimodal");
     let data = dir.path().join("synth");
     let status = grasp_bin()
         .args([

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{grasp_bin, real_cornell_dir};
+use common::{grasp_bin, init_tiny_bundle, real_cornell_dir};
 use grasp_detector::data::cornell::CornellDataset;
 use grasp_detector::data::GraspDataset;
 use grasp_detector::detector::{Detector, DetectorConfig};
@@ -256,20 +256,7 @@ fn detector_maps_grasps_into_the_real_frame() {
 #[test]
 fn detect_command_prints_json_and_writes_the_overlay() {
     let dir = tempfile::tempdir().unwrap();
-    let bundle = dir.path().join("m.bpk");
-    let status = grasp_bin()
-        .args([
-            "init",
-            "--model",
-            "resnet_unimodal",
-            "--preset",
-            "tiny",
-            "--out",
-        ])
-        .arg(&bundle)
-        .status()
-        .unwrap();
-    assert!(status.success());
+    let bundle = init_tiny_bundle(dir.path(), "resnet_unimodal");
     let cornell = real_cornell_dir();
     let overlay = dir.path().join("o.png");
     let out = grasp_bin()

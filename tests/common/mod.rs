@@ -1,7 +1,7 @@
 //! Shared fixtures of the integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The real Cornell frames shipped beside the repository in `../shared/data/cornell`.
 pub fn real_cornell_dir() -> PathBuf {
@@ -14,4 +14,16 @@ pub fn real_cornell_dir() -> PathBuf {
 /// The `grasp` binary built for these tests.
 pub fn grasp_bin() -> std::process::Command {
     std::process::Command::new(env!("CARGO_BIN_EXE_grasp"))
+}
+
+/// A random-weights `tiny` bundle of `kind` written by `grasp init` into `dir/m.bpk`.
+pub fn init_tiny_bundle(dir: &Path, kind: &str) -> PathBuf {
+    let bundle = dir.join("m.bpk");
+    let status = grasp_bin()
+        .args(["init", "--model", kind, "--preset", "tiny", "--out"])
+        .arg(&bundle)
+        .status()
+        .unwrap();
+    assert!(status.success(), "grasp init --model {kind}");
+    bundle
 }

@@ -50,16 +50,6 @@ class NodeProcess:
         with open(self.log.name) as f:
             return f.read()
 
-    def wait_for_log(self, text, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if text in self.output():
-                return True
-            if not self.alive():
-                return False
-            time.sleep(0.05)
-        return False
-
     def stop(self):
         if self.alive():
             self.proc.send_signal(signal.SIGINT)
