@@ -124,19 +124,30 @@ fn load_detector(params: &NodeParams) -> Result<Detector, String> {
 }
 
 impl Shared {
-    /// Applies one parameter change: a new network is loaded beside the old one and swapped in
-    /// only once it loaded; any failure leaves the node as it was and is reported to the caller.
-    fn apply(&self, name: &str, value: &ParameterValue) -> Result<(), String> {
-        let mut next = lock(&self.params).clone();
-        next.set(name, value)?;
+    /// The parameters now and with `name` set to `value`; refused when the value is bad or the
+    /// parameter can only change at start-up.
+    fn changed_params(
+        &self,
+        name: &str,
+        value: &ParameterValue,
+    ) -> Result<(NodeParams, NodeParams), String> {
         let current = lock(&self.params).clone();
-        if next == current {
-            return Ok(());
-        }
-        if STARTUP_ONLY.contains(&name) {
+        let mut next = current.clone();
+        next.set(name, value)?;
+        if next != current && STARTUP_ONLY.contains(&name) {
             return Err(format!(
                 "`{name}` is read at start-up only; restart the node"
             ));
+        }
+        Ok((current, next))
+    }
+
+    /// Applies one parameter change: a new network is loaded beside the old one and swapped in
+    /// only once it loaded; any failure leaves the node as it was and is reported to the caller.
+    fn apply(&self, name: &str, value: &ParameterValue) -> Result<(), String> {
+        let (current, next) = self.changed_params(name, value)?;
+        if next == current {
+            return Ok(());
         }
         let reload = next.model != current.model
             || next.weights != current.weights
@@ -326,15 +337,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
             if name == "use_sim_time" {
                 return Ok(());
             }
-            let current = lock(&check.params).clone();
-            let mut next = current.clone();
-            next.set(name, value)?;
-            if next != current && STARTUP_ONLY.contains(&name) {
-                return Err(format!(
-                    "`{name}` is read at start-up only; restart the node"
-                ));
-            }
-            Ok(())
+            check.changed_params(name, value).map(|_| ())
         }))
         .parameter_set_action(Box::new(move |name, value| {
             if name == "use_sim_time" {
