@@ -43,23 +43,18 @@ def main():
         node_args += ["-p", "dds_interfaces:=[all]"]
     rclpy.init()
     node = NodeProcess(*node_args)
-    client = Client(name="grasp_bench")
+    received = {}
+
+    def on_detections(msg):
+        received[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time_ns()
+
+    client = Client(name="grasp_bench", on_detections=on_detections, out_depth=50)
     try:
         client.wait_matched(node)
         rgb, depth, _ = cornell_frame("pcd0100")
         rgb_msg = image_msg(rgb, "rgb8", stamp_of(0))
         depth_msg = image_msg(depth, "32FC1", stamp_of(0))
         info = camera_info_msg(640, 480, stamp_of(0))
-        received = {}
-
-        def on_detections(msg):
-            received[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time_ns()
-        client.node.destroy_subscription(client.subs[0])
-        from grasp_msgs.msg import GraspDetections
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        client.node.create_subscription(GraspDetections, "grasps", on_detections,
-                                        QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
-        time.sleep(0.5)
         sent = []
         rss = []
         period = 1.0 / args.rate

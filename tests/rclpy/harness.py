@@ -152,20 +152,21 @@ def rectangle_metric(rect, labels, iou_min=0.25, angle_max_deg=30.0):
 class Client:
     """An rclpy node that talks to grasp_node the way a camera driver and a robot would."""
 
-    def __init__(self, name="grasp_test_client", namespace="", reliable_camera=False):
+    def __init__(self, name="grasp_test_client", namespace="", on_detections=None, out_depth=10):
         self.node = Node(name, namespace=namespace)
         cam_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE)
         self.rgb = self.node.create_publisher(Image, "rgb/image", cam_qos)
         self.depth = self.node.create_publisher(Image, "depth/image", cam_qos)
         self.info = self.node.create_publisher(CameraInfo, "rgb/camera_info", cam_qos)
-        out_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        out_qos = QoSProfile(depth=out_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.detections = []
         self.affordances = []
         self.poses = []
         self.overlays = []
         self.subs = [
-            self.node.create_subscription(GraspDetections, "grasps", self.detections.append, out_qos),
+            self.node.create_subscription(GraspDetections, "grasps",
+                                          on_detections or self.detections.append, out_qos),
             self.node.create_subscription(Image, "affordance", self.affordances.append, out_qos),
             self.node.create_subscription(PoseStamped, "grasp_pose", self.poses.append, out_qos),
             self.node.create_subscription(Image, "overlay", self.overlays.append, out_qos),
