@@ -171,7 +171,7 @@ def test_depth_segment_gives_one_grasp_per_object(start_node, client):
         depth[y0:y1, x0:x1] = 0.75
         rgb[y0:y1, x0:x1] = colour
     node = start_node("-p", "proposal_mode:=depth_segment", "-p", "max_per_proposal:=1",
-                      "-p", "top_k:=10", "-p", "crop_size:=160.0")
+                      "-p", "top_k:=10", "-p", "crop_size:=160.0", "-p", "publish_overlay:=true")
     client.wait_matched(node)
     d = client.detect(frame_maker(rgb, depth))
     assert len(d.proposals) == 3, d.proposals
@@ -185,6 +185,12 @@ def test_depth_segment_gives_one_grasp_per_object(start_node, client):
         assert p.x_offset <= r.x <= p.x_offset + p.width and p.y_offset <= r.y <= p.y_offset + p.height
         hit.add(on[0])
     assert hit == {0, 1, 2}
+    stamp = (d.header.stamp.sec, d.header.stamp.nanosec)
+    overlay = client.wait_for(client.overlays,
+                              lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp)
+    assert overlay is not None and (overlay.width, overlay.height, overlay.encoding) == (640, 480, "rgb8")
+    drawn = np.frombuffer(bytes(overlay.data), np.uint8).reshape(480, 640, 3)
+    assert (drawn != rgb).any(), "the overlay shows no grasp"
 
 
 def test_custom_messages_round_trip_every_field(client):
