@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 from grasp_msgs.msg import GraspDetections, GraspRectangle
-from sensor_msgs.msg import RegionOfInterest
+from sensor_msgs.msg import Image, RegionOfInterest
 
 from harness import (REPO, camera_info_msg, cornell_frame, image_msg, raw_image,
                      rectangle_metric, stamp_of)
@@ -256,3 +256,24 @@ def test_node_logs_reach_rosout(start_node, client):
                              raw_image(4, 4, "32FC1", 16, bytes(64), stamp))
         warning = client.wait_for(logs, warned, timeout=1.0)
     assert warning is not None, [(m.name, m.msg) for m in logs]
+
+
+def test_namespace_and_remapping_then_sigterm(start_node):
+    import signal
+    from harness import Client
+    # The node in /robot, its colour topic remapped to an absolute camera topic.
+    node = start_node("-r", "__ns:=/robot", "-r", "rgb/image:=/camera/color/image_raw")
+    client = Client(name="grasp_ns_client", namespace="/robot")
+    try:
+        client.node.destroy_publisher(client.rgb)
+        client.rgb = client.node.create_publisher(Image, "/camera/color/image_raw", 5)
+        client.wait_matched(node)
+        rgb, depth, _ = cornell_frame("pcd0100")
+        d = client.detect(frame_maker(rgb, depth))
+        assert d.rectangles and d.model
+        assert "/robot/grasp_detector" in node.output()
+    finally:
+        client.destroy()
+    node.proc.send_signal(signal.SIGTERM)
+    assert node.proc.wait(timeout=10) == 0, node.output()
+    assert "shutting down" in node.output()
