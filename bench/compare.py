@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Side-by-side CPU latency of our networks (burn-flex, `grasp bench`) against the identical
+"""Side-by-side CPU latency of our networks (`grasp bench`: the fused kernels by default, or burn) against the identical
 architectures in PyTorch (eager, eval mode) and onnxruntime (the same PyTorch net exported to ONNX).
 
 For each network preset, `grasp bench --json` times ours and hands over the config JSON; this
@@ -692,7 +692,8 @@ def main(argv=None):
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--grasp", default=default_grasp, help="the grasp binary (env GRASP_BIN)")
-    ap.add_argument("--ours-backend", default="flex", choices=["flex", "ndarray"])
+    ap.add_argument("--ours-backend", default="fused", choices=["fused", "flex", "ndarray"],
+                    help="ours: the fused kernels (default, what the node runs) or burn's flex/ndarray")
     ap.add_argument("--onnx-dir", default=None, help="keep the exported .onnx files here")
     ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
     ap.add_argument("--out", help="also write the JSON here")
@@ -788,7 +789,7 @@ def print_row(r, check_only, first):
         if check_only:
             print(f"{'network/preset':<26} {'params ours':>12} {'params torch':>12} match")
         else:
-            print(f"{'network/preset':<26} {'ours flex ms':>13} {'torch ms':>9} {'ort ms':>8} "
+            print(f"{'network/preset':<26} {'ours ms':>13} {'torch ms':>9} {'ort ms':>8} "
                   f"{'ours/ort':>8} {'ours/torch':>10} {'GMAC':>6} {'params':>10} match")
         sys.stdout.flush()
     name = f"{r['model']}/{r['preset']}"

@@ -13,8 +13,8 @@ grasp_detector:
     # Setting model or weights at run time loads the new network beside the old one; a bundle
     # that does not load is refused with the reason and the old network keeps serving.
     weights: ""
-    # CPU backend: flex (fast, default) or ndarray.
-    backend: flex
+    # CPU backend: fused (our kernels, fastest, default), flex or ndarray (burn).
+    backend: fused
 
     # Proposals: center (Cornell-style square crop at the centre), full (the whole frame) or
     # depth_segment (objects standing on the fitted table plane, one square crop each).

@@ -8,7 +8,8 @@
 use crate::decode::{decode, Candidate};
 use crate::frame::{GraspPose, RgbdFrame};
 use crate::geometry::{non_maximum_suppression, GraspRect};
-use crate::models::{ModelBundle, ModelKind, ModelOutput};
+use crate::models::fused::FusedModel;
+use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
 use crate::preprocess::{CropWarp, PreparedFrame};
 use crate::proposals::{propose, Proposal, ProposalConfig};
 use burn::prelude::Device;
@@ -90,14 +91,21 @@ pub struct Detections {
     pub times: StageTimes,
 }
 
+/// What runs the network.
+enum Engine {
+    Burn(Device),
+    Fused(Box<FusedModel>),
+}
+
 /// A loaded network with its detection settings.
 pub struct Detector {
     bundle: ModelBundle,
-    device: Device,
+    engine: Engine,
     config: DetectorConfig,
 }
 
 impl Detector {
+    /// A detector running the network with burn on `device`.
     pub fn new(
         bundle: ModelBundle,
         device: Device,
@@ -106,9 +114,33 @@ impl Detector {
         config.validate()?;
         Ok(Self {
             bundle,
-            device,
+            engine: Engine::Burn(device),
             config,
         })
+    }
+
+    /// A detector on `backend`: the fused kernels (compiled here from the bundle's network) or
+    /// burn on the backend's device.
+    pub fn with_backend(
+        bundle: ModelBundle,
+        backend: BackendKind,
+        config: DetectorConfig,
+    ) -> Result<Self, String> {
+        config.validate()?;
+        let engine = match backend {
+            BackendKind::Fused => Engine::Fused(Box::new(FusedModel::compile(&bundle.model))),
+            other => Engine::Burn(other.device()),
+        };
+        Ok(Self {
+            bundle,
+            engine,
+            config,
+        })
+    }
+
+    /// Whether the fused kernels run the network (else burn).
+    pub fn is_fused(&self) -> bool {
+        matches!(self.engine, Engine::Fused(_))
     }
 
     pub fn kind(&self) -> ModelKind {
@@ -172,11 +204,12 @@ impl Detector {
         let output = if warps.is_empty() {
             None
         } else {
-            Some(
-                self.bundle
-                    .model
-                    .forward(&batch, warps.len(), side, &self.device),
-            )
+            Some(match &self.engine {
+                Engine::Burn(device) => {
+                    self.bundle.model.forward(&batch, warps.len(), side, device)
+                }
+                Engine::Fused(model) => model.forward(&batch, warps.len(), side),
+            })
         };
         times.inference = t.elapsed();
 
@@ -241,17 +274,44 @@ fn affordance_from_maps(
     prob: &[f32],
     side: usize,
 ) -> GrayImage {
-    let mut mask = GrayImage::new(frame.width(), frame.height());
+    let (fw, fh) = (frame.width(), frame.height());
+    let mut mask = GrayImage::new(fw, fh);
     for (i, w) in warps.iter().enumerate() {
         let m = w.source_to_output();
         let map = &prob[i * side * side..(i + 1) * side * side];
-        for (x, y, px) in mask.enumerate_pixels_mut() {
-            let (fx, fy) = (f64::from(x), f64::from(y));
-            let u = (m[0][0] * fx + m[0][1] * fy + m[0][2]).round();
-            let v = (m[1][0] * fx + m[1][1] * fy + m[1][2]).round();
-            if (0.0..side as f64).contains(&u) && (0.0..side as f64).contains(&v) {
-                let p = map[v as usize * side + u as usize];
-                px.0[0] = px.0[0].max((p.clamp(0.0, 1.0) * 255.0).round() as u8);
+        // Only the frame pixels under the crop can land in the map: its corners' bounding box.
+        let corners = [(0.0, 0.0), (side as f64, 0.0), (0.0, side as f64)]
+            .map(|(u, v)| w.to_source(u - 0.5, v - 0.5));
+        let far = w.to_source(side as f64 - 0.5, side as f64 - 0.5);
+        let xs = corners.iter().chain([&far]).map(|c| c[0]);
+        let ys = corners.iter().chain([&far]).map(|c| c[1]);
+        let clamp = |lo: f64, hi: f64, n: u32| {
+            (
+                (lo.floor() - 1.0).max(0.0) as u32,
+                ((hi.ceil() + 2.0).max(0.0) as u32).min(n),
+            )
+        };
+        let (x0, x1) = clamp(
+            xs.clone().fold(f64::MAX, f64::min),
+            xs.fold(f64::MIN, f64::max),
+            fw,
+        );
+        let (y0, y1) = clamp(
+            ys.clone().fold(f64::MAX, f64::min),
+            ys.fold(f64::MIN, f64::max),
+            fh,
+        );
+        for y in y0..y1 {
+            let fy = f64::from(y);
+            for x in x0..x1 {
+                let fx = f64::from(x);
+                let u = (m[0][0] * fx + m[0][1] * fy + m[0][2]).round();
+                let v = (m[1][0] * fx + m[1][1] * fy + m[1][2]).round();
+                if (0.0..side as f64).contains(&u) && (0.0..side as f64).contains(&v) {
+                    let p = map[v as usize * side + u as usize];
+                    let px = mask.get_pixel_mut(x, y);
+                    px.0[0] = px.0[0].max((p.clamp(0.0, 1.0) * 255.0).round() as u8);
+                }
             }
         }
     }
@@ -275,4 +335,55 @@ fn affordance_from_grasps(frame: &RgbdFrame, grasps: &[Grasp]) -> GrayImage {
         draw_polygon_mut(&mut mask, &points, Luma([value]));
     }
     mask
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::DepthImage;
+    use image::RgbImage;
+
+    /// Every frame pixel looked up in the map, as the bounding box must reproduce.
+    fn brute_force(frame: &RgbdFrame, warps: &[CropWarp], prob: &[f32], side: usize) -> GrayImage {
+        let mut mask = GrayImage::new(frame.width(), frame.height());
+        for (i, w) in warps.iter().enumerate() {
+            let m = w.source_to_output();
+            for (x, y, px) in mask.enumerate_pixels_mut() {
+                let (fx, fy) = (f64::from(x), f64::from(y));
+                let u = (m[0][0] * fx + m[0][1] * fy + m[0][2]).round();
+                let v = (m[1][0] * fx + m[1][1] * fy + m[1][2]).round();
+                if (0.0..side as f64).contains(&u) && (0.0..side as f64).contains(&v) {
+                    let p = prob[i * side * side + v as usize * side + u as usize];
+                    px.0[0] = px.0[0].max((p.clamp(0.0, 1.0) * 255.0).round() as u8);
+                }
+            }
+        }
+        mask
+    }
+
+    #[test]
+    fn affordance_from_maps_covers_exactly_the_crops() {
+        let frame = RgbdFrame::new(
+            RgbImage::new(160, 120),
+            DepthImage::from_pixel(160, 120, image::Luma([0.7])),
+            None,
+        )
+        .unwrap();
+        let side = 24;
+        let warps = [
+            CropWarp::crop([80.0, 60.0], 70.0, side as u32),
+            CropWarp {
+                center: [10.0, 100.0],
+                size: 50.0,
+                angle: 0.6,
+                output: side as u32,
+            },
+        ];
+        let prob: Vec<f32> = (0..2 * side * side)
+            .map(|i| ((i * 37) % 101) as f32 / 100.0)
+            .collect();
+        let fast = affordance_from_maps(&frame, &warps, &prob, side);
+        assert_eq!(fast, brute_force(&frame, &warps, &prob, side));
+        assert!(fast.pixels().any(|p| p.0[0] > 0));
+    }
 }

@@ -9,10 +9,7 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 use serde::{Deserialize, Serialize};
 
-/// Output side of a convolution or pooling layer.
-pub fn conv_out(n: usize, kernel: usize, stride: usize, padding: usize, dilation: usize) -> usize {
-    (n + 2 * padding).saturating_sub(dilation * (kernel - 1) + 1) / stride + 1
-}
+pub use grasp_kernels::conv_out;
 
 /// A convolution followed by batch norm; [`ConvBn::fold`] merges the norm into the weights.
 #[derive(Module, Debug)]

@@ -5,6 +5,7 @@
 
 pub mod blocks;
 pub mod bundle;
+pub mod fused;
 pub mod graspnet;
 pub mod resnet_grid;
 pub mod resnet_regress;
@@ -216,7 +217,7 @@ pub enum ModelOutput {
     },
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
@@ -352,17 +353,21 @@ pub enum ModelTensors {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum BackendKind {
-    /// burn-flex: pure Rust, gemm and rayon; about ten times faster here.
+    /// Our fused NHWC kernels ([`fused`]), compiled from the network burn-flex loaded: the
+    /// fastest here, and checked against flex by parity tests. Inference only.
     #[default]
+    Fused,
+    /// burn-flex: pure Rust, gemm and rayon; what training runs on.
     Flex,
     /// burn-ndarray, kept working (and checked against flex by a parity test).
     Ndarray,
 }
 
 impl BackendKind {
+    /// The burn device the weights are loaded on (flex for the fused path, which compiles them).
     pub fn device(self) -> Device {
         match self {
-            Self::Flex => Device::flex(),
+            Self::Fused | Self::Flex => Device::flex(),
             // Upstream deprecates burn-ndarray in favour of flex; it stays selectable on purpose.
             #[allow(deprecated)]
             Self::Ndarray => Device::ndarray(),
@@ -371,6 +376,7 @@ impl BackendKind {
 
     pub fn name(self) -> &'static str {
         match self {
+            Self::Fused => "fused",
             Self::Flex => "flex",
             Self::Ndarray => "ndarray",
         }
@@ -381,9 +387,12 @@ impl std::str::FromStr for BackendKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
+            "fused" => Ok(Self::Fused),
             "flex" => Ok(Self::Flex),
             "ndarray" => Ok(Self::Ndarray),
-            _ => Err(format!("unknown backend `{s}` (expected flex or ndarray)")),
+            _ => Err(format!(
+                "unknown backend `{s}` (expected fused, flex or ndarray)"
+            )),
         }
     }
 }

@@ -6,55 +6,71 @@ use crate::frame::DepthImage;
 /// pixel at all comes back as zeros.
 pub fn fill_holes(depth: &DepthImage) -> DepthImage {
     let (w, h) = (depth.width() as usize, depth.height() as usize);
-    let values: Vec<Option<f32>> = depth
+    // Holes as NaN from here on: one f32 per pixel instead of an Option.
+    let mut values: Vec<f32> = depth
         .as_raw()
         .iter()
-        .map(|&d| (d.is_finite() && d > 0.0).then_some(d))
+        .map(|&d| {
+            if d.is_finite() && d > 0.0 {
+                d
+            } else {
+                f32::NAN
+            }
+        })
         .collect();
-    let filled = push_pull(&values, w, h);
-    DepthImage::from_raw(w as u32, h as u32, filled).expect("same size")
+    push_pull(&mut values, w, h);
+    DepthImage::from_raw(w as u32, h as u32, values).expect("same size")
 }
 
-fn push_pull(values: &[Option<f32>], w: usize, h: usize) -> Vec<f32> {
-    if values.iter().all(Option::is_some) {
-        return values.iter().map(|v| v.unwrap_or(0.0)).collect();
+/// Fills the NaNs of `values` (a `w x h` image) in place.
+fn push_pull(values: &mut [f32], w: usize, h: usize) {
+    if !values.iter().any(|v| v.is_nan()) {
+        return;
     }
     if w <= 1 && h <= 1 {
-        return vec![values[0].unwrap_or(0.0)];
+        values.iter_mut().for_each(|v| *v = 0.0);
+        return;
     }
     // Push: each coarse pixel is the mean of the valid pixels of its 2x2 block.
     let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-    let mut coarse = vec![None; cw * ch];
+    let mut coarse = vec![f32::NAN; cw * ch];
     for cy in 0..ch {
+        let rows = (2 * cy)..(2 * cy + 2).min(h);
         for cx in 0..cw {
             let (mut sum, mut n) = (0.0f64, 0u32);
-            for y in (2 * cy)..(2 * cy + 2).min(h) {
-                for x in (2 * cx)..(2 * cx + 2).min(w) {
-                    if let Some(v) = values[y * w + x] {
+            for y in rows.clone() {
+                for &v in &values[y * w + 2 * cx..y * w + (2 * cx + 2).min(w)] {
+                    if !v.is_nan() {
                         sum += f64::from(v);
                         n += 1;
                     }
                 }
             }
-            coarse[cy * cw + cx] = (n > 0).then(|| (sum / f64::from(n)) as f32);
+            if n > 0 {
+                coarse[cy * cw + cx] = (sum / f64::from(n)) as f32;
+            }
         }
     }
     // Pull: holes take the bilinearly interpolated coarse value.
-    let coarse = push_pull(&coarse, cw, ch);
-    let sample = |x: usize, y: usize| {
-        let fx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (cw - 1) as f32);
+    push_pull(&mut coarse, cw, ch);
+    for y in 0..h {
         let fy = ((y as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (ch - 1) as f32);
-        let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(cw - 1), (y0 + 1).min(ch - 1));
-        let (ax, ay) = (fx - x0 as f32, fy - y0 as f32);
-        let at = |x: usize, y: usize| coarse[y * cw + x];
-        (at(x0, y0) * (1.0 - ax) + at(x1, y0) * ax) * (1.0 - ay)
-            + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay
-    };
-    (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| values[y * w + x].unwrap_or_else(|| sample(x, y)))
-        .collect()
+        let y0 = fy.floor() as usize;
+        let y1 = (y0 + 1).min(ch - 1);
+        let ay = fy - y0 as f32;
+        for x in 0..w {
+            if !values[y * w + x].is_nan() {
+                continue;
+            }
+            let fx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (cw - 1) as f32);
+            let x0 = fx.floor() as usize;
+            let x1 = (x0 + 1).min(cw - 1);
+            let ax = fx - x0 as f32;
+            let at = |x: usize, y: usize| coarse[y * cw + x];
+            values[y * w + x] = (at(x0, y0) * (1.0 - ax) + at(x1, y0) * ax) * (1.0 - ay)
+                + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay;
+        }
+    }
 }
 
 #[cfg(test)]

@@ -91,23 +91,22 @@ impl CropWarp {
     }
 }
 
-/// Bilinear sample of channel `c` of an interleaved `w x h` image at (x, y), clamped to the edges.
-fn bilinear(data: &[f32], w: usize, h: usize, stride: usize, c: usize, x: f64, y: f64) -> f32 {
+/// Bilinear sample at (x, y), clamped to the edges of a `w x h` image read through `at`.
+fn bilinear(w: usize, h: usize, x: f64, y: f64, at: impl Fn(usize, usize) -> f32) -> f32 {
     let x = x.clamp(0.0, (w - 1) as f64);
     let y = y.clamp(0.0, (h - 1) as f64);
     let (x0, y0) = (x.floor() as usize, y.floor() as usize);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (ax, ay) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    let at = |x: usize, y: usize| data[(y * w + x) * stride + c];
     (at(x0, y0) * (1.0 - ax) + at(x1, y0) * ax) * (1.0 - ay)
         + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay
 }
 
-/// A frame converted once for any number of warps: colour as interleaved 0..1 floats and depth
-/// with its holes filled.
+/// A frame converted once for any number of warps: colour as it came (read as 0..1 floats when
+/// sampled, so no whole-frame conversion) and depth with its holes filled.
 #[derive(Debug, Clone)]
 pub struct PreparedFrame {
-    rgb: Vec<f32>,
+    rgb: Vec<u8>,
     depth: DepthImage,
     intrinsics: Option<Intrinsics>,
 }
@@ -115,12 +114,7 @@ pub struct PreparedFrame {
 impl PreparedFrame {
     pub fn new(frame: &RgbdFrame) -> Self {
         Self {
-            rgb: frame
-                .rgb
-                .as_raw()
-                .iter()
-                .map(|&v| f32::from(v) / 255.0)
-                .collect(),
+            rgb: frame.rgb.as_raw().clone(),
             depth: fill_holes(&frame.depth),
             intrinsics: frame.intrinsics,
         }
@@ -147,9 +141,9 @@ pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
     PreparedFrame::new(frame).warp(warp)
 }
 
-/// [`PreparedFrame::warp`] on interleaved RGB 0..1 and hole-free depth.
+/// [`PreparedFrame::warp`] on interleaved 8-bit RGB and hole-free depth.
 fn warp_planes(
-    rgb: &[f32],
+    rgb: &[u8],
     depth: &[f32],
     w: usize,
     h: usize,
@@ -164,9 +158,11 @@ fn warp_planes(
             let [x, y] = warp.to_source(u as f64, v as f64);
             let i = v * n + u;
             for c in 0..3 {
-                out_rgb.data[c * n * n + i] = bilinear(rgb, w, h, 3, c, x, y);
+                out_rgb.data[c * n * n + i] = bilinear(w, h, x, y, |x, y| {
+                    f32::from(rgb[(y * w + x) * 3 + c]) / 255.0
+                });
             }
-            out_depth[i] = bilinear(depth, w, h, 1, 0, x, y);
+            out_depth[i] = bilinear(w, h, x, y, |x, y| depth[y * w + x]);
         }
     }
     let depth = DepthImage::from_raw(n as u32, n as u32, out_depth).expect("n x n");

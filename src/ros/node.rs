@@ -120,7 +120,7 @@ fn load_detector(params: &NodeParams) -> Result<Detector, String> {
     let device = params.backend.device();
     let bundle = ModelBundle::load_for_inference(&path, Some(params.model), &device)
         .map_err(|e| e.to_string())?;
-    Detector::new(bundle, device, params.detector_config())
+    Detector::with_backend(bundle, params.backend, params.detector_config())
 }
 
 impl Shared {

@@ -47,7 +47,7 @@ impl Default for NodeParams {
         Self {
             model: DEFAULT_MODEL,
             weights: String::new(),
-            backend: BackendKind::Flex,
+            backend: BackendKind::Fused,
             proposal_mode: d.proposals.mode,
             crop_size: d.proposals.crop_size,
             max_proposals: s.max_objects,

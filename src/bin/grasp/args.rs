@@ -28,8 +28,8 @@ pub struct DetectorArgs {
     /// Side of the centre crop, pixels of a 640-wide frame.
     #[arg(long, default_value_t = 320.0)]
     pub crop_size: f64,
-    /// Backend to run the network on.
-    #[arg(long, default_value = "flex")]
+    /// Backend to run the network on: fused (our kernels), flex or ndarray (burn).
+    #[arg(long, default_value = "fused")]
     pub backend: BackendKind,
 }
 
@@ -56,7 +56,7 @@ impl DetectorArgs {
             top_k,
             ..DetectorConfig::default()
         };
-        Detector::new(bundle, device, config).map_err(anyhow::Error::msg)
+        Detector::with_backend(bundle, self.backend, config).map_err(anyhow::Error::msg)
     }
 }
 

@@ -4,6 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use grasp_detector::models::fused::FusedModel;
 use grasp_detector::models::{BackendKind, ModelConfig, ModelKind, Preset, INPUT_CHANNELS};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -23,8 +24,8 @@ pub struct BenchArgs {
     /// Presets measured with `--all`.
     #[arg(long, value_delimiter = ',', default_value = "small,full")]
     pub presets: Vec<Preset>,
-    /// Backend to run on.
-    #[arg(long, default_value = "flex")]
+    /// Backend to run on: fused (our kernels), flex or ndarray (burn).
+    #[arg(long, default_value = "fused")]
     pub backend: BackendKind,
     /// Threads of rayon's global pool, which burn-flex's kernels (and gemm) run on; 0: rayon's
     /// default (`RAYON_NUM_THREADS`, else one per core).
@@ -110,7 +111,8 @@ pub fn summarise(samples_ms: &[f64]) -> Summary {
     }
 }
 
-/// Builds the preset with random weights, folds it and times `GraspModel::forward` on one frame.
+/// Builds the preset with random weights, folds it and times one frame's forward pass (through
+/// the fused kernels compiled from it, or burn's `GraspModel::forward`).
 pub fn measure(
     kind: ModelKind,
     preset: Preset,
@@ -131,15 +133,20 @@ pub fn measure(
     let input: Vec<f32> = (0..INPUT_CHANNELS * side * side)
         .map(|i| ((i * 7919) % 2003) as f32 / 1001.5 - 1.0)
         .collect();
+    let fused = (backend == BackendKind::Fused).then(|| FusedModel::compile(&model));
+    let forward = || match &fused {
+        Some(f) => f.forward(&input, 1, side),
+        None => model.forward(&input, 1, side, &device),
+    };
     for _ in 0..warmup {
-        std::hint::black_box(model.forward(&input, 1, side, &device));
+        std::hint::black_box(forward());
     }
     let budget = (max_seconds > 0.0).then(|| Duration::from_secs_f64(max_seconds));
     let start = Instant::now();
     let mut samples = Vec::with_capacity(runs);
     for _ in 0..runs.max(1) {
         let t = Instant::now();
-        std::hint::black_box(model.forward(&input, 1, side, &device));
+        std::hint::black_box(forward());
         samples.push(t.elapsed().as_secs_f64() * 1e3);
         if budget.is_some_and(|b| samples.len() >= 3 && start.elapsed() >= b) {
             break;

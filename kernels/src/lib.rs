@@ -1,0 +1,676 @@
+//! NHWC `f32` kernels of the fused inference path: convolution as im2col tiles and one GEMM per
+//! tile with bias, residual and ReLU applied while the tile is in cache, pooling without indices,
+//! dense layers, and the small transposed convolutions of GraspNet's decoder.
+
+use gemm::Parallelism;
+use rayon::prelude::*;
+use std::cell::RefCell;
+
+/// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
+const PARALLEL_MACS: usize = 200_000;
+/// im2col scratch per tile, in floats (256 KB, so a tile stays in L2).
+const TILE_FLOATS: usize = 64 * 1024;
+
+/// Whether `GRASP_KERNEL_PROFILE` is set: then every convolution prints its shape and time.
+fn profiling() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var_os("GRASP_KERNEL_PROFILE").is_some())
+}
+
+/// Output side of a convolution or pooling layer.
+pub fn conv_out(n: usize, kernel: usize, stride: usize, padding: usize, dilation: usize) -> usize {
+    (n + 2 * padding).saturating_sub(dilation * (kernel - 1) + 1) / stride + 1
+}
+
+/// A batch of feature maps, NHWC: the `channels` values of a pixel are contiguous.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Maps {
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
+    pub data: Vec<f32>,
+}
+
+impl Maps {
+    pub fn zeros(batch: usize, height: usize, width: usize, channels: usize) -> Self {
+        Self {
+            batch,
+            height,
+            width,
+            channels,
+            data: vec![0.0; batch * height * width * channels],
+        }
+    }
+
+    pub fn pixels(&self) -> usize {
+        self.batch * self.height * self.width
+    }
+
+    /// All channels.
+    pub fn view(&self) -> View<'_> {
+        View {
+            maps: self,
+            offset: 0,
+            channels: self.channels,
+        }
+    }
+
+    /// Selected planes of a planar `[batch, planes, side, side]` input, interleaved.
+    pub fn from_planar(input: &[f32], batch: usize, side: usize, planes: &[usize]) -> Self {
+        let total = input.len() / (batch * side * side).max(1);
+        let area = side * side;
+        let mut out = Self::zeros(batch, side, side, planes.len());
+        for b in 0..batch {
+            let pixels = &mut out.data[b * area * planes.len()..(b + 1) * area * planes.len()];
+            for (c, &plane) in planes.iter().enumerate() {
+                let src = &input[(b * total + plane) * area..(b * total + plane + 1) * area];
+                for (p, &v) in src.iter().enumerate() {
+                    pixels[p * planes.len() + c] = v;
+                }
+            }
+        }
+        out
+    }
+
+    /// Back to planar `[batch, channels, height, width]`.
+    pub fn to_planar(&self) -> Vec<f32> {
+        let area = self.height * self.width;
+        let mut out = vec![0.0; self.data.len()];
+        for b in 0..self.batch {
+            for p in 0..area {
+                for c in 0..self.channels {
+                    out[(b * self.channels + c) * area + p] =
+                        self.data[(b * area + p) * self.channels + c];
+                }
+            }
+        }
+        out
+    }
+
+    /// The centre `height x width` window (or the whole map along a side that is smaller).
+    pub fn crop_centre(&self, height: usize, width: usize) -> Maps {
+        let (h, w) = (height.min(self.height), width.min(self.width));
+        if (h, w) == (self.height, self.width) {
+            return self.clone();
+        }
+        let (y0, x0) = ((self.height - h) / 2, (self.width - w) / 2);
+        let c = self.channels;
+        let mut out = Maps::zeros(self.batch, h, w, c);
+        for b in 0..self.batch {
+            for y in 0..h {
+                let src = ((b * self.height + y0 + y) * self.width + x0) * c;
+                let dst = (b * h + y) * w * c;
+                out.data[dst..dst + w * c].copy_from_slice(&self.data[src..src + w * c]);
+            }
+        }
+        out
+    }
+
+    /// Adds `other` (of the same shape) in place.
+    pub fn add(&mut self, other: &Maps) {
+        assert_eq!(
+            self.data.len(),
+            other.data.len(),
+            "adding maps of different sizes"
+        );
+        self.data
+            .iter_mut()
+            .zip(&other.data)
+            .for_each(|(a, b)| *a += b);
+    }
+
+    /// `a + b` over the common centre window of both (GraspNet's skip fusion).
+    pub fn add_centred(a: &Maps, b: &Maps) -> Maps {
+        let (h, w) = (a.height.min(b.height), a.width.min(b.width));
+        let mut out = a.crop_centre(h, w);
+        let b = b.crop_centre(h, w);
+        out.data.iter_mut().zip(&b.data).for_each(|(x, y)| *x += y);
+        out
+    }
+}
+
+/// Channels `offset..offset + channels` of every pixel of some maps.
+#[derive(Debug, Clone, Copy)]
+pub struct View<'a> {
+    pub maps: &'a Maps,
+    pub offset: usize,
+    pub channels: usize,
+}
+
+impl<'a> View<'a> {
+    pub fn slice(maps: &'a Maps, offset: usize, channels: usize) -> Self {
+        assert!(
+            offset + channels <= maps.channels,
+            "channel slice out of range"
+        );
+        Self {
+            maps,
+            offset,
+            channels,
+        }
+    }
+}
+
+/// Per-channel `x * scale + shift` (a batch norm in inference mode).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Affine {
+    pub scale: Vec<f32>,
+    pub shift: Vec<f32>,
+}
+
+impl Affine {
+    /// `max(0, x * scale + shift)` (or without the ReLU) as new maps.
+    pub fn apply(&self, x: &Maps, relu: bool) -> Maps {
+        assert_eq!(x.channels, self.scale.len(), "affine channel count");
+        let mut out = x.clone();
+        let c = x.channels;
+        let run = |px: &mut [f32]| {
+            for ((v, s), t) in px.iter_mut().zip(&self.scale).zip(&self.shift) {
+                let y = *v * s + t;
+                *v = if relu { y.max(0.0) } else { y };
+            }
+        };
+        if out.data.len() >= PARALLEL_MACS {
+            out.data.par_chunks_mut(c * 64).for_each(|rows| {
+                rows.chunks_mut(c).for_each(run);
+            });
+        } else {
+            out.data.chunks_mut(c).for_each(run);
+        }
+        out
+    }
+}
+
+/// A 2D convolution (groups 1) with its weights packed once as a `[taps * in, out]` matrix, the
+/// row of tap `(ky, kx)` and input channel `ci` at `(ky * kernel + kx) * in + ci`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Conv {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+    pub dilation: usize,
+    pub weights: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// Where a convolution writes: channels `offset..offset + out_channels` of `maps`.
+pub struct Target<'a> {
+    pub maps: &'a mut Maps,
+    pub offset: usize,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+struct SyncPtr(*const f32);
+// The pointers are only read, and the buffers they point into outlive the parallel loop.
+unsafe impl Sync for SyncPtr {}
+unsafe impl Send for SyncPtr {}
+
+impl SyncPtr {
+    // A method, so that closures capture the wrapper and not the bare pointer.
+    fn get(&self) -> *const f32 {
+        self.0
+    }
+}
+
+impl Conv {
+    /// From burn's `[out, in, k, k]` weights, scaled per output channel by `scale` and shifted
+    /// by `shift` (a folded batch norm) when given.
+    pub fn from_oihw(
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        [out_channels, in_channels, kernel]: [usize; 3],
+        stride: usize,
+        padding: usize,
+        dilation: usize,
+    ) -> Self {
+        assert_eq!(weight.len(), out_channels * in_channels * kernel * kernel);
+        let taps = kernel * kernel;
+        let mut weights = vec![0.0; taps * in_channels * out_channels];
+        for co in 0..out_channels {
+            for ci in 0..in_channels {
+                for t in 0..taps {
+                    weights[(t * in_channels + ci) * out_channels + co] =
+                        weight[(co * in_channels + ci) * taps + t];
+                }
+            }
+        }
+        Self {
+            in_channels,
+            out_channels,
+            kernel,
+            stride,
+            padding,
+            dilation,
+            weights,
+            bias: bias.map_or_else(|| vec![0.0; out_channels], <[f32]>::to_vec),
+        }
+    }
+
+    /// Scales every output channel and adds `shift` to its bias (folds a following batch norm).
+    pub fn fold_affine(&mut self, affine: &Affine) {
+        let n = self.out_channels;
+        for row in self.weights.chunks_mut(n) {
+            row.iter_mut().zip(&affine.scale).for_each(|(w, s)| *w *= s);
+        }
+        for ((b, s), t) in self.bias.iter_mut().zip(&affine.scale).zip(&affine.shift) {
+            *b = *b * s + t;
+        }
+    }
+
+    /// Sums the weights over the input channels: the same layer for an input whose channels
+    /// are all one plane repeated (the multi-modal network's depth branch).
+    pub fn sum_inputs(&self) -> Self {
+        let (cin, n) = (self.in_channels, self.out_channels);
+        let taps = self.kernel * self.kernel;
+        let mut weights = vec![0.0; taps * n];
+        for t in 0..taps {
+            for ci in 0..cin {
+                let row = &self.weights[(t * cin + ci) * n..(t * cin + ci + 1) * n];
+                weights[t * n..(t + 1) * n]
+                    .iter_mut()
+                    .zip(row)
+                    .for_each(|(w, v)| *w += v);
+            }
+        }
+        Self {
+            in_channels: 1,
+            weights,
+            ..self.clone()
+        }
+    }
+
+    pub fn output_side(&self, n: usize) -> usize {
+        conv_out(n, self.kernel, self.stride, self.padding, self.dilation)
+    }
+
+    /// The convolution of `inputs` (their channels concatenated), plus bias, with ReLU.
+    pub fn forward(&self, inputs: &[View], relu: bool) -> Maps {
+        let first = inputs[0].maps;
+        let (oh, ow) = (
+            self.output_side(first.height),
+            self.output_side(first.width),
+        );
+        let mut out = Maps::zeros(first.batch, oh, ow, self.out_channels);
+        self.run(
+            inputs,
+            Target {
+                maps: &mut out,
+                offset: 0,
+            },
+            None,
+            relu,
+        );
+        out
+    }
+
+    /// Writes `relu?(conv(inputs) + bias + residual)` into `target`.
+    pub fn run(&self, inputs: &[View], target: Target, residual: Option<View>, relu: bool) {
+        let started = profiling().then(std::time::Instant::now);
+        let first = inputs[0].maps;
+        let cin: usize = inputs.iter().map(|v| v.channels).sum();
+        assert_eq!(cin, self.in_channels, "convolution input channels");
+        for v in inputs {
+            assert_eq!(
+                (v.maps.batch, v.maps.height, v.maps.width),
+                (first.batch, first.height, first.width),
+                "convolution inputs of different sizes"
+            );
+        }
+        let (ih, iw) = (first.height, first.width);
+        let (oh, ow) = (self.output_side(ih), self.output_side(iw));
+        let out = target.maps;
+        assert_eq!(
+            (out.batch, out.height, out.width),
+            (first.batch, oh, ow),
+            "convolution output size"
+        );
+        assert!(target.offset + self.out_channels <= out.channels);
+        if let Some(r) = residual {
+            assert_eq!(
+                (r.maps.height, r.maps.width, r.channels),
+                (oh, ow, self.out_channels)
+            );
+        }
+        let m = first.batch * oh * ow;
+        let n = self.out_channels;
+        let k = self.kernel * self.kernel * cin;
+        if m == 0 {
+            return;
+        }
+        // A 1x1, stride-1 convolution of one view reads its input in place.
+        let direct = self.kernel == 1 && self.stride == 1 && self.padding == 0 && inputs.len() == 1;
+        // Each tile streams the whole weight matrix through the GEMM: at least 64 rows per
+        // tile keep that a small part of its work.
+        let tile = (TILE_FLOATS / k).clamp(64, 1024).min(m);
+        let tiles = m.div_ceil(tile);
+        let threads = rayon::current_num_threads();
+        let macs = m * n * k;
+        let parallel_tiles = macs >= PARALLEL_MACS && threads > 1 && tiles >= 2 * threads;
+        let gemm_threads = if !parallel_tiles && macs >= 4 * PARALLEL_MACS && threads > 1 {
+            Parallelism::Rayon(threads)
+        } else {
+            Parallelism::None
+        };
+        let oc = out.channels;
+        let offset = target.offset;
+        let weights = SyncPtr(self.weights.as_ptr());
+        let work = |(t, rows): (usize, &mut [f32])| {
+            let r0 = t * tile;
+            let count = rows.len() / oc;
+            for (i, row) in rows.chunks_mut(oc).enumerate() {
+                let dst = &mut row[offset..offset + n];
+                dst.copy_from_slice(&self.bias);
+                if let Some(r) = residual {
+                    let p = (r0 + i) * r.maps.channels + r.offset;
+                    dst.iter_mut()
+                        .zip(&r.maps.data[p..p + n])
+                        .for_each(|(d, s)| *d += s);
+                }
+            }
+            let dst = rows.as_mut_ptr();
+            let gemm_at = |lhs: *const f32, lhs_rs: usize| unsafe {
+                // SAFETY: lhs holds `count` rows of `k` values at stride `lhs_rs`, the weights
+                // `k x n`, and `rows` `count` rows of `oc >= offset + n` values.
+                gemm::gemm(
+                    count,
+                    n,
+                    k,
+                    dst.add(offset),
+                    1,
+                    oc as isize,
+                    true,
+                    lhs,
+                    1,
+                    lhs_rs as isize,
+                    weights.get(),
+                    1,
+                    n as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm_threads,
+                )
+            };
+            if direct {
+                let v = inputs[0];
+                let start = r0 * v.maps.channels + v.offset;
+                gemm_at(v.maps.data[start..].as_ptr(), v.maps.channels);
+            } else {
+                SCRATCH.with(|s| {
+                    let mut s = s.borrow_mut();
+                    s.resize(count * k, 0.0);
+                    self.im2col(inputs, r0, count, &mut s[..count * k], (oh, ow));
+                    gemm_at(s.as_ptr(), k);
+                });
+            }
+            if relu {
+                for row in rows.chunks_mut(oc) {
+                    row[offset..offset + n]
+                        .iter_mut()
+                        .for_each(|v| *v = v.max(0.0));
+                }
+            }
+        };
+        if parallel_tiles {
+            out.data
+                .par_chunks_mut(tile * oc)
+                .enumerate()
+                .for_each(work);
+        } else {
+            out.data.chunks_mut(tile * oc).enumerate().for_each(work);
+        }
+        if let Some(t) = started {
+            let dt = t.elapsed().as_secs_f64();
+            eprintln!(
+                "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
+                self.kernel,
+                self.kernel,
+                self.stride,
+                self.dilation,
+                dt * 1e3,
+                macs as f64 / dt / 1e9
+            );
+        }
+    }
+
+    /// Rows `r0..r0 + count` of the patch matrix: per output pixel, for each tap, the input
+    /// channels of every view in turn (zeros outside the image).
+    fn im2col(
+        &self,
+        inputs: &[View],
+        r0: usize,
+        count: usize,
+        out: &mut [f32],
+        (oh, ow): (usize, usize),
+    ) {
+        let first = inputs[0].maps;
+        let (ih, iw) = (first.height as isize, first.width as isize);
+        let cin = self.in_channels;
+        let (s, p, d) = (
+            self.stride as isize,
+            self.padding as isize,
+            self.dilation as isize,
+        );
+        let taps = self.kernel;
+        let span = taps * cin;
+        // One view holding all of its maps' channels, taps one pixel apart: a kernel row of
+        // taps is one contiguous run of the input row.
+        let whole = inputs.len() == 1 && first.channels == cin && d == 1;
+        for (i, row) in out.chunks_exact_mut(taps * span).enumerate().take(count) {
+            let r = r0 + i;
+            let b = r / (oh * ow);
+            let oy = ((r / ow) % oh) as isize;
+            let ox = (r % ow) as isize;
+            let ix0 = ox * s - p;
+            for ky in 0..taps {
+                let iy = oy * s - p + ky as isize * d;
+                let seg = &mut row[ky * span..(ky + 1) * span];
+                if iy < 0 || iy >= ih {
+                    seg.fill(0.0);
+                    continue;
+                }
+                let line = (b * first.height + iy as usize) * first.width;
+                if whole && ix0 >= 0 && ix0 + taps as isize <= iw {
+                    let src = (line + ix0 as usize) * cin;
+                    copy(seg, &first.data[src..src + span]);
+                    continue;
+                }
+                for kx in 0..taps {
+                    let ix = ix0 + kx as isize * d;
+                    let dst = &mut seg[kx * cin..(kx + 1) * cin];
+                    if ix < 0 || ix >= iw {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let pixel = line + ix as usize;
+                    let mut at = 0;
+                    for v in inputs {
+                        let src = pixel * v.maps.channels + v.offset;
+                        copy(
+                            &mut dst[at..at + v.channels],
+                            &v.maps.data[src..src + v.channels],
+                        );
+                        at += v.channels;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst.copy_from_slice(src)`, without a `memcpy` call for the short runs im2col copies.
+#[inline(always)]
+fn copy(dst: &mut [f32], src: &[f32]) {
+    if dst.len() <= 32 {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = *s;
+        }
+    } else {
+        dst.copy_from_slice(src);
+    }
+}
+
+/// Max pooling (padding never wins), without the indices training would need.
+pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps {
+    let oh = conv_out(x.height, kernel, stride, padding, 1);
+    let ow = conv_out(x.width, kernel, stride, padding, 1);
+    let c = x.channels;
+    let mut out = Maps::zeros(x.batch, oh, ow, c);
+    let row = |(r, dst): (usize, &mut [f32])| {
+        let b = r / oh;
+        let oy = r % oh;
+        let y0 = (oy * stride).saturating_sub(padding);
+        let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
+        for ox in 0..ow {
+            let x0 = (ox * stride).saturating_sub(padding);
+            let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
+            let px = &mut dst[ox * c..(ox + 1) * c];
+            px.fill(f32::NEG_INFINITY);
+            for y in y0..y1 {
+                for xx in x0..x1 {
+                    let src = ((b * x.height + y) * x.width + xx) * c;
+                    px.iter_mut()
+                        .zip(&x.data[src..src + c])
+                        .for_each(|(m, &v)| *m = m.max(v));
+                }
+            }
+        }
+    };
+    if out.data.len() * kernel * kernel >= PARALLEL_MACS {
+        out.data.par_chunks_mut(ow * c).enumerate().for_each(row);
+    } else {
+        out.data.chunks_mut(ow * c).enumerate().for_each(row);
+    }
+    out
+}
+
+/// Mean over each map: `[batch, channels]`.
+pub fn mean_pool(x: &Maps) -> Vec<f32> {
+    let area = x.height * x.width;
+    let c = x.channels;
+    let mut out = vec![0.0f32; x.batch * c];
+    for b in 0..x.batch {
+        let acc = &mut out[b * c..(b + 1) * c];
+        for px in x.data[b * area * c..(b + 1) * area * c].chunks(c) {
+            acc.iter_mut().zip(px).for_each(|(a, v)| *a += v);
+        }
+        acc.iter_mut().for_each(|a| *a /= area as f32);
+    }
+    out
+}
+
+/// A fully connected layer, `y = x W + b` with `W` as `[inputs, outputs]` (burn's layout).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    pub inputs: usize,
+    pub outputs: usize,
+    pub weights: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Dense {
+    /// `[batch, outputs]` from `[batch, inputs]`.
+    pub fn forward(&self, x: &[f32], batch: usize, relu: bool) -> Vec<f32> {
+        assert_eq!(x.len(), batch * self.inputs, "dense layer input size");
+        let n = self.outputs;
+        let mut out: Vec<f32> = (0..batch).flat_map(|_| self.bias.iter().copied()).collect();
+        let macs = batch * self.inputs * n;
+        let threads = if macs >= 4 * PARALLEL_MACS {
+            Parallelism::Rayon(rayon::current_num_threads())
+        } else {
+            Parallelism::None
+        };
+        if batch > 0 {
+            // SAFETY: x is `batch x inputs`, weights `inputs x outputs`, out `batch x outputs`,
+            // all row-major and contiguous.
+            unsafe {
+                gemm::gemm(
+                    batch,
+                    n,
+                    self.inputs,
+                    out.as_mut_ptr(),
+                    1,
+                    n as isize,
+                    true,
+                    x.as_ptr(),
+                    1,
+                    self.inputs as isize,
+                    self.weights.as_ptr(),
+                    1,
+                    n as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    threads,
+                )
+            };
+        }
+        if relu {
+            out.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        out
+    }
+}
+
+/// A transposed convolution (groups 1, no output padding) with burn's `[in, out, k, k]` weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Deconv {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Deconv {
+    pub fn forward(&self, x: &Maps) -> Maps {
+        assert_eq!(x.channels, self.in_channels, "transposed convolution input");
+        let side =
+            |n: usize| ((n - 1) * self.stride + self.kernel).saturating_sub(2 * self.padding);
+        let (oh, ow) = (side(x.height), side(x.width));
+        let (ci_n, co_n, k) = (self.in_channels, self.out_channels, self.kernel);
+        let mut out = Maps::zeros(x.batch, oh, ow, co_n);
+        for px in out.data.chunks_mut(co_n) {
+            px.copy_from_slice(&self.bias);
+        }
+        for b in 0..x.batch {
+            for iy in 0..x.height {
+                for ix in 0..x.width {
+                    let src = &x.data[((b * x.height + iy) * x.width + ix) * ci_n..][..ci_n];
+                    for ky in 0..k {
+                        let oy = (iy * self.stride + ky) as isize - self.padding as isize;
+                        if oy < 0 || oy >= oh as isize {
+                            continue;
+                        }
+                        for kx in 0..k {
+                            let ox = (ix * self.stride + kx) as isize - self.padding as isize;
+                            if ox < 0 || ox >= ow as isize {
+                                continue;
+                            }
+                            let at = ((b * oh + oy as usize) * ow + ox as usize) * co_n;
+                            let dst = &mut out.data[at..at + co_n];
+                            for (ci, &v) in src.iter().enumerate() {
+                                for (co, d) in dst.iter_mut().enumerate() {
+                                    *d += v * self.weight[((ci * co_n + co) * k + ky) * k + kx];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,558 @@
+//! The fused inference path: a trained burn network compiled once, at load, into our own NHWC
+//! kernels. Batch norms are folded into the convolutions, bias, residual and ReLU are applied
+//! inside each convolution's GEMM tiles, weights are packed once, pooling keeps no indices, and
+//! concatenations are read in place. burn (flex) stays the reference: the parity tests run both.
+//!
+//! Why: burn-flex spends most of a small network's time outside the arithmetic (a slow path for
+//! convolutions with few channels, layout copies around every GEMM); see README, "Speed".
+
+use super::blocks::{batch_norm_affine, Backbone, ConvBn, Fire, PreActBlock, ResidualBlock};
+use super::graspnet::{DenseFire, GraspNet};
+use super::{
+    GraspModel, ModelOutput, ResnetGrid, ResnetMultimodal, ResnetUnimodal, UnimodalInput,
+    INPUT_CHANNELS,
+};
+use crate::preprocess::channel;
+use burn::nn::conv::{Conv2d, ConvTranspose2d};
+use burn::nn::{BatchNorm, Linear, PaddingConfig2d};
+use burn::prelude::*;
+use grasp_kernels::{max_pool, mean_pool, Affine, Conv, Deconv, Dense, Maps, Target, View};
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    super::to_vec(t)
+}
+
+fn affine(bn: &BatchNorm) -> Affine {
+    let (scale, shift) = batch_norm_affine(bn);
+    Affine {
+        scale: values(scale),
+        shift: values(shift),
+    }
+}
+
+fn conv(c: &Conv2d) -> Conv {
+    let [out, inp, kh, kw] = c.weight.dims();
+    assert!(
+        kh == kw && c.groups == 1 && c.stride[0] == c.stride[1] && c.dilation[0] == c.dilation[1],
+        "fused path: square, ungrouped convolutions only"
+    );
+    let padding = match c.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && t == b && t == r => t,
+        PaddingConfig2d::Valid => 0,
+        ref p => panic!("fused path: symmetric explicit padding only, not {p:?}"),
+    };
+    let bias = c.bias.as_ref().map(|b| values(b.val()));
+    Conv::from_oihw(
+        &values(c.weight.val()),
+        bias.as_deref(),
+        [out, inp, kh],
+        c.stride[0],
+        padding,
+        c.dilation[0],
+    )
+}
+
+fn conv_bn(c: &ConvBn) -> Conv {
+    let mut k = conv(&c.conv);
+    if let Some(bn) = &c.bn {
+        k.fold_affine(&affine(bn));
+    }
+    k
+}
+
+fn dense(l: &Linear) -> Dense {
+    let [inputs, outputs] = l.weight.dims();
+    Dense {
+        inputs,
+        outputs,
+        weights: values(l.weight.val()),
+        bias: l
+            .bias
+            .as_ref()
+            .map_or_else(|| vec![0.0; outputs], |b| values(b.val())),
+    }
+}
+
+fn deconv(d: &ConvTranspose2d) -> Deconv {
+    let [inp, out, kh, kw] = d.weight.dims();
+    assert!(
+        kh == kw
+            && d.groups == 1
+            && d.stride[0] == d.stride[1]
+            && d.padding[0] == d.padding[1]
+            && d.dilation == [1, 1]
+            && d.padding_out == [0, 0],
+        "fused path: plain square transposed convolutions only"
+    );
+    Deconv {
+        in_channels: inp,
+        out_channels: out,
+        kernel: kh,
+        stride: d.stride[0],
+        padding: d.padding[0],
+        weight: values(d.weight.val()),
+        bias: d
+            .bias
+            .as_ref()
+            .map_or_else(|| vec![0.0; out], |b| values(b.val())),
+    }
+}
+
+/// ResNet stem and max-pool: 7x7/2 convolution + ReLU, 3x3/2 pool.
+#[derive(Debug, Clone)]
+struct Stem {
+    conv: Conv,
+    pool: [usize; 3],
+}
+
+impl Stem {
+    fn new(conv: Conv, pool: &burn::nn::pool::MaxPool2d) -> Self {
+        let p = match pool.padding {
+            PaddingConfig2d::Explicit(p, ..) => p,
+            _ => 0,
+        };
+        Self {
+            conv,
+            pool: [pool.kernel_size[0], pool.stride[0], p],
+        }
+    }
+
+    fn forward(&self, x: &Maps) -> Maps {
+        let h = self.conv.forward(&[x.view()], true);
+        max_pool(&h, self.pool[0], self.pool[1], self.pool[2])
+    }
+}
+
+/// Post-activation residual block (torchvision layout).
+#[derive(Debug, Clone)]
+struct Residual {
+    convs: Vec<Conv>,
+    downsample: Option<Conv>,
+}
+
+impl Residual {
+    fn new(b: &ResidualBlock) -> Self {
+        Self {
+            convs: b.convs.iter().map(conv_bn).collect(),
+            downsample: b.downsample.as_ref().map(conv_bn),
+        }
+    }
+
+    fn forward(&self, x: Maps) -> Maps {
+        let skip = self
+            .downsample
+            .as_ref()
+            .map(|d| d.forward(&[x.view()], false));
+        let skip = skip.as_ref().unwrap_or(&x);
+        let (last, inner) = self.convs.split_last().expect("a block has convolutions");
+        let mut h: Option<Maps> = None;
+        for c in inner {
+            h = Some(c.forward(&[h.as_ref().unwrap_or(&x).view()], true));
+        }
+        let input = h.as_ref().unwrap_or(&x);
+        let (oh, ow) = (
+            last.output_side(input.height),
+            last.output_side(input.width),
+        );
+        let mut out = Maps::zeros(input.batch, oh, ow, last.out_channels);
+        last.run(
+            &[input.view()],
+            Target {
+                maps: &mut out,
+                offset: 0,
+            },
+            Some(skip.view()),
+            true,
+        );
+        out
+    }
+}
+
+/// A standard ResNet to its pooled features.
+#[derive(Debug, Clone)]
+struct ResnetBackbone {
+    stem: Stem,
+    blocks: Vec<Residual>,
+}
+
+impl ResnetBackbone {
+    fn new(b: &Backbone) -> Self {
+        Self {
+            stem: Stem::new(conv_bn(&b.stem), &b.pool),
+            blocks: b.blocks.iter().map(Residual::new).collect(),
+        }
+    }
+
+    /// With the stem's weights summed over its inputs, for an input of one plane repeated.
+    fn single_plane(mut self) -> Self {
+        self.stem.conv = self.stem.conv.sum_inputs();
+        self
+    }
+
+    fn forward(&self, x: &Maps) -> Vec<f32> {
+        let mut h = self.stem.forward(x);
+        for b in &self.blocks {
+            h = b.forward(h);
+        }
+        mean_pool(&h)
+    }
+}
+
+/// Full pre-activation block: BN-ReLU, then conv (with the next BN folded) ReLU conv, plus the
+/// identity or a projection of the pre-activated input.
+#[derive(Debug, Clone)]
+struct PreAct {
+    bn1: Affine,
+    conv1: Conv,
+    conv2: Conv,
+    shortcut: Option<Conv>,
+}
+
+impl PreAct {
+    fn new(b: &PreActBlock) -> Self {
+        Self {
+            bn1: affine(&b.bn1),
+            conv1: conv_bn(&b.conv1),
+            conv2: conv(&b.conv2),
+            shortcut: b.shortcut.as_ref().map(conv),
+        }
+    }
+
+    fn forward(&self, x: Maps) -> Maps {
+        let a = self.bn1.apply(&x, true);
+        let skip = self
+            .shortcut
+            .as_ref()
+            .map(|s| s.forward(&[a.view()], false));
+        let skip = skip.as_ref().unwrap_or(&x);
+        let h = self.conv1.forward(&[a.view()], true);
+        let (oh, ow) = (
+            self.conv2.output_side(h.height),
+            self.conv2.output_side(h.width),
+        );
+        let mut out = Maps::zeros(h.batch, oh, ow, self.conv2.out_channels);
+        self.conv2.run(
+            &[h.view()],
+            Target {
+                maps: &mut out,
+                offset: 0,
+            },
+            Some(skip.view()),
+            false,
+        );
+        out
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FusedGrid {
+    stem: Stem,
+    blocks: Vec<PreAct>,
+    final_bn: Affine,
+    /// Rows reordered from burn's channel-major flattening to our pixel-major one.
+    confidence: Dense,
+    rectangles: Dense,
+    cells: usize,
+}
+
+impl FusedGrid {
+    fn new(m: &ResnetGrid) -> Self {
+        let mut confidence = dense(&m.confidence);
+        let channels = m.final_bn.gamma.dims()[0];
+        let area = confidence.inputs / channels;
+        let n = confidence.outputs;
+        let mut reordered = vec![0.0; confidence.weights.len()];
+        for c in 0..channels {
+            for p in 0..area {
+                let burn_row = c * area + p;
+                let our_row = p * channels + c;
+                reordered[our_row * n..(our_row + 1) * n]
+                    .copy_from_slice(&confidence.weights[burn_row * n..(burn_row + 1) * n]);
+            }
+        }
+        confidence.weights = reordered;
+        Self {
+            stem: Stem::new(conv_bn(&m.stem), &m.pool),
+            blocks: m.blocks.iter().map(PreAct::new).collect(),
+            final_bn: affine(&m.final_bn),
+            confidence,
+            rectangles: dense(&m.rectangles),
+            cells: m.cells,
+        }
+    }
+
+    fn forward(&self, x: &Maps) -> ModelOutput {
+        let mut h = self.stem.forward(x);
+        for b in &self.blocks {
+            h = b.forward(h);
+        }
+        let h = self.final_bn.apply(&h, true);
+        let confidence = self.confidence.forward(&h.data, h.batch, false);
+        let rects = self.rectangles.forward(&mean_pool(&h), h.batch, false);
+        ModelOutput::Grid {
+            batch: h.batch,
+            grid: (self.cells as f64).sqrt().round() as usize,
+            confidence,
+            rects,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FusedUnimodal {
+    planes: [usize; 3],
+    backbone: ResnetBackbone,
+    fc1: Dense,
+    fc2: Dense,
+}
+
+impl FusedUnimodal {
+    fn new(m: &ResnetUnimodal, input: UnimodalInput) -> Self {
+        Self {
+            planes: match input {
+                UnimodalInput::Rgb => [channel::R, channel::G, channel::B],
+                UnimodalInput::Rgd => [channel::R, channel::G, channel::DEPTH],
+            },
+            backbone: ResnetBackbone::new(&m.backbone),
+            fc1: dense(&m.fc1),
+            fc2: dense(&m.fc2),
+        }
+    }
+
+    fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
+        let x = Maps::from_planar(input, batch, side, &self.planes);
+        let f = self.backbone.forward(&x);
+        let h = self.fc1.forward(&f, batch, true);
+        ModelOutput::Regression {
+            batch,
+            values: self.fc2.forward(&h, batch, false),
+        }
+    }
+}
+
+/// Each row scaled to norm `sqrt(len)` (the multi-modal network's fusion).
+fn l2_normalise(x: &mut [f32], batch: usize) {
+    let d = x.len() / batch.max(1);
+    for row in x.chunks_mut(d.max(1)) {
+        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-6);
+        let k = (d as f32).sqrt() / norm;
+        row.iter_mut().for_each(|v| *v *= k);
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FusedMultimodal {
+    rgb: ResnetBackbone,
+    depth: ResnetBackbone,
+    fc: [Dense; 3],
+}
+
+impl FusedMultimodal {
+    fn new(m: &ResnetMultimodal) -> Self {
+        Self {
+            rgb: ResnetBackbone::new(&m.rgb),
+            depth: ResnetBackbone::new(&m.depth).single_plane(),
+            fc: [dense(&m.fc1), dense(&m.fc2), dense(&m.fc3)],
+        }
+    }
+
+    fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
+        let rgb = Maps::from_planar(input, batch, side, &[channel::R, channel::G, channel::B]);
+        let depth = Maps::from_planar(input, batch, side, &[channel::DEPTH]);
+        let mut a = self.rgb.forward(&rgb);
+        let mut b = self.depth.forward(&depth);
+        l2_normalise(&mut a, batch);
+        l2_normalise(&mut b, batch);
+        let (da, db) = (a.len() / batch, b.len() / batch);
+        let mut f = Vec::with_capacity(a.len() + b.len());
+        for i in 0..batch {
+            f.extend_from_slice(&a[i * da..(i + 1) * da]);
+            f.extend_from_slice(&b[i * db..(i + 1) * db]);
+        }
+        let h = self.fc[0].forward(&f, batch, true);
+        let h = self.fc[1].forward(&h, batch, true);
+        ModelOutput::Regression {
+            batch,
+            values: self.fc[2].forward(&h, batch, false),
+        }
+    }
+}
+
+/// SqueezeNet Fire: squeeze 1x1 + ReLU, then both expands written side by side (batch norm
+/// folded into them) with ReLU.
+#[derive(Debug, Clone)]
+struct FusedFire {
+    squeeze: Conv,
+    expand1: Conv,
+    expand3: Conv,
+}
+
+impl FusedFire {
+    fn new(f: &Fire) -> Self {
+        let mut expand1 = conv(&f.expand1);
+        let mut expand3 = conv(&f.expand3);
+        if let Some(bn) = &f.bn {
+            let a = affine(bn);
+            let half = expand1.out_channels;
+            let part = |r: std::ops::Range<usize>| Affine {
+                scale: a.scale[r.clone()].to_vec(),
+                shift: a.shift[r].to_vec(),
+            };
+            expand1.fold_affine(&part(0..half));
+            expand3.fold_affine(&part(half..a.scale.len()));
+        }
+        Self {
+            squeeze: conv(&f.squeeze),
+            expand1,
+            expand3,
+        }
+    }
+
+    fn out_channels(&self) -> usize {
+        self.expand1.out_channels + self.expand3.out_channels
+    }
+
+    fn forward(&self, x: View) -> Maps {
+        let s = self.squeeze.forward(&[x], true);
+        let mut out = Maps::zeros(s.batch, s.height, s.width, self.out_channels());
+        for (c, offset) in [
+            (&self.expand1, 0),
+            (&self.expand3, self.expand1.out_channels),
+        ] {
+            c.run(
+                &[s.view()],
+                Target {
+                    maps: &mut out,
+                    offset,
+                },
+                None,
+                true,
+            );
+        }
+        out
+    }
+}
+
+/// Dilated Dense Fire: two Fires, their sum, and the compressing dilated 3x3 convolution reading
+/// the input and all three in place of a concatenation.
+#[derive(Debug, Clone)]
+struct FusedDenseFire {
+    fire1: FusedFire,
+    fire2: FusedFire,
+    compress: Conv,
+}
+
+impl FusedDenseFire {
+    fn new(d: &DenseFire) -> Self {
+        Self {
+            fire1: FusedFire::new(&d.fire1),
+            fire2: FusedFire::new(&d.fire2),
+            compress: conv(&d.compress),
+        }
+    }
+
+    fn forward(&self, h: &Maps) -> Maps {
+        let x1 = self.fire1.forward(h.view());
+        let x2 = self.fire2.forward(x1.view());
+        let mut sum = x1.clone();
+        sum.add(&x2);
+        self.compress
+            .forward(&[h.view(), x1.view(), x2.view(), sum.view()], true)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FusedGraspNet {
+    stem: Stem,
+    pool2: [usize; 3],
+    ddf: Vec<FusedDenseFire>,
+    score: [Conv; 3],
+    up: [Deconv; 3],
+}
+
+impl FusedGraspNet {
+    fn new(m: &GraspNet) -> Self {
+        let p2 = match m.pool2.padding {
+            PaddingConfig2d::Explicit(p, ..) => p,
+            _ => 0,
+        };
+        Self {
+            stem: Stem::new(conv_bn(&m.conv1), &m.pool1),
+            pool2: [m.pool2.kernel_size[0], m.pool2.stride[0], p2],
+            ddf: m.ddf.iter().map(FusedDenseFire::new).collect(),
+            score: [conv(&m.score1), conv(&m.score2), conv(&m.score4)],
+            up: [deconv(&m.up4), deconv(&m.up2), deconv(&m.up1)],
+        }
+    }
+
+    fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
+        let planes = [channel::R, channel::G, channel::B, channel::DEPTH];
+        let x = Maps::from_planar(input, batch, side, &planes);
+        let pool = |m: &Maps| max_pool(m, self.pool2[0], self.pool2[1], self.pool2[2]);
+        let h = self.stem.forward(&x);
+        let d1 = self.ddf[0].forward(&h);
+        let d2 = self.ddf[1].forward(&pool(&d1));
+        let d3 = self.ddf[2].forward(&pool(&d2));
+        let d4 = self.ddf[3].forward(&d3);
+        let score = |i: usize, m: &Maps| self.score[i].forward(&[m.view()], false);
+        let s = self.up[0].forward(&score(2, &d4));
+        let s = self.up[1].forward(&Maps::add_centred(&s, &score(1, &d2)));
+        let s = self.up[2].forward(&Maps::add_centred(&s, &score(0, &d1)));
+        let logits = s.crop_centre(side, side);
+        // Softmax over two classes: the graspable one's probability is a sigmoid of the margin.
+        let probability = logits
+            .data
+            .chunks(2)
+            .map(|l| 1.0 / (1.0 + (l[0] - l[1]).exp()))
+            .collect();
+        ModelOutput::Affordance {
+            batch,
+            side: logits.height,
+            probability,
+        }
+    }
+}
+
+/// A network compiled for the fused path.
+// One per loaded bundle, so the size difference between variants costs nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum FusedModel {
+    ResnetGrid(FusedGrid),
+    ResnetUnimodal(FusedUnimodal),
+    ResnetMultimodal(FusedMultimodal),
+    Graspnet(FusedGraspNet),
+}
+
+impl FusedModel {
+    /// Compiles `model` (folded or not: batch norms are folded here either way).
+    pub fn compile(model: &GraspModel) -> Self {
+        match model {
+            GraspModel::ResnetGrid(m) => Self::ResnetGrid(FusedGrid::new(m)),
+            GraspModel::ResnetUnimodal(m, input) => {
+                Self::ResnetUnimodal(FusedUnimodal::new(m, *input))
+            }
+            GraspModel::ResnetMultimodal(m) => Self::ResnetMultimodal(FusedMultimodal::new(m)),
+            GraspModel::Graspnet(m) => Self::Graspnet(FusedGraspNet::new(m)),
+        }
+    }
+
+    /// The same contract as [`GraspModel::forward`]: standardised planar seven-channel inputs
+    /// `[batch, 7, side, side]` in, plain numbers out.
+    pub fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
+        assert_eq!(
+            input.len(),
+            batch * INPUT_CHANNELS * side * side,
+            "fused forward: input size"
+        );
+        match self {
+            Self::ResnetGrid(m) => {
+                let planes: Vec<usize> = (0..INPUT_CHANNELS).collect();
+                m.forward(&Maps::from_planar(input, batch, side, &planes))
+            }
+            Self::ResnetUnimodal(m) => m.forward(input, batch, side),
+            Self::ResnetMultimodal(m) => m.forward(input, batch, side),
+            Self::Graspnet(m) => m.forward(input, batch, side),
+        }
+    }
+}
