@@ -45,7 +45,7 @@ fn time(m: usize, n: usize, k: usize, tile: usize) -> f64 {
     (m * n * k) as f64 / dt / 1e9
 }
 
-/// The same product written column-major (pixels contiguous per output channel).
+/// The same product with the patches and the output column-major (pixels contiguous).
 fn time_col_major(m: usize, n: usize, k: usize, tile: usize) -> f64 {
     let a = vec![1.0f32; m * k];
     let b = vec![1.0f32; k * n];
@@ -53,7 +53,7 @@ fn time_col_major(m: usize, n: usize, k: usize, tile: usize) -> f64 {
     let run = |c: &mut [f32]| {
         for r0 in (0..m).step_by(tile) {
             let rows = tile.min(m - r0);
-            // SAFETY: row-major a (m x k), b (k x n); c is rows x n column-major.
+            // SAFETY: a holds tiles of rows x k column-major, b (k x n) row-major; c is rows x n column-major.
             unsafe {
                 gemm::gemm(
                     rows,
@@ -107,7 +107,7 @@ fn main() {
             .map(|&t| format!("{t}: {:5.1}", time(m, n, k, t)))
             .collect();
         println!(
-            "m {m:5} n {n:5} k {k:5}  GMAC/s by tile rows  {}  | col-major dst, tile 256: {:5.1}",
+            "m {m:5} n {n:5} k {k:5}  GMAC/s by tile rows  {}  | col-major, tile 256: {:5.1}",
             tiles.join("  "),
             time_col_major(m, n, k, 256.min(m))
         );

@@ -163,20 +163,21 @@ impl Affine {
     /// `max(0, x * scale + shift)` (or without the ReLU) as new maps.
     pub fn apply(&self, x: &Maps, relu: bool) -> Maps {
         assert_eq!(x.channels, self.scale.len(), "affine channel count");
-        let mut out = x.clone();
         let c = x.channels;
-        let run = |px: &mut [f32]| {
-            for ((v, s), t) in px.iter_mut().zip(&self.scale).zip(&self.shift) {
-                let y = *v * s + t;
-                *v = if relu { y.max(0.0) } else { y };
+        let mut out = Maps::zeros(x.batch, x.height, x.width, c);
+        let run = |(dst, src): (&mut [f32], &[f32])| {
+            for (((d, v), s), t) in dst.iter_mut().zip(src).zip(&self.scale).zip(&self.shift) {
+                let y = v * s + t;
+                *d = if relu { y.max(0.0) } else { y };
             }
         };
         if out.data.len() >= PARALLEL_MACS {
-            out.data.par_chunks_mut(c * 64).for_each(|rows| {
-                rows.chunks_mut(c).for_each(run);
-            });
+            out.data
+                .par_chunks_mut(c * 64)
+                .zip(x.data.par_chunks(c * 64))
+                .for_each(|(d, s)| d.chunks_mut(c).zip(s.chunks(c)).for_each(run));
         } else {
-            out.data.chunks_mut(c).for_each(run);
+            out.data.chunks_mut(c).zip(x.data.chunks(c)).for_each(run);
         }
         out
     }
@@ -363,16 +364,6 @@ impl Conv {
         let work = |(t, rows): (usize, &mut [f32])| {
             let r0 = t * tile;
             let count = rows.len() / oc;
-            for (i, row) in rows.chunks_mut(oc).enumerate() {
-                let dst = &mut row[offset..offset + n];
-                dst.copy_from_slice(&self.bias);
-                if let Some(r) = residual {
-                    let p = (r0 + i) * r.maps.channels + r.offset;
-                    dst.iter_mut()
-                        .zip(&r.maps.data[p..p + n])
-                        .for_each(|(d, s)| *d += s);
-                }
-            }
             let dst = rows.as_mut_ptr();
             let gemm_at = |lhs: *const f32, lhs_rs: usize| unsafe {
                 // SAFETY: lhs holds `count` rows of `k` values at stride `lhs_rs`, the weights
@@ -384,14 +375,14 @@ impl Conv {
                     dst.add(offset),
                     1,
                     oc as isize,
-                    true,
+                    false,
                     lhs,
                     1,
                     lhs_rs as isize,
                     weights.get(),
                     1,
                     n as isize,
-                    1.0,
+                    0.0,
                     1.0,
                     false,
                     false,
@@ -411,11 +402,24 @@ impl Conv {
                     gemm_at(s.as_ptr(), k);
                 });
             }
-            if relu {
-                for row in rows.chunks_mut(oc) {
-                    row[offset..offset + n]
-                        .iter_mut()
-                        .for_each(|v| *v = v.max(0.0));
+            // One pass over the tile while it is in cache: bias, residual, ReLU.
+            for (i, row) in rows.chunks_mut(oc).enumerate() {
+                let dst = &mut row[offset..offset + n];
+                match residual {
+                    Some(r) => {
+                        let p = (r0 + i) * r.maps.channels + r.offset;
+                        let skip = &r.maps.data[p..p + n];
+                        for ((d, b), s) in dst.iter_mut().zip(&self.bias).zip(skip) {
+                            let v = *d + b + s;
+                            *d = if relu { v.max(0.0) } else { v };
+                        }
+                    }
+                    None => {
+                        for (d, b) in dst.iter_mut().zip(&self.bias) {
+                            let v = *d + b;
+                            *d = if relu { v.max(0.0) } else { v };
+                        }
+                    }
                 }
             }
         };
@@ -464,14 +468,13 @@ impl Conv {
         // One view holding all of its maps' channels, taps one pixel apart: a kernel row of
         // taps is one contiguous run of the input row.
         let whole = inputs.len() == 1 && first.channels == cin && d == 1;
-        for (i, row) in out.chunks_exact_mut(taps * span).enumerate().take(count) {
-            let r = r0 + i;
-            let b = r / (oh * ow);
-            let oy = ((r / ow) % oh) as isize;
-            let ox = (r % ow) as isize;
-            let ix0 = ox * s - p;
+        // Output pixel of the first row, then stepped along without divisions.
+        let (mut b, mut oy, mut ox) = (r0 / (oh * ow), (r0 / ow) % oh, r0 % ow);
+        for row in out.chunks_exact_mut(taps * span).take(count) {
+            let ix0 = (ox as isize) * s - p;
+            let iy0 = (oy as isize) * s - p;
             for ky in 0..taps {
-                let iy = oy * s - p + ky as isize * d;
+                let iy = iy0 + ky as isize * d;
                 let seg = &mut row[ky * span..(ky + 1) * span];
                 if iy < 0 || iy >= ih {
                     seg.fill(0.0);
@@ -502,19 +505,47 @@ impl Conv {
                     }
                 }
             }
+            ox += 1;
+            if ox == ow {
+                ox = 0;
+                oy += 1;
+                if oy == oh {
+                    oy = 0;
+                    b += 1;
+                }
+            }
         }
     }
 }
 
-/// `dst.copy_from_slice(src)`, without a `memcpy` call for the short runs im2col copies.
+/// `dst.copy_from_slice(src)` for the short runs im2col copies, in fixed-size pieces: LLVM turns
+/// a plain copy loop into a `memcpy` call, which costs more than the copy at these lengths.
 #[inline(always)]
 fn copy(dst: &mut [f32], src: &[f32]) {
-    if dst.len() <= 32 {
-        for (d, s) in dst.iter_mut().zip(src) {
-            *d = *s;
-        }
-    } else {
+    let n = dst.len();
+    if n > 128 {
         dst.copy_from_slice(src);
+        return;
+    }
+    let src = &src[..n];
+    let mut i = 0;
+    while i + 16 <= n {
+        dst[i..i + 16].copy_from_slice(&src[i..i + 16]);
+        i += 16;
+    }
+    if i + 8 <= n {
+        dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
+        i += 8;
+    }
+    if i + 4 <= n {
+        dst[i..i + 4].copy_from_slice(&src[i..i + 4]);
+        i += 4;
+    }
+    match n - i {
+        3 => dst[i..i + 3].copy_from_slice(&src[i..i + 3]),
+        2 => dst[i..i + 2].copy_from_slice(&src[i..i + 2]),
+        1 => dst[i] = src[i],
+        _ => {}
     }
 }
 

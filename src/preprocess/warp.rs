@@ -91,15 +91,41 @@ impl CropWarp {
     }
 }
 
-/// Bilinear sample at (x, y), clamped to the edges of a `w x h` image read through `at`.
-fn bilinear(w: usize, h: usize, x: f64, y: f64, at: impl Fn(usize, usize) -> f32) -> f32 {
-    let x = x.clamp(0.0, (w - 1) as f64);
-    let y = y.clamp(0.0, (h - 1) as f64);
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (ax, ay) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    (at(x0, y0) * (1.0 - ax) + at(x1, y0) * ax) * (1.0 - ay)
-        + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay
+/// Bilinear weights at (x, y), clamped to the edges of a `w x h` image: the four neighbours'
+/// indices and the fractions along x and y, shared by every plane sampled there.
+#[derive(Clone, Copy)]
+struct Bilinear {
+    i00: usize,
+    i10: usize,
+    i01: usize,
+    i11: usize,
+    ax: f32,
+    ay: f32,
+}
+
+impl Bilinear {
+    fn at(w: usize, h: usize, x: f64, y: f64) -> Self {
+        let x = x.clamp(0.0, (w - 1) as f64);
+        let y = y.clamp(0.0, (h - 1) as f64);
+        let (x0, y0) = (x as usize, y as usize); // non-negative, so truncation is floor
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        Self {
+            i00: y0 * w + x0,
+            i10: y0 * w + x1,
+            i01: y1 * w + x0,
+            i11: y1 * w + x1,
+            ax: (x - x0 as f64) as f32,
+            ay: (y - y0 as f64) as f32,
+        }
+    }
+
+    /// The sample of a plane read through `at(pixel index)`.
+    #[inline(always)]
+    fn sample(&self, at: impl Fn(usize) -> f32) -> f32 {
+        let (ax, ay) = (self.ax, self.ay);
+        (at(self.i00) * (1.0 - ax) + at(self.i10) * ax) * (1.0 - ay)
+            + (at(self.i01) * (1.0 - ax) + at(self.i11) * ax) * ay
+    }
 }
 
 /// A frame converted once for any number of warps: colour as it came (read as 0..1 floats when
@@ -153,16 +179,22 @@ fn warp_planes(
     let n = warp.output as usize;
     let mut out_rgb = PlanarImage::zeros(3, n, n);
     let mut out_depth = vec![0.0f32; n * n];
+    // Source position of output pixel (u, v) = origin + u * du + v * dv (the warp is affine).
+    let origin = warp.to_source(0.0, 0.0);
+    let step = |p: [f64; 2]| [p[0] - origin[0], p[1] - origin[1]];
+    let du = step(warp.to_source(1.0, 0.0));
+    let dv = step(warp.to_source(0.0, 1.0));
     for v in 0..n {
         for u in 0..n {
-            let [x, y] = warp.to_source(u as f64, v as f64);
+            let (uf, vf) = (u as f64, v as f64);
+            let x = origin[0] + uf * du[0] + vf * dv[0];
+            let y = origin[1] + uf * du[1] + vf * dv[1];
+            let b = Bilinear::at(w, h, x, y);
             let i = v * n + u;
             for c in 0..3 {
-                out_rgb.data[c * n * n + i] = bilinear(w, h, x, y, |x, y| {
-                    f32::from(rgb[(y * w + x) * 3 + c]) / 255.0
-                });
+                out_rgb.data[c * n * n + i] = b.sample(|p| f32::from(rgb[p * 3 + c]) / 255.0);
             }
-            out_depth[i] = bilinear(w, h, x, y, |x, y| depth[y * w + x]);
+            out_depth[i] = b.sample(|p| depth[p]);
         }
     }
     let depth = DepthImage::from_raw(n as u32, n as u32, out_depth).expect("n x n");

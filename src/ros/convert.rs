@@ -160,35 +160,37 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     let step = check_layout(TOPIC, msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
     let big = msg.is_bigendian != 0;
-    let mut out = Vec::with_capacity(w * h);
-    for row in msg.data.chunks_exact(step).take(h) {
+    // Filled in place row by row, with selects rather than branches, so the loops vectorise.
+    let mut out = vec![0.0f32; w * h];
+    for (row, dst) in msg
+        .data
+        .chunks_exact(step)
+        .zip(out.chunks_exact_mut(w.max(1)))
+    {
         if millimetres {
-            for b in row[..w * 2].chunks_exact(2) {
+            for (d, b) in dst.iter_mut().zip(row[..w * 2].chunks_exact(2)) {
                 let b = [b[0], b[1]];
                 let mm = if big {
                     u16::from_be_bytes(b)
                 } else {
                     u16::from_le_bytes(b)
                 };
-                out.push(if mm == 0 {
-                    f32::NAN
-                } else {
-                    f32::from(mm) / 1000.0
-                });
+                let m = f32::from(mm) / 1000.0;
+                *d = if mm == 0 { f32::NAN } else { m };
             }
         } else {
-            for b in row[..w * 4].chunks_exact(4) {
+            for (d, b) in dst.iter_mut().zip(row[..w * 4].chunks_exact(4)) {
                 let b = [b[0], b[1], b[2], b[3]];
                 let m = if big {
                     f32::from_be_bytes(b)
                 } else {
                     f32::from_le_bytes(b)
                 };
-                out.push(if m.is_finite() && m > 0.0 {
+                *d = if m.is_finite() && m > 0.0 {
                     m
                 } else {
                     f32::NAN
-                });
+                };
             }
         }
     }
