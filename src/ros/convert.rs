@@ -169,7 +169,7 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     {
         if millimetres {
             for (d, b) in dst.iter_mut().zip(row[..w * 2].chunks_exact(2)) {
-                let b = [b[0], b[1]];
+                let b: [u8; 2] = b.try_into().expect("chunks of 2");
                 let mm = if big {
                     u16::from_be_bytes(b)
                 } else {
@@ -180,7 +180,8 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
             }
         } else {
             for (d, b) in dst.iter_mut().zip(row[..w * 4].chunks_exact(4)) {
-                let b = [b[0], b[1], b[2], b[3]];
+                // One 4-byte load (byte-by-byte assembly costs several times more).
+                let b: [u8; 4] = b.try_into().expect("chunks of 4");
                 let m = if big {
                     f32::from_be_bytes(b)
                 } else {
