@@ -13,7 +13,7 @@ pub use bundle::{
     shipped_bundle_path, ModelBundle, ModelError, BUNDLE_VERSION, DEFAULT_MODEL, WEIGHTS_DIR_ENV,
 };
 pub use graspnet::{BlobGraspConfig, GraspNet, GraspNetConfig};
-pub use resnet_grid::{ResnetGrid, ResnetGridConfig};
+pub use resnet_grid::{RectanglesFrom, ResnetGrid, ResnetGridConfig};
 pub use resnet_regress::{
     ResnetMultimodal, ResnetMultimodalConfig, ResnetUnimodal, ResnetUnimodalConfig, UnimodalInput,
 };

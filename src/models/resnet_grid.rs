@@ -8,7 +8,10 @@
 //!   (1024, 7, 7) -> (2048, 4, 4) shapes with the full preset's widths. The paper gives no depth;
 //!   the full preset uses one block per stage (80.5 M parameters; two per stage would be 181 M).
 //! - Heads: confidences from the flattened final features (the paper's point: flattening keeps the
-//!   spatial error signal), rectangles from global average pooling, each one linear layer.
+//!   spatial error signal), rectangles from global average pooling, each one linear layer. With
+//!   `rectangles_from: flat` the rectangle layer reads the flattened features too (weight
+//!   `[cells * 6, channels * side * side]` instead of `[cells * 6, channels]`): averaged-away
+//!   positions left the centre's offset inside its cell near the mean offset.
 //! - Output encoding per cell (row-major): confidence (linear, trained towards 1 at cells holding a
 //!   selected ground truth), and (x, y) = offset of the centre inside the cell in [0, 1],
 //!   (w, h) = size over the input side, then (sin 2θ, cos 2θ).
@@ -36,6 +39,26 @@ pub struct ResnetGridConfig {
     pub blocks: [usize; 5],
     /// Cells per side of the grid (7 in the paper).
     pub grid: usize,
+    /// What the rectangle layer reads (absent in a config: `pooled`, the paper's).
+    #[serde(default, skip_serializing_if = "RectanglesFrom::is_pooled")]
+    pub rectangles_from: RectanglesFrom,
+}
+
+/// The input of the rectangle head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RectanglesFrom {
+    /// Global average pooling of the final features (the paper).
+    #[default]
+    Pooled,
+    /// The flattened final features, as the confidence head.
+    Flat,
+}
+
+impl RectanglesFrom {
+    pub fn is_pooled(&self) -> bool {
+        *self == Self::Pooled
+    }
 }
 
 impl ResnetGridConfig {
@@ -47,6 +70,7 @@ impl ResnetGridConfig {
             widths: [128, 256, 512, 1024, 2048],
             blocks: [1, 1, 1, 1, 1],
             grid: 7,
+            rectangles_from: RectanglesFrom::Pooled,
         }
     }
 
@@ -58,6 +82,7 @@ impl ResnetGridConfig {
             widths: [24, 32, 64, 96, 128],
             blocks: [1, 1, 1, 1, 1],
             grid: 7,
+            rectangles_from: RectanglesFrom::Pooled,
         }
     }
 
@@ -69,6 +94,7 @@ impl ResnetGridConfig {
             widths: [8, 8, 16, 16, 16],
             blocks: [1, 1, 1, 1, 1],
             grid: 7,
+            rectangles_from: RectanglesFrom::Pooled,
         }
     }
 
@@ -119,8 +145,16 @@ impl ResnetGridConfig {
             blocks,
             final_bn: BatchNormConfig::new(channels).init(device),
             confidence: LinearConfig::new(channels * side * side, cells).init(device),
-            rectangles: LinearConfig::new(channels, cells * RECT_VALUES).init(device),
+            rectangles: LinearConfig::new(
+                match self.rectangles_from {
+                    RectanglesFrom::Pooled => channels,
+                    RectanglesFrom::Flat => channels * side * side,
+                },
+                cells * RECT_VALUES,
+            )
+            .init(device),
             cells,
+            rectangles_flat: self.rectangles_from == RectanglesFrom::Flat,
         }
     }
 }
@@ -134,6 +168,8 @@ pub struct ResnetGrid {
     pub confidence: Linear,
     pub rectangles: Linear,
     pub cells: usize,
+    /// The rectangle layer reads the flattened features (`RectanglesFrom::Flat`), not the pooled.
+    pub rectangles_flat: bool,
 }
 
 impl ResnetGrid {
@@ -145,11 +181,16 @@ impl ResnetGrid {
         }
         let h = relu(self.final_bn.forward(h));
         let [batch, ..] = h.dims();
-        let confidence = self.confidence.forward(h.clone().flatten(1, 3));
-        let pooled: Tensor<2> = h.mean_dims(&[2, 3]).flatten(1, 3);
+        let flat: Tensor<2> = h.clone().flatten(1, 3);
+        let confidence = self.confidence.forward(flat.clone());
+        let features = if self.rectangles_flat {
+            flat
+        } else {
+            h.mean_dims(&[2, 3]).flatten(1, 3)
+        };
         let rects = self
             .rectangles
-            .forward(pooled)
+            .forward(features)
             .reshape([batch, self.cells, RECT_VALUES]);
         (confidence, rects)
     }
@@ -166,5 +207,38 @@ impl ResnetGrid {
             blocks: self.blocks.into_iter().map(PreActBlock::fold).collect(),
             ..self
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_rectangle_head_reads_every_position() {
+        let device = burn::tensor::Device::flex();
+        let pooled = ResnetGridConfig::tiny();
+        let flat = ResnetGridConfig {
+            rectangles_from: RectanglesFrom::Flat,
+            ..pooled.clone()
+        };
+        let side = pooled.feature_side();
+        let channels = pooled.widths[4];
+        let (p, f) = (pooled.init(&device), flat.init(&device));
+        assert_eq!(p.rectangles.weight.dims(), [channels, 49 * RECT_VALUES]);
+        assert_eq!(
+            f.rectangles.weight.dims(),
+            [channels * side * side, 49 * RECT_VALUES]
+        );
+        let x = Tensor::<4>::ones([2, super::super::INPUT_CHANNELS, 64, 64], &device);
+        let (c, r) = f.forward(x);
+        assert_eq!((c.dims(), r.dims()), ([2, 49], [2, 49, RECT_VALUES]));
+        // Absent from a config it means the paper's pooled head, and pooled is not written out.
+        let json = serde_json::to_value(&pooled).unwrap();
+        assert!(json.get("rectangles_from").is_none());
+        let back: ResnetGridConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(back, pooled);
+        let json = serde_json::to_value(&flat).unwrap();
+        assert_eq!(json["rectangles_from"], "flat");
     }
 }
