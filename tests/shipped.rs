@@ -1,10 +1,10 @@
 //! The shipped models in `weights/`: each one, run as the detector runs it (centre proposal, no
 //! labels), finds a grasp on both real Cornell frames that passes the rectangle metric against the
-//! hand labels. This is the check that the committed weights work on real data; the one known
-//! failure is listed here and in the README.
+//! hand labels. This is the check that the committed weights work on real data; a known failure
+//! would be listed here and in the README (there is none).
 
 /// (network, frame) pairs whose top grasp is known to miss, as the README states.
-const KNOWN_FAILURES: [(&str, &str); 1] = [("resnet_multimodal", "pcd0100")];
+const KNOWN_FAILURES: [(&str, &str); 0] = [];
 
 mod common;
 

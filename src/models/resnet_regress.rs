@@ -3,18 +3,23 @@
 //! - Uni-modal: one backbone on three channels, RGB or RGD (depth in place of blue), then two fully
 //!   connected layers with ReLU and dropout after the first.
 //! - Multi-modal: one backbone on RGB and one on depth repeated to three channels; their pooled
-//!   features are L2-normalised and concatenated, then three fully connected layers with ReLU and
-//!   dropout after the first two.
+//!   features are normalised (see below) and concatenated, then three fully connected layers with
+//!   ReLU and dropout after the first two.
 //!
 //! Choices where the paper is silent: hidden widths (full presets 1024 for the uni-modal head,
 //! 1024 and 512 for the multi-modal one), dropout 0.5, and the output encoding: (x, y, w, h) over the
 //! input side, then (sin 2θ, cos 2θ). The paper fine-tunes ImageNet weights; none can be had here,
 //! so every preset trains from scratch (full presets: ResNet-152 uni-modal, 2 x ResNet-50 multi-modal).
-//! - The multi-modal features are L2-normalised and then scaled by the square root of their length,
-//!   so each feature keeps a root mean square of 1. Trained from scratch, plain unit-length features
-//!   (about 0.09 each for 128 channels) left the head's signal so small that SGD sat at the mean
-//!   grasp for ten epochs at any learning rate tried (0.02 to 0.2); with ImageNet weights, as in the
-//!   paper, the backbone already separates images and the scale matters little.
+//! - The multi-modal features: the paper L2-normalises each branch's pooled features. Here each
+//!   branch's features are standardised over their channels instead (minus the image's mean over
+//!   the channels, over the root mean square of the rest; no parameters): the same direction-only
+//!   normalisation without the common offset. Post-ReLU pooled features share a large common
+//!   component, and L2-normalised (even rescaled to a root mean square of 1) it kept most of
+//!   `fc1`'s units below zero for every image (86 of 128 in a model trained that way), so the head
+//!   lost the object's position, which a linear read-out of the backbone's features still gave.
+//! - Trained from scratch, dropout in this narrow head (0.3 after `fc1` and `fc2` at 128 and 64
+//!   units) kept SGD at the mean grasp for about ten epochs, with either normalisation; the shipped
+//!   `resnet_multimodal` trains without it (`dropout: 0`).
 
 use super::blocks::{Backbone, BackboneConfig, BlockKind};
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
@@ -236,13 +241,17 @@ pub struct ResnetMultimodal {
     pub dropout: Dropout,
 }
 
-/// Rows scaled to unit length (L2 normalisation of feature vectors).
-/// `x` over its L2 norm, times the square root of its length (root mean square 1, see the module
-/// doc).
-fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
-    let [_, d] = x.dims();
-    let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-6);
-    x / norm * (d as f32).sqrt()
+/// Each row standardised over its entries: minus the row's mean, over the root mean square of what
+/// is left (clamped at 1e-6), so zero mean and root mean square 1 per row (see the module doc).
+pub fn standardise_rows(x: Tensor<2>) -> Tensor<2> {
+    let centred = x.clone() - x.mean_dim(1);
+    let rms = centred
+        .clone()
+        .powf_scalar(2.0)
+        .mean_dim(1)
+        .sqrt()
+        .clamp_min(1e-6);
+    centred / rms
 }
 
 impl ResnetMultimodal {
@@ -250,8 +259,8 @@ impl ResnetMultimodal {
     pub fn forward(&self, rgb: Tensor<4>, depth: Tensor<4>) -> Tensor<2> {
         let f = Tensor::cat(
             vec![
-                l2_normalize(self.rgb.forward(rgb)),
-                l2_normalize(self.depth.forward(depth)),
+                standardise_rows(self.rgb.forward(rgb)),
+                standardise_rows(self.depth.forward(depth)),
             ],
             1,
         );
@@ -271,5 +280,26 @@ impl ResnetMultimodal {
             depth: self.depth.fold(),
             ..self
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn standardised_rows_have_zero_mean_and_unit_rms() {
+        let device = burn::tensor::Device::flex();
+        let x = Tensor::<2>::from_data([[0.5f32, 0.7, 0.9, 2.0], [3.0, 3.0, 3.0, 3.0]], &device);
+        let v: Vec<f32> = standardise_rows(x)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        let row = &v[..4];
+        let mean = row.iter().sum::<f32>() / 4.0;
+        let rms = (row.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / 4.0).sqrt();
+        assert!(mean.abs() < 1e-5 && (rms - 1.0).abs() < 1e-4, "{row:?}");
+        // A constant row has nothing to standardise: zeros, not NaN.
+        assert!(v[4..].iter().all(|a| *a == 0.0), "{v:?}");
     }
 }
