@@ -1,5 +1,5 @@
 //! Parity of the fused inference path with burn-flex: every network, tiny and small presets
-//! plus bottleneck ResNets (only the full presets use them otherwise), random weights, a batch
+//! plus bottleneck ResNets (only the full presets use them otherwise) and the other options, random weights, a batch
 //! of two, and the shipped trained bundles (real batch-norm statistics, folded by the fused
 //! path itself) on the real Cornell frames, through the whole detector.
 
@@ -137,6 +137,11 @@ fn bottleneck_resnets_match_burn_flex() {
         c.dilation = 8;
     }
     check(&config, "graspnet dilation 8");
+    let mut config = ModelConfig::preset(ModelKind::ResnetGrid, Preset::Tiny);
+    if let ModelConfig::ResnetGrid(c) = &mut config {
+        c.rectangles_from = grasp_detector::models::RectanglesFrom::Flat;
+    }
+    check(&config, "resnet_grid flat rectangle head");
 }
 
 #[test]

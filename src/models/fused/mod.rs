@@ -252,31 +252,43 @@ pub struct FusedGrid {
     /// Rows reordered from burn's channel-major flattening to our pixel-major one.
     confidence: Dense,
     rectangles: Dense,
+    /// The rectangle layer reads the flattened features (reordered like `confidence`).
+    rectangles_flat: bool,
     cells: usize,
+}
+
+/// A dense layer over flattened `[channels, side, side]` features, its rows reordered from burn's
+/// channel-major flattening to our pixel-major (NHWC) one.
+fn pixel_major(mut layer: Dense, channels: usize) -> Dense {
+    let area = layer.inputs / channels;
+    let n = layer.outputs;
+    let mut reordered = vec![0.0; layer.weights.len()];
+    for c in 0..channels {
+        for p in 0..area {
+            let (burn_row, our_row) = (c * area + p, p * channels + c);
+            reordered[our_row * n..(our_row + 1) * n]
+                .copy_from_slice(&layer.weights[burn_row * n..(burn_row + 1) * n]);
+        }
+    }
+    layer.weights = reordered;
+    layer
 }
 
 impl FusedGrid {
     fn new(m: &ResnetGrid) -> Self {
-        let mut confidence = dense(&m.confidence);
         let channels = m.final_bn.gamma.dims()[0];
-        let area = confidence.inputs / channels;
-        let n = confidence.outputs;
-        let mut reordered = vec![0.0; confidence.weights.len()];
-        for c in 0..channels {
-            for p in 0..area {
-                let burn_row = c * area + p;
-                let our_row = p * channels + c;
-                reordered[our_row * n..(our_row + 1) * n]
-                    .copy_from_slice(&confidence.weights[burn_row * n..(burn_row + 1) * n]);
-            }
-        }
-        confidence.weights = reordered;
+        let rectangles = dense(&m.rectangles);
         Self {
             stem: Stem::new(conv_bn(&m.stem), &m.pool),
             blocks: m.blocks.iter().map(PreAct::new).collect(),
             final_bn: affine(&m.final_bn),
-            confidence,
-            rectangles: dense(&m.rectangles),
+            confidence: pixel_major(dense(&m.confidence), channels),
+            rectangles: if m.rectangles_flat {
+                pixel_major(rectangles, channels)
+            } else {
+                rectangles
+            },
+            rectangles_flat: m.rectangles_flat,
             cells: m.cells,
         }
     }
@@ -288,7 +300,11 @@ impl FusedGrid {
         }
         let h = self.final_bn.apply(&h, true);
         let confidence = self.confidence.forward(&h.data, h.batch, false);
-        let rects = self.rectangles.forward(&mean_pool(&h), h.batch, false);
+        let rects = if self.rectangles_flat {
+            self.rectangles.forward(&h.data, h.batch, false)
+        } else {
+            self.rectangles.forward(&mean_pool(&h), h.batch, false)
+        };
         ModelOutput::Grid {
             batch: h.batch,
             grid: (self.cells as f64).sqrt().round() as usize,
@@ -330,13 +346,17 @@ impl FusedUnimodal {
     }
 }
 
-/// Each row scaled to norm `sqrt(len)` (the multi-modal network's fusion).
-fn l2_normalise(x: &mut [f32], batch: usize) {
-    let d = x.len() / batch.max(1);
-    for row in x.chunks_mut(d.max(1)) {
-        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-6);
-        let k = (d as f32).sqrt() / norm;
-        row.iter_mut().for_each(|v| *v *= k);
+/// Each row minus its mean, over the root mean square of what is left (clamped at 1e-6): the
+/// multi-modal network's fusion, `resnet_regress::standardise_rows`.
+fn standardise_rows(x: &mut [f32], batch: usize) {
+    let d = (x.len() / batch.max(1)).max(1);
+    for row in x.chunks_mut(d) {
+        let mean = row.iter().sum::<f32>() / d as f32;
+        row.iter_mut().for_each(|v| *v -= mean);
+        let rms = (row.iter().map(|v| v * v).sum::<f32>() / d as f32)
+            .sqrt()
+            .max(1e-6);
+        row.iter_mut().for_each(|v| *v /= rms);
     }
 }
 
@@ -361,8 +381,8 @@ impl FusedMultimodal {
         let depth = Maps::from_planar(input, batch, side, &[channel::DEPTH]);
         let mut a = self.rgb.forward(&rgb);
         let mut b = self.depth.forward(&depth);
-        l2_normalise(&mut a, batch);
-        l2_normalise(&mut b, batch);
+        standardise_rows(&mut a, batch);
+        standardise_rows(&mut b, batch);
         let (da, db) = (a.len() / batch, b.len() / batch);
         let mut f = Vec::with_capacity(a.len() + b.len());
         for i in 0..batch {
