@@ -6,29 +6,14 @@
 mod common;
 
 use burn::tensor::Device;
-use common::real_cornell_dir;
+use common::{model_input, output_values, real_cornell_dir};
 use grasp_detector::data::open_dataset;
 use grasp_detector::detector::{Detector, DetectorConfig};
 use grasp_detector::models::blocks::{BackboneConfig, BlockKind};
 use grasp_detector::models::fused::FusedModel;
 use grasp_detector::models::{
     shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, ModelOutput, Preset,
-    INPUT_CHANNELS,
 };
-
-fn input(batch: usize, side: usize, seed: usize) -> Vec<f32> {
-    (0..batch * INPUT_CHANNELS * side * side)
-        .map(|i| (((i + seed) * 7919) % 2003) as f32 / 1001.5 - 1.0)
-        .collect()
-}
-
-fn numbers(out: &ModelOutput) -> &[f32] {
-    match out {
-        ModelOutput::Grid { confidence, .. } => confidence,
-        ModelOutput::Regression { values, .. } => values,
-        ModelOutput::Affordance { probability, .. } => probability,
-    }
-}
 
 /// Largest difference of every output, relative to the largest reference magnitude (at least 1).
 fn relative_error(reference: &ModelOutput, fused: &ModelOutput) -> f32 {
@@ -59,10 +44,10 @@ fn relative_error(reference: &ModelOutput, fused: &ModelOutput) -> f32 {
             },
         ) => {
             assert_eq!((a, b), (c, d), "affordance map size");
-            vec![(numbers(reference), numbers(fused))]
+            vec![(output_values(reference), output_values(fused))]
         }
         (ModelOutput::Regression { .. }, ModelOutput::Regression { .. }) => {
-            vec![(numbers(reference), numbers(fused))]
+            vec![(output_values(reference), output_values(fused))]
         }
         _ => panic!("different output kinds"),
     };
@@ -83,7 +68,7 @@ fn check(config: &ModelConfig, what: &str) {
     device.seed(7);
     let model = config.init(&device);
     let side = config.input_size();
-    let x = input(2, side, 3);
+    let x = model_input(2, side, 3);
     let reference = model.forward(&x, 2, side, &device);
     let fused = FusedModel::compile(&model).forward(&x, 2, side);
     let err = relative_error(&reference, &fused);
@@ -154,7 +139,7 @@ fn shipped_bundles_detect_the_same_grasps_fused_and_on_flex() {
         let unfolded = ModelBundle::load(&path, Some(kind), &device).unwrap();
         let folded = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
         let side = folded.header.config.input_size();
-        let x = input(1, side, 11);
+        let x = model_input(1, side, 11);
         let reference = folded.model.forward(&x, 1, side, &device);
         let fused = FusedModel::compile(&unfolded.model).forward(&x, 1, side);
         let err = relative_error(&reference, &fused);

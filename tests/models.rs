@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{grasp_bin, init_tiny_bundle, real_cornell_dir};
+use common::{grasp_bin, init_tiny_bundle, model_input, output_values, real_cornell_dir};
 use grasp_detector::data::cornell::CornellDataset;
 use grasp_detector::data::GraspDataset;
 use grasp_detector::detector::{Detector, DetectorConfig};
@@ -23,22 +23,6 @@ fn tiny_bundle(kind: ModelKind, seed: u64) -> ModelBundle {
     .unwrap()
 }
 
-fn input(batch: usize, side: usize, seed: u32) -> Vec<f32> {
-    (0..batch * channel::COUNT * side * side)
-        .map(|i| {
-            ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
-        })
-        .collect()
-}
-
-fn values(out: &ModelOutput) -> &[f32] {
-    match out {
-        ModelOutput::Grid { rects, .. } => rects,
-        ModelOutput::Regression { values, .. } => values,
-        ModelOutput::Affordance { probability, .. } => probability,
-    }
-}
-
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter()
@@ -53,7 +37,7 @@ fn every_network_gives_its_output_shape() {
     for kind in ModelKind::ALL {
         let b = tiny_bundle(kind, 1);
         let side = b.header.config.input_size();
-        let out = b.model.forward(&input(2, side, 0), 2, side, &device);
+        let out = b.model.forward(&model_input(2, side, 0), 2, side, &device);
         match (kind, &out) {
             (
                 ModelKind::ResnetGrid,
@@ -86,7 +70,7 @@ fn every_network_gives_its_output_shape() {
             }
             _ => panic!("{kind}: unexpected output {out:?}"),
         }
-        assert!(values(&out).iter().all(|v| v.is_finite()), "{kind}");
+        assert!(output_values(&out).iter().all(|v| v.is_finite()), "{kind}");
         assert!(b.model.num_params() > 1000, "{kind}");
     }
 }
@@ -98,7 +82,7 @@ fn bundles_round_trip_and_fold_without_changing_outputs() {
     for kind in ModelKind::ALL {
         let b = tiny_bundle(kind, 2);
         let side = b.header.config.input_size();
-        let x = input(1, side, 5);
+        let x = model_input(1, side, 5);
         let before = b.model.forward(&x, 1, side, &device);
         let path = dir.path().join(format!("{kind}.bpk"));
         b.save(&path).unwrap();
@@ -106,14 +90,14 @@ fn bundles_round_trip_and_fold_without_changing_outputs() {
         assert_eq!(loaded.header, b.header);
         let after = loaded.model.forward(&x, 1, side, &device);
         assert_eq!(
-            values(&before),
-            values(&after),
+            output_values(&before),
+            output_values(&after),
             "{kind}: reloaded weights differ"
         );
         let folded = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
         let f = folded.model.forward(&x, 1, side, &device);
         assert!(
-            max_diff(values(&before), values(&f)) < 1e-4,
+            max_diff(output_values(&before), output_values(&f)) < 1e-4,
             "{kind}: folding changed the output"
         );
     }
@@ -131,7 +115,7 @@ fn trained_batch_norm_statistics_survive_a_save() {
         )
         .unwrap();
         let side = b.header.config.input_size();
-        let x = input(2, side, 3);
+        let x = model_input(2, side, 3);
         // A training-mode pass moves the running statistics away from their initial values.
         let t = burn::tensor::Tensor::<4>::from_data(
             burn::tensor::TensorData::new(x.clone(), [2, channel::COUNT, side, side]),
@@ -142,7 +126,10 @@ fn trained_batch_norm_statistics_survive_a_save() {
         let in_memory = b.model.valid().forward(&x, 2, side, &plain);
         let reloaded = ModelBundle::from_bytes(&bytes, "mem", Some(kind), &plain).unwrap();
         let out = reloaded.model.forward(&x, 2, side, &plain);
-        assert!(max_diff(values(&in_memory), values(&out)) < 1e-5, "{kind}");
+        assert!(
+            max_diff(output_values(&in_memory), output_values(&out)) < 1e-5,
+            "{kind}"
+        );
     }
 }
 
@@ -206,9 +193,9 @@ fn flex_and_ndarray_agree() {
             let device = backend.device();
             let b = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
             let side = b.header.config.input_size();
-            outs.push(b.model.forward(&input(1, side, 9), 1, side, &device));
+            outs.push(b.model.forward(&model_input(1, side, 9), 1, side, &device));
         }
-        let d = max_diff(values(&outs[0]), values(&outs[1]));
+        let d = max_diff(output_values(&outs[0]), output_values(&outs[1]));
         assert!(d < 1e-3, "{kind}: flex and ndarray differ by {d}");
     }
 }

@@ -1,5 +1,7 @@
 //! Throughput of the GEMM (gemm crate) on convolution shapes, one thread: whole matrix in one
-//! call against row tiles of it (as `Conv::run` calls it).
+//! call against row tiles of it (as `Conv::run` calls it). Run with
+//! `cargo run --release -p grasp_kernels --example gemm_speed`; in a profile with debug assertions
+//! on in gemm, the figures drop about four-fold.
 use std::time::Instant;
 
 fn time(m: usize, n: usize, k: usize, tile: usize) -> f64 {
@@ -45,50 +47,6 @@ fn time(m: usize, n: usize, k: usize, tile: usize) -> f64 {
     (m * n * k) as f64 / dt / 1e9
 }
 
-/// The same product with the patches and the output column-major (pixels contiguous).
-fn time_col_major(m: usize, n: usize, k: usize, tile: usize) -> f64 {
-    let a = vec![1.0f32; m * k];
-    let b = vec![1.0f32; k * n];
-    let mut c = vec![0.0f32; tile * n];
-    let run = |c: &mut [f32]| {
-        for r0 in (0..m).step_by(tile) {
-            let rows = tile.min(m - r0);
-            // SAFETY: a holds tiles of rows x k column-major, b (k x n) row-major; c is rows x n column-major.
-            unsafe {
-                gemm::gemm(
-                    rows,
-                    n,
-                    k,
-                    c.as_mut_ptr(),
-                    rows as isize,
-                    1,
-                    false,
-                    a.as_ptr().add(r0 * k),
-                    1,
-                    k as isize,
-                    b.as_ptr(),
-                    1,
-                    n as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                )
-            }
-        }
-    };
-    run(&mut c);
-    let reps = 10;
-    let t = Instant::now();
-    for _ in 0..reps {
-        run(&mut c);
-    }
-    let dt = t.elapsed().as_secs_f64() / reps as f64;
-    (m * n * k) as f64 / dt / 1e9
-}
-
 fn main() {
     for (m, n, k) in [
         (1024, 1024, 1024),
@@ -107,9 +65,8 @@ fn main() {
             .map(|&t| format!("{t}: {:5.1}", time(m, n, k, t)))
             .collect();
         println!(
-            "m {m:5} n {n:5} k {k:5}  GMAC/s by tile rows  {}  | col-major, tile 256: {:5.1}",
-            tiles.join("  "),
-            time_col_major(m, n, k, 256.min(m))
+            "m {m:5} n {n:5} k {k:5}  GMAC/s by tile rows  {}",
+            tiles.join("  ")
         );
     }
 }

@@ -292,6 +292,11 @@ impl Conv {
 
     /// The convolution of `inputs` (their channels concatenated), plus bias, with ReLU.
     pub fn forward(&self, inputs: &[View], relu: bool) -> Maps {
+        self.forward_with(inputs, None, relu)
+    }
+
+    /// [`Conv::forward`] plus `residual` (of the output's shape) before the ReLU.
+    pub fn forward_with(&self, inputs: &[View], residual: Option<View>, relu: bool) -> Maps {
         let first = inputs[0].maps;
         let (oh, ow) = (
             self.output_side(first.height),
@@ -304,7 +309,7 @@ impl Conv {
                 maps: &mut out,
                 offset: 0,
             },
-            None,
+            residual,
             relu,
         );
         out

@@ -27,3 +27,22 @@ pub fn init_tiny_bundle(dir: &Path, kind: &str) -> PathBuf {
     assert!(status.success(), "grasp init --model {kind}");
     bundle
 }
+
+/// A deterministic standardised-looking network input `[batch, 7, side, side]`.
+pub fn model_input(batch: usize, side: usize, seed: u32) -> Vec<f32> {
+    (0..batch * grasp_detector::models::INPUT_CHANNELS * side * side)
+        .map(|i| {
+            ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
+        })
+        .collect()
+}
+
+/// The main numbers of a network output (rectangles, regressed values or probabilities).
+pub fn output_values(out: &grasp_detector::models::ModelOutput) -> &[f32] {
+    use grasp_detector::models::ModelOutput;
+    match out {
+        ModelOutput::Grid { rects, .. } => rects,
+        ModelOutput::Regression { values, .. } => values,
+        ModelOutput::Affordance { probability, .. } => probability,
+    }
+}

@@ -150,21 +150,7 @@ impl Residual {
             h = Some(c.forward(&[h.as_ref().unwrap_or(&x).view()], true));
         }
         let input = h.as_ref().unwrap_or(&x);
-        let (oh, ow) = (
-            last.output_side(input.height),
-            last.output_side(input.width),
-        );
-        let mut out = Maps::zeros(input.batch, oh, ow, last.out_channels);
-        last.run(
-            &[input.view()],
-            Target {
-                maps: &mut out,
-                offset: 0,
-            },
-            Some(skip.view()),
-            true,
-        );
-        out
+        last.forward_with(&[input.view()], Some(skip.view()), true)
     }
 }
 
@@ -226,21 +212,8 @@ impl PreAct {
             .map(|s| s.forward(&[a.view()], false));
         let skip = skip.as_ref().unwrap_or(&x);
         let h = self.conv1.forward(&[a.view()], true);
-        let (oh, ow) = (
-            self.conv2.output_side(h.height),
-            self.conv2.output_side(h.width),
-        );
-        let mut out = Maps::zeros(h.batch, oh, ow, self.conv2.out_channels);
-        self.conv2.run(
-            &[h.view()],
-            Target {
-                maps: &mut out,
-                offset: 0,
-            },
-            Some(skip.view()),
-            false,
-        );
-        out
+        self.conv2
+            .forward_with(&[h.view()], Some(skip.view()), false)
     }
 }
 
