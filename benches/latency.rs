@@ -1,8 +1,9 @@
 //! Single-frame latency of every network preset (random weights, batch norms folded, one 7-channel
-//! input), on burn-flex. `GRASP_BENCH_PRESETS=tiny,small` limits the presets (default: all three;
-//! the full ones take seconds per frame on 2 cores). `GRASP_BENCH_BACKEND=ndarray` switches backend.
+//! input), on the fused path. `GRASP_BENCH_PRESETS=tiny,small` limits the presets (default: all
+//! three). `GRASP_BENCH_BACKEND=flex` (or `ndarray`) measures burn instead.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use grasp_detector::models::fused::FusedModel;
 use grasp_detector::models::{BackendKind, ModelConfig, ModelKind, Preset};
 use std::time::Duration;
 
@@ -13,7 +14,7 @@ fn latency(c: &mut Criterion) {
         .map(|p| p.trim().parse().expect("preset name"))
         .collect();
     let backend: BackendKind = std::env::var("GRASP_BENCH_BACKEND")
-        .unwrap_or_else(|_| "flex".into())
+        .unwrap_or_else(|_| "fused".into())
         .parse()
         .expect("backend name");
     let device = backend.device();
@@ -27,8 +28,12 @@ fn latency(c: &mut Criterion) {
             let input: Vec<f32> = (0..7 * side * side)
                 .map(|i| (i % 17) as f32 / 17.0)
                 .collect();
+            let fused = (backend == BackendKind::Fused).then(|| FusedModel::compile(&model));
             group.bench_function(format!("{}/{}/{side}", kind.name(), preset.name()), |b| {
-                b.iter(|| model.forward(&input, 1, side, &device))
+                b.iter(|| match &fused {
+                    Some(f) => f.forward(&input, 1, side),
+                    None => model.forward(&input, 1, side, &device),
+                })
             });
         }
     }
