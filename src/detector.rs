@@ -111,12 +111,7 @@ impl Detector {
         device: Device,
         config: DetectorConfig,
     ) -> Result<Self, String> {
-        config.validate()?;
-        Ok(Self {
-            bundle,
-            engine: Engine::Burn(device),
-            config,
-        })
+        Self::with_engine(bundle, Engine::Burn(device), config)
     }
 
     /// A detector on `backend`: the fused kernels (compiled here from the bundle's network) or
@@ -126,11 +121,19 @@ impl Detector {
         backend: BackendKind,
         config: DetectorConfig,
     ) -> Result<Self, String> {
-        config.validate()?;
         let engine = match backend {
             BackendKind::Fused => Engine::Fused(Box::new(FusedModel::compile(&bundle.model))),
             other => Engine::Burn(other.device()),
         };
+        Self::with_engine(bundle, engine, config)
+    }
+
+    fn with_engine(
+        bundle: ModelBundle,
+        engine: Engine,
+        config: DetectorConfig,
+    ) -> Result<Self, String> {
+        config.validate()?;
         Ok(Self {
             bundle,
             engine,

@@ -43,10 +43,6 @@ impl Maps {
         }
     }
 
-    pub fn pixels(&self) -> usize {
-        self.batch * self.height * self.width
-    }
-
     /// All channels.
     pub fn view(&self) -> View<'_> {
         View {
@@ -67,21 +63,6 @@ impl Maps {
                 let src = &input[(b * total + plane) * area..(b * total + plane + 1) * area];
                 for (p, &v) in src.iter().enumerate() {
                     pixels[p * planes.len() + c] = v;
-                }
-            }
-        }
-        out
-    }
-
-    /// Back to planar `[batch, channels, height, width]`.
-    pub fn to_planar(&self) -> Vec<f32> {
-        let area = self.height * self.width;
-        let mut out = vec![0.0; self.data.len()];
-        for b in 0..self.batch {
-            for p in 0..area {
-                for c in 0..self.channels {
-                    out[(b * self.channels + c) * area + p] =
-                        self.data[(b * area + p) * self.channels + c];
                 }
             }
         }
@@ -124,8 +105,7 @@ impl Maps {
     pub fn add_centred(a: &Maps, b: &Maps) -> Maps {
         let (h, w) = (a.height.min(b.height), a.width.min(b.width));
         let mut out = a.crop_centre(h, w);
-        let b = b.crop_centre(h, w);
-        out.data.iter_mut().zip(&b.data).for_each(|(x, y)| *x += y);
+        out.add(&b.crop_centre(h, w));
         out
     }
 }
@@ -136,20 +116,6 @@ pub struct View<'a> {
     pub maps: &'a Maps,
     pub offset: usize,
     pub channels: usize,
-}
-
-impl<'a> View<'a> {
-    pub fn slice(maps: &'a Maps, offset: usize, channels: usize) -> Self {
-        assert!(
-            offset + channels <= maps.channels,
-            "channel slice out of range"
-        );
-        Self {
-            maps,
-            offset,
-            channels,
-        }
-    }
 }
 
 /// Per-channel `x * scale + shift` (a batch norm in inference mode).
@@ -220,17 +186,17 @@ impl SyncPtr {
 }
 
 impl Conv {
-    /// From burn's `[out, in, k, k]` weights, scaled per output channel by `scale` and shifted
-    /// by `shift` (a folded batch norm) when given.
+    /// From burn's `[out, in, k, k]` weights and a bias per output channel.
     pub fn from_oihw(
         weight: &[f32],
-        bias: Option<&[f32]>,
+        bias: Vec<f32>,
         [out_channels, in_channels, kernel]: [usize; 3],
         stride: usize,
         padding: usize,
         dilation: usize,
     ) -> Self {
         assert_eq!(weight.len(), out_channels * in_channels * kernel * kernel);
+        assert_eq!(bias.len(), out_channels);
         let taps = kernel * kernel;
         let mut weights = vec![0.0; taps * in_channels * out_channels];
         for co in 0..out_channels {
@@ -249,7 +215,7 @@ impl Conv {
             padding,
             dilation,
             weights,
-            bias: bias.map_or_else(|| vec![0.0; out_channels], <[f32]>::to_vec),
+            bias,
         }
     }
 

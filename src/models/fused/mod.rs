@@ -8,6 +8,7 @@
 
 use super::blocks::{batch_norm_affine, Backbone, ConvBn, Fire, PreActBlock, ResidualBlock};
 use super::graspnet::{DenseFire, GraspNet};
+use super::to_vec as values;
 use super::{
     GraspModel, ModelOutput, ResnetGrid, ResnetMultimodal, ResnetUnimodal, UnimodalInput,
     INPUT_CHANNELS,
@@ -18,8 +19,27 @@ use burn::nn::{BatchNorm, Linear, PaddingConfig2d};
 use burn::prelude::*;
 use grasp_kernels::{max_pool, mean_pool, Affine, Conv, Deconv, Dense, Maps, Target, View};
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    super::to_vec(t)
+/// A layer's bias as numbers, zeros when it has none.
+fn bias(b: &Option<burn::module::Param<Tensor<1>>>, n: usize) -> Vec<f32> {
+    b.as_ref().map_or_else(|| vec![0.0; n], |b| values(b.val()))
+}
+
+/// The one padding of a symmetric explicit (or valid) padding.
+fn symmetric(padding: &PaddingConfig2d) -> usize {
+    match *padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && t == b && t == r => t,
+        PaddingConfig2d::Valid => 0,
+        ref p => panic!("fused path: symmetric explicit padding only, not {p:?}"),
+    }
+}
+
+/// Kernel, stride and padding of a square max-pool.
+fn pool_shape(pool: &burn::nn::pool::MaxPool2d) -> [usize; 3] {
+    [
+        pool.kernel_size[0],
+        pool.stride[0],
+        symmetric(&pool.padding),
+    ]
 }
 
 fn affine(bn: &BatchNorm) -> Affine {
@@ -36,18 +56,12 @@ fn conv(c: &Conv2d) -> Conv {
         kh == kw && c.groups == 1 && c.stride[0] == c.stride[1] && c.dilation[0] == c.dilation[1],
         "fused path: square, ungrouped convolutions only"
     );
-    let padding = match c.padding {
-        PaddingConfig2d::Explicit(t, l, b, r) if t == l && t == b && t == r => t,
-        PaddingConfig2d::Valid => 0,
-        ref p => panic!("fused path: symmetric explicit padding only, not {p:?}"),
-    };
-    let bias = c.bias.as_ref().map(|b| values(b.val()));
     Conv::from_oihw(
         &values(c.weight.val()),
-        bias.as_deref(),
+        bias(&c.bias, out),
         [out, inp, kh],
         c.stride[0],
-        padding,
+        symmetric(&c.padding),
         c.dilation[0],
     )
 }
@@ -66,10 +80,7 @@ fn dense(l: &Linear) -> Dense {
         inputs,
         outputs,
         weights: values(l.weight.val()),
-        bias: l
-            .bias
-            .as_ref()
-            .map_or_else(|| vec![0.0; outputs], |b| values(b.val())),
+        bias: bias(&l.bias, outputs),
     }
 }
 
@@ -91,10 +102,7 @@ fn deconv(d: &ConvTranspose2d) -> Deconv {
         stride: d.stride[0],
         padding: d.padding[0],
         weight: values(d.weight.val()),
-        bias: d
-            .bias
-            .as_ref()
-            .map_or_else(|| vec![0.0; out], |b| values(b.val())),
+        bias: bias(&d.bias, out),
     }
 }
 
@@ -107,13 +115,9 @@ struct Stem {
 
 impl Stem {
     fn new(conv: Conv, pool: &burn::nn::pool::MaxPool2d) -> Self {
-        let p = match pool.padding {
-            PaddingConfig2d::Explicit(p, ..) => p,
-            _ => 0,
-        };
         Self {
             conv,
-            pool: [pool.kernel_size[0], pool.stride[0], p],
+            pool: pool_shape(pool),
         }
     }
 
@@ -465,13 +469,9 @@ pub struct FusedGraspNet {
 
 impl FusedGraspNet {
     fn new(m: &GraspNet) -> Self {
-        let p2 = match m.pool2.padding {
-            PaddingConfig2d::Explicit(p, ..) => p,
-            _ => 0,
-        };
         Self {
             stem: Stem::new(conv_bn(&m.conv1), &m.pool1),
-            pool2: [m.pool2.kernel_size[0], m.pool2.stride[0], p2],
+            pool2: pool_shape(&m.pool2),
             ddf: m.ddf.iter().map(FusedDenseFire::new).collect(),
             score: [conv(&m.score1), conv(&m.score2), conv(&m.score4)],
             up: [deconv(&m.up4), deconv(&m.up2), deconv(&m.up1)],
