@@ -282,28 +282,8 @@ fn affordance_from_maps(
     for (i, w) in warps.iter().enumerate() {
         let m = w.source_to_output();
         let map = &prob[i * side * side..(i + 1) * side * side];
-        // Only the frame pixels under the crop can land in the map: its corners' bounding box.
-        let corners = [(0.0, 0.0), (side as f64, 0.0), (0.0, side as f64)]
-            .map(|(u, v)| w.to_source(u - 0.5, v - 0.5));
-        let far = w.to_source(side as f64 - 0.5, side as f64 - 0.5);
-        let xs = corners.iter().chain([&far]).map(|c| c[0]);
-        let ys = corners.iter().chain([&far]).map(|c| c[1]);
-        let clamp = |lo: f64, hi: f64, n: u32| {
-            (
-                (lo.floor() - 1.0).max(0.0) as u32,
-                ((hi.ceil() + 2.0).max(0.0) as u32).min(n),
-            )
-        };
-        let (x0, x1) = clamp(
-            xs.clone().fold(f64::MAX, f64::min),
-            xs.fold(f64::MIN, f64::max),
-            fw,
-        );
-        let (y0, y1) = clamp(
-            ys.clone().fold(f64::MAX, f64::min),
-            ys.fold(f64::MIN, f64::max),
-            fh,
-        );
+        // Only the frame pixels under the crop can land in the map.
+        let [x0, y0, x1, y1] = w.source_bounds(2.0, fw, fh);
         for y in y0..y1 {
             let fy = f64::from(y);
             for x in x0..x1 {

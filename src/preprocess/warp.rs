@@ -67,6 +67,32 @@ impl CropWarp {
         ]
     }
 
+    /// Integer source bounds `[x0, y0, x1, y1)`, clamped to a `w x h` frame, of the square the
+    /// output covers (its outer pixel edges), widened by `margin` pixels.
+    pub fn source_bounds(&self, margin: f64, w: u32, h: u32) -> [u32; 4] {
+        let n = f64::from(self.output);
+        let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+        for (u, v) in [
+            (-0.5, -0.5),
+            (n - 0.5, -0.5),
+            (-0.5, n - 0.5),
+            (n - 0.5, n - 0.5),
+        ] {
+            let c = self.to_source(u, v);
+            for i in 0..2 {
+                lo[i] = lo[i].min(c[i]);
+                hi[i] = hi[i].max(c[i]);
+            }
+        }
+        let clamp = |v: f64, n: u32| (v.max(0.0) as u32).min(n);
+        [
+            clamp((lo[0] - margin).floor(), w),
+            clamp((lo[1] - margin).floor(), h),
+            clamp((hi[0] + margin).ceil(), w),
+            clamp((hi[1] + margin).ceil(), h),
+        ]
+    }
+
     /// A rectangle of the source in output pixels.
     pub fn rect_to_output(&self, r: &GraspRect) -> GraspRect {
         r.transformed(&self.source_to_output())
