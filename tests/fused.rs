@@ -82,12 +82,7 @@ fn every_network_matches_burn_flex_tiny_and_small() {
             let mut config = ModelConfig::preset(kind, preset);
             // 96 px keeps the small presets quick while every stage keeps a map of 2 px or more.
             if preset == Preset::Small {
-                match &mut config {
-                    ModelConfig::ResnetGrid(c) => c.input_size = 96,
-                    ModelConfig::ResnetUnimodal(c) => c.input_size = 96,
-                    ModelConfig::ResnetMultimodal(c) => c.input_size = 96,
-                    ModelConfig::Graspnet(c) => c.input_size = 96,
-                }
+                config.set_input_size(96);
             }
             check(&config, &format!("{kind} {}", preset.name()));
         }

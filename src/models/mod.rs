@@ -166,6 +166,16 @@ impl ModelConfig {
         }
     }
 
+    /// Sets the side of the square input (checked by [`Self::validate`]).
+    pub fn set_input_size(&mut self, side: usize) {
+        match self {
+            Self::ResnetGrid(c) => c.input_size = side,
+            Self::ResnetUnimodal(c) => c.input_size = side,
+            Self::ResnetMultimodal(c) => c.input_size = side,
+            Self::Graspnet(c) => c.input_size = side,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         match self {
             Self::ResnetGrid(c) => c.validate(),

@@ -143,12 +143,7 @@ impl TrainConfigArgs {
             config.gradient_clip_norm = self.gradient_clip_norm;
         }
         if let Some(n) = self.input_size {
-            match &mut config.model {
-                ModelConfig::ResnetGrid(c) => c.input_size = n,
-                ModelConfig::ResnetUnimodal(c) => c.input_size = n,
-                ModelConfig::ResnetMultimodal(c) => c.input_size = n,
-                ModelConfig::Graspnet(c) => c.input_size = n,
-            }
+            config.model.set_input_size(n);
             config.augment.output_size = n as u32;
         }
         if let Some(steps) = &self.lr_steps {
