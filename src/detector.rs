@@ -175,7 +175,7 @@ impl Detector {
         d
     }
 
-    /// [`Detector::detect`] on a frame already prepared (colour as floats, holes filled) by
+    /// [`Detector::detect`] on a frame already prepared (depth holes filled) by
     /// [`PreparedFrame::new`] from `frame`: training scores the same frames every epoch.
     pub fn detect_prepared(
         &self,

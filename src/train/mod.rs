@@ -176,8 +176,8 @@ impl TrainConfig {
     }
 }
 
-/// Labelled frames held in memory for training or validation, each prepared once (colour as
-/// floats, depth holes filled) so that epochs only warp them.
+/// Labelled frames held in memory for training or validation, each prepared once (depth holes
+/// filled) so that epochs only warp them.
 #[derive(Default)]
 pub struct Frames {
     names: Vec<String>,
