@@ -8,6 +8,7 @@ use grasp_detector::models::{BackendKind, ModelConfig, ModelKind, Preset};
 use std::time::Duration;
 
 fn latency(c: &mut Criterion) {
+    grasp_kernels::retain_freed_memory();
     let presets: Vec<Preset> = std::env::var("GRASP_BENCH_PRESETS")
         .unwrap_or_else(|_| "tiny,small,full".into())
         .split(',')

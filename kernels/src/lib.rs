@@ -2,9 +2,13 @@
 //! tile with bias, residual and ReLU applied while the tile is in cache, pooling without indices,
 //! dense layers, and the small transposed convolutions of GraspNet's decoder.
 
+pub mod packed;
+
 use gemm::Parallelism;
+use packed::{PackedWeights, Tile, MAX_PACKED_ROWS, MAX_STRIDED_ROWS};
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::sync::OnceLock;
 
 /// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
 const PARALLEL_MACS: usize = 200_000;
@@ -15,6 +19,20 @@ const TILE_FLOATS: usize = 64 * 1024;
 fn profiling() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| std::env::var_os("GRASP_KERNEL_PROFILE").is_some())
+}
+
+/// Makes glibc's allocator keep freed memory for reuse instead of returning it to the system:
+/// every layer's output and padded input are new buffers, and with the default thresholds most
+/// of them come back as fresh pages whose faults cost as much as the small layers themselves.
+/// Process-wide, so the binaries call it once at start; elsewhere it does nothing.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; both values are within glibc's limits
+    // (32 MB is the largest mmap threshold on 64-bit systems).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
 }
 
 /// Output side of a convolution or pooling layer.
@@ -161,6 +179,8 @@ pub struct Conv {
     pub dilation: usize,
     pub weights: Vec<f32>,
     pub bias: Vec<f32>,
+    /// `weights` and `bias` in the micro-kernels' panels, made on first use.
+    packed: OnceLock<PackedWeights>,
 }
 
 /// Where a convolution writes: channels `offset..offset + out_channels` of `maps`.
@@ -183,6 +203,73 @@ impl SyncPtr {
     fn get(&self) -> *const f32 {
         self.0
     }
+}
+
+/// The output of a convolution whose parallel units write disjoint parts of it.
+struct SyncMut(*mut f32);
+// Every unit writes only its own rows and columns, and the buffer outlives the loop.
+unsafe impl Sync for SyncMut {}
+unsafe impl Send for SyncMut {}
+
+impl SyncMut {
+    fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// Most reduction elements of one part of a strided convolution: 256 rows of two weight panels
+/// are 32 KB, inside L1.
+const KC_MAX: usize = 256;
+
+/// Strided blocks of `kc` elements cut into blocks of at most [`KC_MAX`] where `kc` has a
+/// divisor that allows it (not below 64, where the blocks' overhead would outweigh it).
+fn split_blocks(offsets: Vec<usize>, kc: usize) -> (Vec<usize>, usize) {
+    if kc <= KC_MAX {
+        return (offsets, kc);
+    }
+    match (64..=KC_MAX).rev().find(|d| kc.is_multiple_of(*d)) {
+        Some(sub) => {
+            let split = offsets
+                .iter()
+                .flat_map(|&o| (0..kc / sub).map(move |i| o + i * sub))
+                .collect();
+            (split, sub)
+        }
+        None => (offsets, kc),
+    }
+}
+
+/// The views' channels side by side, in maps with `padding` zero pixels around each side.
+fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
+    let first = inputs[0].maps;
+    let (h, w) = (first.height, first.width);
+    let (hs, ws) = (h + 2 * padding, w + 2 * padding);
+    let mut out = vec![0.0; first.batch * hs * ws * channels];
+    let whole = inputs.len() == 1 && first.channels == channels;
+    for b in 0..first.batch {
+        for y in 0..h {
+            let row = ((b * hs + y + padding) * ws + padding) * channels;
+            if whole {
+                let src = (b * h + y) * w * channels;
+                out[row..row + w * channels].copy_from_slice(&first.data[src..src + w * channels]);
+                continue;
+            }
+            for x in 0..w {
+                let dst = &mut out[row + x * channels..row + (x + 1) * channels];
+                let pixel = (b * h + y) * w + x;
+                let mut at = 0;
+                for v in inputs {
+                    let src = pixel * v.maps.channels + v.offset;
+                    copy(
+                        &mut dst[at..at + v.channels],
+                        &v.maps.data[src..src + v.channels],
+                    );
+                    at += v.channels;
+                }
+            }
+        }
+    }
+    out
 }
 
 impl Conv {
@@ -216,11 +303,13 @@ impl Conv {
             dilation,
             weights,
             bias,
+            packed: OnceLock::new(),
         }
     }
 
     /// Scales every output channel and adds `shift` to its bias (folds a following batch norm).
     pub fn fold_affine(&mut self, affine: &Affine) {
+        self.packed = OnceLock::new();
         let n = self.out_channels;
         for row in self.weights.chunks_mut(n) {
             row.iter_mut().zip(&affine.scale).for_each(|(w, s)| *w *= s);
@@ -248,6 +337,7 @@ impl Conv {
         Self {
             in_channels: 1,
             weights,
+            packed: OnceLock::new(),
             ..self.clone()
         }
     }
@@ -313,6 +403,11 @@ impl Conv {
         let n = self.out_channels;
         let k = self.kernel * self.kernel * cin;
         if m == 0 {
+            return;
+        }
+        if packed::available() {
+            self.run_micro(inputs, out, target.offset, residual, relu, (oh, ow));
+            self.report(started, m, n, k);
             return;
         }
         // A 1x1, stride-1 convolution of one view reads its input in place.
@@ -402,17 +497,196 @@ impl Conv {
         } else {
             out.data.chunks_mut(tile * oc).enumerate().for_each(work);
         }
-        if let Some(t) = started {
-            let dt = t.elapsed().as_secs_f64();
-            eprintln!(
-                "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
-                self.kernel,
-                self.kernel,
-                self.stride,
-                self.dilation,
-                dt * 1e3,
-                macs as f64 / dt / 1e9
-            );
+        self.report(started, m, n, k);
+    }
+
+    /// The profile line of one run (when `GRASP_KERNEL_PROFILE` is set).
+    fn report(&self, started: Option<std::time::Instant>, m: usize, n: usize, k: usize) {
+        let Some(t) = started else { return };
+        let dt = t.elapsed().as_secs_f64();
+        eprintln!(
+            "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
+            self.kernel,
+            self.kernel,
+            self.stride,
+            self.dilation,
+            dt * 1e3,
+            (m * n * k) as f64 / dt / 1e9
+        );
+    }
+
+    /// The weights in panels for the micro-kernels (packed on first use, then kept).
+    fn packed_weights(&self) -> &PackedWeights {
+        self.packed.get_or_init(|| {
+            let k = self.kernel * self.kernel * self.in_channels;
+            PackedWeights::new(&self.weights, &self.bias, k, self.out_channels)
+        })
+    }
+
+    /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read the input in
+    /// place (or from one zero-padded copy) as strided matrices, one per kernel row or tap, in
+    /// tiles of up to 12 pixels along a row, the reduction in parts whose weights stay in L1
+    /// while every tile of a unit of rows uses them. Up to 24 pixels (where streaming the
+    /// weights is the cost) gather their patches into one tile, so each weight is read once.
+    fn run_micro(
+        &self,
+        inputs: &[View],
+        out: &mut Maps,
+        offset: usize,
+        residual: Option<View>,
+        relu: bool,
+        (oh, ow): (usize, usize),
+    ) {
+        let pw = self.packed_weights();
+        let first = inputs[0].maps;
+        let (batch, ih, iw) = (first.batch, first.height, first.width);
+        let (cin, n, kk) = (self.in_channels, self.out_channels, self.kernel);
+        let k = kk * kk * cin;
+        let (s, p, d) = (self.stride, self.padding, self.dilation);
+        let macs = batch * oh * ow * n * k;
+        let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
+        let oc = out.channels;
+        let c_base = SyncMut(out.data.as_mut_ptr());
+        let res = residual.map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels));
+        let tile_at = |a: *const f32,
+                       lda: usize,
+                       offsets: &[usize],
+                       kc: usize,
+                       row: usize,
+                       col: usize,
+                       width: usize| {
+            let (residual, residual_stride) = match &res {
+                // SAFETY (here and below): `row < batch * oh * ow` and `col < n`.
+                Some((r, stride)) => (unsafe { r.get().add(row * stride + col) }, *stride),
+                None => (std::ptr::null(), 0),
+            };
+            Tile {
+                a,
+                lda,
+                offsets: offsets.as_ptr(),
+                blocks: offsets.len(),
+                kc,
+                b: unsafe {
+                    pw.data
+                        .as_ptr()
+                        .add((col / packed::LANES) * k * packed::LANES)
+                },
+                panel_stride: k * packed::LANES,
+                c: unsafe { c_base.get().add(row * oc + offset + col) },
+                ldc: oc,
+                bias: unsafe { pw.bias.as_ptr().add(col) },
+                residual,
+                residual_stride,
+                relu,
+                width,
+                accumulate: false,
+                last: true,
+                prefetch: false,
+            }
+        };
+        let panels = pw.panels();
+        if batch * oh * ow > MAX_PACKED_ROWS {
+            // Source: in place with no padding and one view, else one zero-padded copy.
+            let (hs, ws) = (ih + 2 * p, iw + 2 * p);
+            let copy_needed = p > 0 || inputs.len() > 1;
+            let padded = copy_needed.then(|| pad_inputs(inputs, p, cin));
+            let (src, pixel) = match &padded {
+                Some(buf) => (&buf[..], cin),
+                None => (&inputs[0].maps.data[inputs[0].offset..], first.channels),
+            };
+            // One strided block per kernel row when its taps are one contiguous run, else
+            // one per tap; the packed weights' rows are in the same order.
+            let (offsets, kc): (Vec<usize>, usize) = if pixel == cin && d == 1 {
+                ((0..kk).map(|ky| ky * ws * pixel).collect(), kk * cin)
+            } else {
+                let tap = |t: usize| ((t / kk) * d * ws + (t % kk) * d) * pixel;
+                ((0..kk * kk).map(tap).collect(), cin)
+            };
+            // The reduction in parts of at most KC_MAX, so that a part's weights stay in L1
+            // while every tile of a unit uses them.
+            let (offsets, kc) = split_blocks(offsets, kc);
+            let per_part = (KC_MAX / kc).max(1);
+            let src = SyncPtr(src.as_ptr());
+            let groups = panels.div_ceil(2);
+            // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
+            // whole batch: one long row of output pixels.
+            let (batch, oh, ow, hs, ws) = if kk == 1 && s == 1 && p == 0 {
+                (1, 1, batch * oh * ow, 1, batch * oh * ow)
+            } else {
+                (batch, oh, ow, hs, ws)
+            };
+            let tiles_per_row = ow.div_ceil(MAX_STRIDED_ROWS);
+            let rows_per_unit = 8usize.div_ceil(tiles_per_row).min(oh);
+            let chunks = oh.div_ceil(rows_per_unit);
+            let unit = |u: usize| {
+                let (chunk, g) = (u / groups, u % groups);
+                let (b, y0) = (chunk / chunks, (chunk % chunks) * rows_per_unit);
+                let col = 2 * g * packed::LANES;
+                let width = (n - col).min(2 * packed::LANES);
+                let nv = width.div_ceil(packed::LANES);
+                let parts = offsets.chunks(per_part).enumerate();
+                let last_part = offsets.len().div_ceil(per_part) - 1;
+                for (part, part_offsets) in parts {
+                    let mut first = true;
+                    for oy in y0..(y0 + rows_per_unit).min(oh) {
+                        let row = b * oh + oy;
+                        for (ox0, count) in packed::balanced_tiles(ow, MAX_STRIDED_ROWS) {
+                            // SAFETY: the pixel (b, oy * s, ox0 * s) of the source and its taps
+                            // are inside it; the tile's outputs are this unit's own.
+                            let a = unsafe {
+                                src.get().add(((b * hs + oy * s) * ws + ox0 * s) * pixel)
+                            };
+                            let mut t =
+                                tile_at(a, s * pixel, part_offsets, kc, row * ow + ox0, col, width);
+                            // SAFETY: the part's first weight row is inside the panel.
+                            t.b = unsafe { t.b.add(part * per_part * kc * packed::LANES) };
+                            t.accumulate = part > 0;
+                            t.last = part == last_part;
+                            t.prefetch = first;
+                            first = false;
+                            unsafe { packed::strided_tile(count, nv, &t) };
+                        }
+                    }
+                }
+            };
+            let units = batch * chunks * groups;
+            if parallel {
+                (0..units).into_par_iter().for_each(unit);
+            } else {
+                (0..units).for_each(unit);
+            }
+        } else {
+            let m = batch * oh * ow;
+            let tiles: Vec<(usize, usize)> = packed::balanced_tiles(m, MAX_PACKED_ROWS).collect();
+            // Each tile's patches, reduction-major: `[k][rows]`.
+            let mut patches = vec![0.0; m * k];
+            let mut rows = vec![0.0; MAX_PACKED_ROWS * k];
+            for &(r0, count) in &tiles {
+                self.im2col(inputs, r0, count, &mut rows[..count * k], (oh, ow));
+                let dst = &mut patches[r0 * k..(r0 + count) * k];
+                for (i, row) in rows.chunks_exact(k).take(count).enumerate() {
+                    for (j, &v) in row.iter().enumerate() {
+                        dst[j * count + i] = v;
+                    }
+                }
+            }
+            let patches = SyncPtr(patches.as_ptr());
+            let unit = |u: usize| {
+                let (panel, t) = (u / tiles.len(), u % tiles.len());
+                let (r0, count) = tiles[t];
+                let col = panel * packed::LANES;
+                let width = (n - col).min(packed::LANES);
+                // SAFETY: tile `t`'s patches start at `r0 * k`.
+                let a = unsafe { patches.get().add(r0 * k) };
+                let tile = tile_at(a, 0, &[0], k, r0, col, width);
+                unsafe { packed::packed_tile(count, &tile) };
+            };
+            let units = panels * tiles.len();
+            if parallel {
+                (0..units).into_par_iter().for_each(unit);
+            } else {
+                (0..units).for_each(unit);
+            }
         }
     }
 

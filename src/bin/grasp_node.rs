@@ -31,6 +31,7 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
+    grasp_kernels::retain_freed_memory();
     let (own, ros_args) = match split_ros_args(std::env::args()) {
         Ok(split) => split,
         Err(e) => {

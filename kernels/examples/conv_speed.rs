@@ -1,0 +1,66 @@
+//! Throughput of one convolution shape, one thread by default:
+//! `cargo run --release -p grasp_kernels --example conv_speed -- SIDE IN OUT KERNEL STRIDE PAD DIL`
+//! (no arguments: a few of the shipped networks' hot shapes). `GRASP_NO_AVX512=1` times the
+//! fallback (im2col + the gemm crate) instead of the micro-kernels.
+use grasp_kernels::{Conv, Maps};
+use std::time::Instant;
+
+fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usize) {
+    let x = Maps {
+        batch: 1,
+        height: side,
+        width: side,
+        channels: cin,
+        data: (0..side * side * cin)
+            .map(|i| (i % 7) as f32 * 0.1)
+            .collect(),
+    };
+    let w: Vec<f32> = (0..n * cin * k * k)
+        .map(|i| (i % 5) as f32 * 0.01)
+        .collect();
+    let conv = Conv::from_oihw(&w, vec![0.0; n], [n, cin, k], s, p, d);
+    let out = conv.forward(&[x.view()], true);
+    let reps = (2e9 / (out.data.len() * cin * k * k) as f64).clamp(3.0, 2000.0) as usize;
+    let t = Instant::now();
+    for _ in 0..reps {
+        std::hint::black_box(conv.forward(&[x.view()], true));
+    }
+    let dt = t.elapsed().as_secs_f64() / reps as f64;
+    let macs = (out.data.len() * cin * k * k) as f64;
+    println!(
+        "{side}x{side}x{cin} -> {}x{}x{n}, {k}x{k}/{s} pad {p} dil {d}: {:.3} ms, {:.1} GMAC/s",
+        out.height,
+        out.width,
+        dt * 1e3,
+        macs / dt / 1e9
+    );
+}
+
+fn main() {
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().expect("numbers"))
+        .collect();
+    grasp_kernels::retain_freed_memory();
+    let threads = std::env::var("THREADS").map_or(1, |t| t.parse().expect("THREADS"));
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .expect("thread pool");
+    if let [side, cin, n, k, s, p, d] = args[..] {
+        time(side, cin, n, k, s, p, d);
+        return;
+    }
+    for &(side, cin, n, k, s, p, d) in &[
+        (224, 3, 16, 7, 2, 3, 1),
+        (224, 7, 24, 7, 2, 3, 1),
+        (56, 16, 16, 3, 1, 1, 1),
+        (28, 32, 32, 3, 1, 1, 1),
+        (7, 128, 128, 3, 1, 1, 1),
+        (4, 2048, 2048, 3, 1, 1, 1),
+        (14, 704, 256, 3, 1, 8, 8),
+        (56, 288, 64, 3, 1, 8, 8),
+    ] {
+        time(side, cin, n, k, s, p, d);
+    }
+}

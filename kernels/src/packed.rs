@@ -1,0 +1,285 @@
+//! Convolution GEMM on weights packed once, in panels of 16 output channels, with AVX-512
+//! micro-kernels that keep a tile of outputs in registers over the whole reduction and apply
+//! bias, residual and ReLU before the one store.
+//!
+//! Why not the `gemm` crate here: it packs the weight matrix again on every call, which doubles
+//! the memory traffic of the layers whose cost is streaming their weights (few output pixels),
+//! and it needs the input as an im2col matrix, which costs more than the arithmetic for layers
+//! with few channels. Here a convolution reads its input in place (or from one zero-padded copy):
+//! output pixels along a row are `stride * pixel` floats apart in the input, so every tap is a
+//! strided matrix over the same rows.
+
+/// Output channels per panel: one AVX-512 register of `f32`.
+pub const LANES: usize = 16;
+
+/// A `[k, n]` weight matrix in panels of [`LANES`] columns, each panel `k x 16` contiguous and
+/// zero-padded past `n`, with the bias padded alike.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackedWeights {
+    pub k: usize,
+    pub n: usize,
+    pub data: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl PackedWeights {
+    /// From row-major `[k, n]` weights and `n` biases.
+    pub fn new(weights: &[f32], bias: &[f32], k: usize, n: usize) -> Self {
+        assert_eq!(weights.len(), k * n, "packed weights: matrix size");
+        assert_eq!(bias.len(), n, "packed weights: bias size");
+        let panels = n.div_ceil(LANES);
+        let mut data = vec![0.0; panels * k * LANES];
+        for (p, panel) in data.chunks_exact_mut(k * LANES).enumerate() {
+            let (c0, c1) = (p * LANES, ((p + 1) * LANES).min(n));
+            for (row, dst) in panel.chunks_exact_mut(LANES).enumerate() {
+                dst[..c1 - c0].copy_from_slice(&weights[row * n + c0..row * n + c1]);
+            }
+        }
+        let mut padded = vec![0.0; panels * LANES];
+        padded[..n].copy_from_slice(bias);
+        Self {
+            k,
+            n,
+            data,
+            bias: padded,
+        }
+    }
+
+    pub fn panels(&self) -> usize {
+        self.n.div_ceil(LANES)
+    }
+}
+
+/// Whether this CPU runs the micro-kernels (checked once).
+pub fn available() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::env::var_os("GRASP_NO_AVX512").is_none()
+                && std::arch::is_x86_feature_detected!("avx512f")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    })
+}
+
+/// One tile of output pixels (rows) by one or two panels of output channels.
+///
+/// Strided input: row `i`, reduction index `blk * kc + j` reads `a[i * lda + offsets[blk] + j]`.
+/// Packed input: reduction index `j` of row `i` is `a[j * rows + i]`.
+pub struct Tile {
+    pub a: *const f32,
+    pub lda: usize,
+    pub offsets: *const usize,
+    pub blocks: usize,
+    pub kc: usize,
+    /// The first panel's row 0; the next panel is `panel_stride` floats on.
+    pub b: *const f32,
+    pub panel_stride: usize,
+    /// Row 0, first column of the tile's outputs; rows `ldc` apart.
+    pub c: *mut f32,
+    pub ldc: usize,
+    /// Padded bias of the first panel.
+    pub bias: *const f32,
+    /// Residual of row 0 (null for none); rows `residual_stride` apart.
+    pub residual: *const f32,
+    pub residual_stride: usize,
+    pub relu: bool,
+    /// Columns written (1 to 16 per panel).
+    pub width: usize,
+    /// Adds to the outputs already there (a later part of the reduction).
+    pub accumulate: bool,
+    /// The reduction's last part: bias, residual and ReLU are applied.
+    pub last: bool,
+    /// Prefetch the weights ahead (the first tile to read a part of them streams it from
+    /// memory; the others find it in cache).
+    pub prefetch: bool,
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{Tile, LANES};
+    use std::arch::x86_64::*;
+
+    /// How far ahead of the packed kernel's weights to prefetch.
+    const PREFETCH_FLOATS: usize = 1024;
+
+    fn masks<const NV: usize>(width: usize) -> [u16; NV] {
+        let mut masks = [0xffffu16; NV];
+        let last = width - LANES * (NV - 1);
+        masks[NV - 1] = if last >= LANES {
+            0xffff
+        } else {
+            (1u16 << last) - 1
+        };
+        masks
+    }
+
+    /// The outputs so far (zero for the reduction's first part).
+    #[inline(always)]
+    unsafe fn start<const R: usize, const NV: usize>(t: &Tile) -> [[__m512; NV]; R] {
+        let mut acc = [[_mm512_setzero_ps(); NV]; R];
+        if t.accumulate {
+            let masks = masks::<NV>(t.width);
+            for (i, row) in acc.iter_mut().enumerate() {
+                for v in 0..NV {
+                    row[v] = _mm512_maskz_loadu_ps(masks[v], t.c.add(i * t.ldc + v * LANES));
+                }
+            }
+        }
+        acc
+    }
+
+    /// The masked store of a tile's accumulators, after the last part with bias, residual
+    /// and ReLU.
+    #[inline(always)]
+    unsafe fn finish<const R: usize, const NV: usize>(t: &Tile, acc: &[[__m512; NV]; R]) {
+        let masks = masks::<NV>(t.width);
+        let bias: [__m512; NV] = std::array::from_fn(|v| _mm512_loadu_ps(t.bias.add(v * LANES)));
+        let zero = _mm512_setzero_ps();
+        for (i, row) in acc.iter().enumerate() {
+            for v in 0..NV {
+                let mut x = row[v];
+                if t.last {
+                    x = _mm512_add_ps(x, bias[v]);
+                    if !t.residual.is_null() {
+                        let r = t.residual.add(i * t.residual_stride + v * LANES);
+                        x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(masks[v], r));
+                    }
+                    if t.relu {
+                        x = _mm512_max_ps(x, zero);
+                    }
+                }
+                _mm512_mask_storeu_ps(t.c.add(i * t.ldc + v * LANES), masks[v], x);
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn strided<const R: usize, const NV: usize, const PREFETCH: bool>(t: &Tile) {
+        let mut acc = start::<R, NV>(t);
+        let mut b = t.b;
+        for blk in 0..t.blocks {
+            let a = t.a.add(*t.offsets.add(blk));
+            for j in 0..t.kc {
+                if PREFETCH {
+                    for v in 0..NV {
+                        let ahead = b.wrapping_add(v * t.panel_stride + PREFETCH_FLOATS);
+                        _mm_prefetch::<_MM_HINT_T0>(ahead as *const i8);
+                    }
+                }
+                let w: [__m512; NV] =
+                    std::array::from_fn(|v| _mm512_loadu_ps(b.add(v * t.panel_stride)));
+                for (i, row) in acc.iter_mut().enumerate() {
+                    let x = _mm512_set1_ps(*a.add(i * t.lda + j));
+                    for v in 0..NV {
+                        row[v] = _mm512_fmadd_ps(x, w[v], row[v]);
+                    }
+                }
+                b = b.add(LANES);
+            }
+        }
+        finish(t, &acc);
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn packed<const R: usize>(t: &Tile) {
+        let mut acc = start::<R, 1>(t);
+        let (mut a, mut b) = (t.a, t.b);
+        for _ in 0..t.kc {
+            // The weights stream from memory once per tile: fetch a few pages ahead, across
+            // the page boundaries where the hardware prefetcher stops.
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PREFETCH_FLOATS) as *const i8);
+            let w = _mm512_loadu_ps(b);
+            for (i, row) in acc.iter_mut().enumerate() {
+                row[0] = _mm512_fmadd_ps(_mm512_set1_ps(*a.add(i)), w, row[0]);
+            }
+            a = a.add(R);
+            b = b.add(LANES);
+        }
+        finish(t, &acc);
+    }
+
+    macro_rules! dispatch {
+        ($rows:expr, [$($r:literal),*], |$n:ident| $call:expr) => {
+            match $rows {
+                $($r => { const $n: usize = $r; $call })*
+                r => panic!("micro-kernel: {r} rows"),
+            }
+        };
+    }
+
+    /// # Safety
+    /// AVX-512F present; every address the tile describes valid for its reads and writes;
+    /// `1 <= rows <= MAX_STRIDED_ROWS`, `nv` 1 or 2.
+    pub unsafe fn run_strided(rows: usize, nv: usize, t: &Tile) {
+        match (nv, t.prefetch) {
+            (1, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+                strided::<R, 1, false>(t)
+            }),
+            (1, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+                strided::<R, 1, true>(t)
+            }),
+            (_, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+                strided::<R, 2, false>(t)
+            }),
+            (_, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+                strided::<R, 2, true>(t)
+            }),
+        }
+    }
+
+    /// # Safety
+    /// As [`run_strided`], `1 <= rows <= MAX_PACKED_ROWS`, one panel.
+    pub unsafe fn run_packed(rows: usize, t: &Tile) {
+        dispatch!(
+            rows,
+            [
+                1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23,
+                24
+            ],
+            |R| packed::<R>(t)
+        )
+    }
+}
+
+/// Most rows of a strided tile (12 x 2 registers of accumulators).
+pub const MAX_STRIDED_ROWS: usize = 12;
+/// Most rows of a packed tile (24 accumulators, one panel: each weight is loaded once per 24
+/// output pixels, for the layers that stream their weights).
+pub const MAX_PACKED_ROWS: usize = 24;
+
+/// Runs one strided tile of `rows` rows and `nv` panels.
+///
+/// # Safety
+/// [`available`] is true and the tile's addresses are valid (see [`Tile`]).
+pub unsafe fn strided_tile(rows: usize, nv: usize, t: &Tile) {
+    #[cfg(target_arch = "x86_64")]
+    avx512::run_strided(rows, nv, t);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (rows, nv, t);
+}
+
+/// Runs one packed tile of `rows` rows and one panel.
+///
+/// # Safety
+/// As [`strided_tile`].
+pub unsafe fn packed_tile(rows: usize, t: &Tile) {
+    #[cfg(target_arch = "x86_64")]
+    avx512::run_packed(rows, t);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (rows, t);
+}
+
+/// `count` items split into the fewest tiles of at most `max`, sizes differing by at most one.
+pub fn balanced_tiles(count: usize, max: usize) -> impl Iterator<Item = (usize, usize)> {
+    let tiles = count.div_ceil(max).max(1);
+    let (base, extra) = (count / tiles, count % tiles);
+    (0..tiles).map(move |t| {
+        let start = t * base + t.min(extra);
+        (start, base + usize::from(t < extra))
+    })
+}
