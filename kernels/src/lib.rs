@@ -246,28 +246,30 @@ fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
     let (hs, ws) = (h + 2 * padding, w + 2 * padding);
     let mut out = vec![0.0; first.batch * hs * ws * channels];
     let whole = inputs.len() == 1 && first.channels == channels;
-    for b in 0..first.batch {
-        for y in 0..h {
-            let row = ((b * hs + y + padding) * ws + padding) * channels;
-            if whole {
-                let src = (b * h + y) * w * channels;
-                out[row..row + w * channels].copy_from_slice(&first.data[src..src + w * channels]);
-                continue;
-            }
-            for x in 0..w {
-                let dst = &mut out[row + x * channels..row + (x + 1) * channels];
-                let pixel = (b * h + y) * w + x;
-                let mut at = 0;
-                for v in inputs {
-                    let src = pixel * v.maps.channels + v.offset;
-                    copy(
-                        &mut dst[at..at + v.channels],
-                        &v.maps.data[src..src + v.channels],
-                    );
-                    at += v.channels;
-                }
+    let row = |(r, dst): (usize, &mut [f32])| {
+        let (b, y) = (r / hs, r % hs);
+        if y < padding || y >= h + padding {
+            return;
+        }
+        let src_row = (b * h + y - padding) * w;
+        let dst = &mut dst[padding * channels..(padding + w) * channels];
+        if whole {
+            dst.copy_from_slice(&first.data[src_row * channels..(src_row + w) * channels]);
+            return;
+        }
+        for (x, px) in dst.chunks_exact_mut(channels).enumerate() {
+            let mut at = 0;
+            for v in inputs {
+                let src = (src_row + x) * v.maps.channels + v.offset;
+                copy(&mut px[at..at + v.channels], &v.maps.data[src..src + v.channels]);
+                at += v.channels;
             }
         }
+    };
+    if out.len() >= PARALLEL_MACS && rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(ws * channels).enumerate().for_each(row);
+    } else {
+        out.chunks_mut(ws * channels).enumerate().for_each(row);
     }
     out
 }
@@ -898,7 +900,8 @@ impl Dense {
     }
 }
 
-/// A transposed convolution (groups 1, no output padding) with burn's `[in, out, k, k]` weights.
+/// A transposed convolution (groups 1, no output padding), its weights kept tap-major:
+/// `[ky][kx][in][out]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Deconv {
     pub in_channels: usize,
@@ -906,46 +909,83 @@ pub struct Deconv {
     pub kernel: usize,
     pub stride: usize,
     pub padding: usize,
-    pub weight: Vec<f32>,
+    pub taps: Vec<f32>,
     pub bias: Vec<f32>,
 }
 
 impl Deconv {
+    /// From burn's `[in, out, k, k]` weights and a bias per output channel.
+    pub fn from_iokk(
+        weight: &[f32],
+        bias: Vec<f32>,
+        [in_channels, out_channels, kernel]: [usize; 3],
+        stride: usize,
+        padding: usize,
+    ) -> Self {
+        assert_eq!(weight.len(), in_channels * out_channels * kernel * kernel);
+        assert_eq!(bias.len(), out_channels);
+        let area = kernel * kernel;
+        let mut taps = vec![0.0; weight.len()];
+        for ci in 0..in_channels {
+            for co in 0..out_channels {
+                for t in 0..area {
+                    taps[(t * in_channels + ci) * out_channels + co] =
+                        weight[(ci * out_channels + co) * area + t];
+                }
+            }
+        }
+        Self {
+            in_channels,
+            out_channels,
+            kernel,
+            stride,
+            padding,
+            taps,
+            bias,
+        }
+    }
+
+    /// Each output pixel gathers the input pixels whose stride-spaced footprint covers it, so
+    /// that output rows are independent (and run in parallel).
     pub fn forward(&self, x: &Maps) -> Maps {
         assert_eq!(x.channels, self.in_channels, "transposed convolution input");
         let side =
             |n: usize| ((n - 1) * self.stride + self.kernel).saturating_sub(2 * self.padding);
         let (oh, ow) = (side(x.height), side(x.width));
-        let (ci_n, co_n, k) = (self.in_channels, self.out_channels, self.kernel);
+        let (ci_n, co_n, k, s) = (
+            self.in_channels,
+            self.out_channels,
+            self.kernel,
+            self.stride,
+        );
         let mut out = Maps::zeros(x.batch, oh, ow, co_n);
-        for px in out.data.chunks_mut(co_n) {
-            px.copy_from_slice(&self.bias);
-        }
-        for b in 0..x.batch {
-            for iy in 0..x.height {
-                for ix in 0..x.width {
-                    let src = &x.data[((b * x.height + iy) * x.width + ix) * ci_n..][..ci_n];
-                    for ky in 0..k {
-                        let oy = (iy * self.stride + ky) as isize - self.padding as isize;
-                        if oy < 0 || oy >= oh as isize {
-                            continue;
-                        }
-                        for kx in 0..k {
-                            let ox = (ix * self.stride + kx) as isize - self.padding as isize;
-                            if ox < 0 || ox >= ow as isize {
-                                continue;
-                            }
-                            let at = ((b * oh + oy as usize) * ow + ox as usize) * co_n;
-                            let dst = &mut out.data[at..at + co_n];
-                            for (ci, &v) in src.iter().enumerate() {
-                                for (co, d) in dst.iter_mut().enumerate() {
-                                    *d += v * self.weight[((ci * co_n + co) * k + ky) * k + kx];
-                                }
-                            }
+        // The kernel offsets `kk` and input positions `i` with `i * s + kk - padding == o`.
+        let sources = |o: usize, n: usize| {
+            let shifted = o + self.padding;
+            (0..k).filter_map(move |kk| {
+                let t = shifted.checked_sub(kk)?;
+                (t % s == 0 && t / s < n).then_some((kk, t / s))
+            })
+        };
+        let row = |(r, dst): (usize, &mut [f32])| {
+            let (b, oy) = (r / oh, r % oh);
+            for (ox, px) in dst.chunks_exact_mut(co_n).enumerate() {
+                px.copy_from_slice(&self.bias);
+                for (ky, iy) in sources(oy, x.height) {
+                    for (kx, ix) in sources(ox, x.width) {
+                        let at = ((b * x.height + iy) * x.width + ix) * ci_n;
+                        let tap = &self.taps[(ky * k + kx) * ci_n * co_n..][..ci_n * co_n];
+                        for (&v, w) in x.data[at..at + ci_n].iter().zip(tap.chunks_exact(co_n)) {
+                            px.iter_mut().zip(w).for_each(|(d, w)| *d += v * w);
                         }
                     }
                 }
             }
+        };
+        if out.data.len() * ci_n * k * k / (s * s) >= PARALLEL_MACS {
+            out.data.par_chunks_mut(ow * co_n).enumerate().for_each(row);
+        } else {
+            out.data.chunks_mut(ow * co_n).enumerate().for_each(row);
         }
         out
     }

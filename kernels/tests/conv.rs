@@ -235,3 +235,72 @@ fn slices_dilation_residual_and_batches_match_the_definition() {
     c.residual = true;
     check(&c, 13);
 }
+
+/// The transposed convolution by its definition: every input pixel scatters its kernel.
+fn deconv_reference(
+    x: &Maps,
+    weight: &[f32],
+    bias: &[f32],
+    [ci_n, co_n, k]: [usize; 3],
+    s: usize,
+    p: usize,
+) -> Maps {
+    let side = |n: usize| (n - 1) * s + k - 2 * p;
+    let (oh, ow) = (side(x.height), side(x.width));
+    let mut out = Maps::zeros(x.batch, oh, ow, co_n);
+    for px in out.data.chunks_mut(co_n) {
+        px.copy_from_slice(bias);
+    }
+    for b in 0..x.batch {
+        for iy in 0..x.height {
+            for ix in 0..x.width {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let oy = (iy * s + ky) as isize - p as isize;
+                        let ox = (ix * s + kx) as isize - p as isize;
+                        if oy < 0 || ox < 0 || oy >= oh as isize || ox >= ow as isize {
+                            continue;
+                        }
+                        for ci in 0..ci_n {
+                            let v = x.data[((b * x.height + iy) * x.width + ix) * ci_n + ci];
+                            for co in 0..co_n {
+                                let at = ((b * oh + oy as usize) * ow + ox as usize) * co_n + co;
+                                out.data[at] += v * weight[((ci * co_n + co) * k + ky) * k + kx];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn transposed_convolutions_match_the_definition() {
+    // GraspNet's upsampling shapes (2 classes, kernel twice the stride) and odd ones.
+    for (i, &(batch, side, ci, co, k, s, p)) in [
+        (1, 7, 2, 2, 4, 2, 1),
+        (2, 6, 2, 2, 16, 8, 4),
+        (1, 5, 3, 4, 3, 2, 0),
+        (1, 9, 2, 2, 4, 2, 0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let x = maps(batch, side, ci, 50 + i as u64);
+        let weight = values(ci * co * k * k, 60 + i as u64);
+        let bias = values(co, 70 + i as u64);
+        let deconv = grasp_kernels::Deconv::from_iokk(&weight, bias.clone(), [ci, co, k], s, p);
+        let got = deconv.forward(&x);
+        let want = deconv_reference(&x, &weight, &bias, [ci, co, k], s, p);
+        assert_eq!((got.height, got.width), (want.height, want.width));
+        let worst = got
+            .data
+            .iter()
+            .zip(&want.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 1e-5, "case {i}: worst difference {worst}");
+    }
+}

@@ -95,15 +95,13 @@ fn deconv(d: &ConvTranspose2d) -> Deconv {
             && d.padding_out == [0, 0],
         "fused path: plain square transposed convolutions only"
     );
-    Deconv {
-        in_channels: inp,
-        out_channels: out,
-        kernel: kh,
-        stride: d.stride[0],
-        padding: d.padding[0],
-        weight: values(d.weight.val()),
-        bias: bias(&d.bias, out),
-    }
+    Deconv::from_iokk(
+        &values(d.weight.val()),
+        bias(&d.bias, out),
+        [inp, out, kh],
+        d.stride[0],
+        d.padding[0],
+    )
 }
 
 /// ResNet stem and max-pool: 7x7/2 convolution + ReLU, 3x3/2 pool.
