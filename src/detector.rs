@@ -122,7 +122,18 @@ impl Detector {
         config: DetectorConfig,
     ) -> Result<Self, String> {
         let engine = match backend {
-            BackendKind::Fused => Engine::Fused(Box::new(FusedModel::compile(&bundle.model))),
+            BackendKind::Fused => {
+                let model = FusedModel::compile(&bundle.model);
+                // One frame of zeros packs every layer's weights for the micro-kernels now,
+                // not during the first real frame.
+                let side = bundle.header.config.input_size();
+                model.forward(
+                    &vec![0.0; crate::models::INPUT_CHANNELS * side * side],
+                    1,
+                    side,
+                );
+                Engine::Fused(Box::new(model))
+            }
             other => Engine::Burn(other.device()),
         };
         Self::with_engine(bundle, engine, config)

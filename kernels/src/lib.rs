@@ -261,7 +261,10 @@ fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
             let mut at = 0;
             for v in inputs {
                 let src = (src_row + x) * v.maps.channels + v.offset;
-                copy(&mut px[at..at + v.channels], &v.maps.data[src..src + v.channels]);
+                copy(
+                    &mut px[at..at + v.channels],
+                    &v.maps.data[src..src + v.channels],
+                );
                 at += v.channels;
             }
         }

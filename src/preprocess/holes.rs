@@ -31,26 +31,8 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
         values.iter_mut().for_each(|v| *v = 0.0);
         return;
     }
-    // Push: each coarse pixel is the mean of the valid pixels of its 2x2 block.
     let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-    let mut coarse = vec![f32::NAN; cw * ch];
-    for cy in 0..ch {
-        let rows = (2 * cy)..(2 * cy + 2).min(h);
-        for cx in 0..cw {
-            let (mut sum, mut n) = (0.0f64, 0u32);
-            for y in rows.clone() {
-                for &v in &values[y * w + 2 * cx..y * w + (2 * cx + 2).min(w)] {
-                    if !v.is_nan() {
-                        sum += f64::from(v);
-                        n += 1;
-                    }
-                }
-            }
-            if n > 0 {
-                coarse[cy * cw + cx] = (sum / f64::from(n)) as f32;
-            }
-        }
-    }
+    let mut coarse = push(values, w, h);
     // Pull: holes take the bilinearly interpolated coarse value.
     push_pull(&mut coarse, cw, ch);
     for y in 0..h {
@@ -73,6 +55,45 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
     }
 }
 
+/// Push: each coarse pixel is the mean of the valid pixels of its 2x2 block (summed in f64 in
+/// row order, NaNs adding nothing: branch-free, the same numbers as skipping them).
+fn push(values: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
+    let mut coarse = vec![f32::NAN; cw * ch];
+    let valid = |v: f32| {
+        if v.is_nan() {
+            (0.0, 0u32)
+        } else {
+            (f64::from(v), 1)
+        }
+    };
+    for (cy, out) in coarse.chunks_exact_mut(cw).enumerate() {
+        let top = &values[2 * cy * w..(2 * cy + 1) * w];
+        let bottom = (2 * cy + 1 < h).then(|| &values[(2 * cy + 1) * w..(2 * cy + 2) * w]);
+        for (cx, c) in out.iter_mut().enumerate() {
+            let x1 = (2 * cx + 1 < w).then_some(2 * cx + 1);
+            let mut cells = [(0.0, 0u32); 4];
+            cells[0] = valid(top[2 * cx]);
+            if let Some(x1) = x1 {
+                cells[1] = valid(top[x1]);
+            }
+            if let Some(row) = bottom {
+                cells[2] = valid(row[2 * cx]);
+                if let Some(x1) = x1 {
+                    cells[3] = valid(row[x1]);
+                }
+            }
+            let (sum, n) = cells
+                .iter()
+                .fold((0.0f64, 0u32), |(s, n), &(v, k)| (s + v, n + k));
+            if n > 0 {
+                *c = (sum / f64::from(n)) as f32;
+            }
+        }
+    }
+    coarse
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,6 +113,53 @@ mod tests {
         assert_eq!(f.get_pixel(30, 3).0[0], d.get_pixel(30, 3).0[0]);
         let inside = f.get_pixel(15, 10).0[0];
         assert!((1.05..1.25).contains(&inside), "{inside}");
+    }
+
+    /// The push step as first written (nested loops over each block, skipping NaNs).
+    fn push_reference(values: &[f32], w: usize, h: usize) -> Vec<f32> {
+        let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
+        let mut coarse = vec![f32::NAN; cw * ch];
+        for cy in 0..ch {
+            for cx in 0..cw {
+                let (mut sum, mut n) = (0.0f64, 0u32);
+                for y in (2 * cy)..(2 * cy + 2).min(h) {
+                    for &v in &values[y * w + 2 * cx..y * w + (2 * cx + 2).min(w)] {
+                        if !v.is_nan() {
+                            sum += f64::from(v);
+                            n += 1;
+                        }
+                    }
+                }
+                if n > 0 {
+                    coarse[cy * cw + cx] = (sum / f64::from(n)) as f32;
+                }
+            }
+        }
+        coarse
+    }
+
+    #[test]
+    fn push_matches_its_first_form_on_odd_sizes() {
+        for (w, h) in [(37, 21), (8, 8), (1, 5), (6, 1), (13, 14)] {
+            let mut values: Vec<f32> = (0..w * h).map(|i| 0.5 + (i % 11) as f32 * 0.037).collect();
+            for (i, v) in values.iter_mut().enumerate() {
+                if i % 3 == 0 || (i / w) % 5 == 2 {
+                    *v = f32::NAN;
+                }
+            }
+            let mut filled = values.clone();
+            push_pull(&mut filled, w, h);
+            assert!(filled.iter().all(|v| v.is_finite()), "{w}x{h}");
+            for (a, b) in values.iter().zip(&filled) {
+                assert!(a.is_nan() || a == b);
+            }
+            // The branch-free push gives the reference's numbers bit for bit.
+            let (pushed, coarse) = (push(&values, w, h), push_reference(&values, w, h));
+            assert_eq!(pushed.len(), coarse.len());
+            for (a, b) in pushed.iter().zip(&coarse) {
+                assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()));
+            }
+        }
     }
 
     #[test]
