@@ -191,7 +191,7 @@ impl Detector {
     pub fn detect_prepared(
         &self,
         frame: &RgbdFrame,
-        prepared: &PreparedFrame,
+        prepared: &PreparedFrame<'_>,
         crop: Option<Proposal>,
     ) -> Detections {
         let mut times = StageTimes::default();

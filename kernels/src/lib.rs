@@ -1,6 +1,7 @@
-//! NHWC `f32` kernels of the fused inference path: convolution as im2col tiles and one GEMM per
-//! tile with bias, residual and ReLU applied while the tile is in cache, pooling without indices,
-//! dense layers, and the small transposed convolutions of GraspNet's decoder.
+//! NHWC `f32` kernels of the fused inference path: convolutions on our AVX-512 micro-kernels
+//! ([`packed`]) with bias, residual and ReLU applied before the one store (im2col tiles and the
+//! `gemm` crate on CPUs without AVX-512), pooling without indices, dense layers, and the small
+//! transposed convolutions of GraspNet's decoder.
 
 pub mod packed;
 
@@ -12,7 +13,7 @@ use std::sync::OnceLock;
 
 /// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
 const PARALLEL_MACS: usize = 200_000;
-/// im2col scratch per tile, in floats (256 KB, so a tile stays in L2).
+/// im2col scratch per tile of the fallback path, in floats (256 KB, so a tile stays in L2).
 const TILE_FLOATS: usize = 64 * 1024;
 
 /// Whether `GRASP_KERNEL_PROFILE` is set: then every convolution prints its shape and time.

@@ -131,7 +131,7 @@ impl Augmenter {
     /// One augmented sample. Rectangles whose centre leaves the input are dropped.
     pub fn augment(
         &self,
-        frame: &PreparedFrame,
+        frame: &PreparedFrame<'_>,
         rects: &[GraspRect],
         rng: &mut impl Rng,
     ) -> Augmented {
@@ -204,7 +204,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// A gray frame with one red rectangle painted where it is labelled.
-    fn labelled_frame() -> (PreparedFrame, GraspRect) {
+    fn labelled_frame() -> (PreparedFrame<'static>, GraspRect) {
         let rect = GraspRect::new(340.0, 220.0, 90.0, 40.0, 0.6);
         let corners = rect.corners();
         let inside = |x: f64, y: f64| {
@@ -224,7 +224,7 @@ mod tests {
         });
         let depth = DepthImage::from_pixel(640, 480, Luma([0.7]));
         let frame = RgbdFrame::new(rgb, depth, Some(Intrinsics::KINECT)).unwrap();
-        (PreparedFrame::new(&frame), rect)
+        (PreparedFrame::new(&frame).into_owned(), rect)
     }
 
     #[test]

@@ -2,6 +2,7 @@ use super::{fill_holes, intrinsics_or_default, seven_channels, PlanarImage};
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
 use image::RgbImage;
+use std::borrow::Cow;
 
 /// A square crop of a frame, turned and resized: output pixel centres map to source pixels by
 /// `source = center + R(-angle) * offset`, where `offset` is the output pixel's offset from the
@@ -155,36 +156,56 @@ impl Bilinear {
 }
 
 /// A frame converted once for any number of warps: colour as it came (read as 0..1 floats when
-/// sampled, so no whole-frame conversion) and depth with its holes filled.
+/// sampled, so no whole-frame conversion) and depth with its holes filled. Borrows the frame's
+/// buffers where they serve as they are (colour always, depth when it has no holes).
 #[derive(Debug, Clone)]
-pub struct PreparedFrame {
-    rgb: Vec<u8>,
-    depth: DepthImage,
+pub struct PreparedFrame<'a> {
+    rgb: Cow<'a, [u8]>,
+    depth: Cow<'a, [f32]>,
+    width: u32,
+    height: u32,
     intrinsics: Option<Intrinsics>,
 }
 
-impl PreparedFrame {
-    pub fn new(frame: &RgbdFrame) -> Self {
+impl<'a> PreparedFrame<'a> {
+    pub fn new(frame: &'a RgbdFrame) -> Self {
+        let raw = frame.depth.as_raw();
+        let depth = if raw.iter().all(|&d| d.is_finite() && d > 0.0) {
+            Cow::Borrowed(&raw[..])
+        } else {
+            Cow::Owned(fill_holes(&frame.depth).into_raw())
+        };
         Self {
-            rgb: frame.rgb.as_raw().clone(),
-            depth: fill_holes(&frame.depth),
+            rgb: Cow::Borrowed(frame.rgb.as_raw()),
+            depth,
+            width: frame.depth.width(),
+            height: frame.depth.height(),
             intrinsics: frame.intrinsics,
         }
     }
 
+    /// The same, owning its buffers (training keeps every frame prepared).
+    pub fn into_owned(self) -> PreparedFrame<'static> {
+        PreparedFrame {
+            rgb: Cow::Owned(self.rgb.into_owned()),
+            depth: Cow::Owned(self.depth.into_owned()),
+            ..self
+        }
+    }
+
     pub fn width(&self) -> u32 {
-        self.depth.width()
+        self.width
     }
 
     pub fn height(&self) -> u32 {
-        self.depth.height()
+        self.height
     }
 
     /// The seven-channel input seen through `warp`: colour and depth resampled bilinearly, normals
     /// computed on the warped depth with the warped intrinsics.
     pub fn warp(&self, warp: &CropWarp) -> PlanarImage {
-        let (w, h) = (self.depth.width() as usize, self.depth.height() as usize);
-        warp_planes(&self.rgb, self.depth.as_raw(), w, h, self.intrinsics, warp)
+        let (w, h) = (self.width as usize, self.height as usize);
+        warp_planes(&self.rgb, &self.depth, w, h, self.intrinsics, warp)
     }
 }
 

@@ -182,7 +182,7 @@ impl TrainConfig {
 pub struct Frames {
     names: Vec<String>,
     frames: Vec<RgbdFrame>,
-    prepared: Vec<PreparedFrame>,
+    prepared: Vec<PreparedFrame<'static>>,
     positives: Vec<Vec<GraspRect>>,
 }
 
@@ -194,7 +194,7 @@ impl Frames {
 
     /// Adds one labelled frame, preparing it.
     pub fn push(&mut self, name: String, frame: RgbdFrame, positives: Vec<GraspRect>) {
-        self.prepared.push(PreparedFrame::new(&frame));
+        self.prepared.push(PreparedFrame::new(&frame).into_owned());
         self.names.push(name);
         self.frames.push(frame);
         self.positives.push(positives);
