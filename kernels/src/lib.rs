@@ -621,7 +621,13 @@ impl Conv {
             } else {
                 (batch, oh, ow, hs, ws)
             };
-            let tiles_per_row = ow.div_ceil(MAX_STRIDED_ROWS);
+            // One panel of outputs leaves registers for twice the pixels per tile.
+            let max_rows = if panels == 1 {
+                MAX_PACKED_ROWS
+            } else {
+                MAX_STRIDED_ROWS
+            };
+            let tiles_per_row = ow.div_ceil(max_rows);
             let rows_per_unit = 8usize.div_ceil(tiles_per_row).min(oh);
             let chunks = oh.div_ceil(rows_per_unit);
             let unit = |u: usize| {
@@ -636,7 +642,7 @@ impl Conv {
                     let mut first = true;
                     for oy in y0..(y0 + rows_per_unit).min(oh) {
                         let row = b * oh + oy;
-                        for (ox0, count) in packed::balanced_tiles(ow, MAX_STRIDED_ROWS) {
+                        for (ox0, count) in packed::balanced_tiles(ow, max_rows) {
                             // SAFETY: the pixel (b, oy * s, ox0 * s) of the source and its taps
                             // are inside it; the tile's outputs are this unit's own.
                             let a = unsafe {

@@ -217,12 +217,22 @@ mod avx512 {
     /// `1 <= rows <= MAX_STRIDED_ROWS`, `nv` 1 or 2.
     pub unsafe fn run_strided(rows: usize, nv: usize, t: &Tile) {
         match (nv, t.prefetch) {
-            (1, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
-                strided::<R, 1, false>(t)
-            }),
-            (1, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
-                strided::<R, 1, true>(t)
-            }),
+            (1, false) => dispatch!(
+                rows,
+                [
+                    1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22,
+                    23, 24
+                ],
+                |R| strided::<R, 1, false>(t)
+            ),
+            (1, true) => dispatch!(
+                rows,
+                [
+                    1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22,
+                    23, 24
+                ],
+                |R| strided::<R, 1, true>(t)
+            ),
             (_, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
                 strided::<R, 2, false>(t)
             }),
