@@ -6,7 +6,7 @@
 pub mod packed;
 
 use gemm::Parallelism;
-use packed::{PackedWeights, Tile, MAX_PACKED_ROWS, MAX_STRIDED_ROWS};
+use packed::{PackedWeights, Tile, MAX_ONE_PANEL_ROWS, MAX_TWO_PANEL_ROWS};
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::sync::OnceLock;
@@ -218,6 +218,26 @@ impl SyncMut {
     }
 }
 
+/// Weights whose `taps` values of each (input, output) channel pair are contiguous, the pair's
+/// run at `pair(ci, co) * taps` (burn's OIHW and IOHW layouts), reordered tap-major:
+/// `[taps][in][out]`.
+fn tap_major(
+    weight: &[f32],
+    [in_channels, out_channels, taps]: [usize; 3],
+    pair: impl Fn(usize, usize) -> usize,
+) -> Vec<f32> {
+    let mut out = vec![0.0; weight.len()];
+    for ci in 0..in_channels {
+        for co in 0..out_channels {
+            let src = &weight[pair(ci, co) * taps..][..taps];
+            for (t, &w) in src.iter().enumerate() {
+                out[(t * in_channels + ci) * out_channels + co] = w;
+            }
+        }
+    }
+    out
+}
+
 /// Most reduction elements of one part of a strided convolution: 256 rows of two weight panels
 /// are 32 KB, inside L1.
 const KC_MAX: usize = 256;
@@ -259,15 +279,7 @@ fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
             return;
         }
         for (x, px) in dst.chunks_exact_mut(channels).enumerate() {
-            let mut at = 0;
-            for v in inputs {
-                let src = (src_row + x) * v.maps.channels + v.offset;
-                copy(
-                    &mut px[at..at + v.channels],
-                    &v.maps.data[src..src + v.channels],
-                );
-                at += v.channels;
-            }
+            gather_pixel(inputs, src_row + x, px);
         }
     };
     if out.len() >= PARALLEL_MACS && rayon::current_num_threads() > 1 {
@@ -290,16 +302,11 @@ impl Conv {
     ) -> Self {
         assert_eq!(weight.len(), out_channels * in_channels * kernel * kernel);
         assert_eq!(bias.len(), out_channels);
-        let taps = kernel * kernel;
-        let mut weights = vec![0.0; taps * in_channels * out_channels];
-        for co in 0..out_channels {
-            for ci in 0..in_channels {
-                for t in 0..taps {
-                    weights[(t * in_channels + ci) * out_channels + co] =
-                        weight[(co * in_channels + ci) * taps + t];
-                }
-            }
-        }
+        let weights = tap_major(
+            weight,
+            [in_channels, out_channels, kernel * kernel],
+            |ci, co| co * in_channels + ci,
+        );
         Self {
             in_channels,
             out_channels,
@@ -591,7 +598,7 @@ impl Conv {
             }
         };
         let panels = pw.panels();
-        if batch * oh * ow > MAX_PACKED_ROWS {
+        if batch * oh * ow > MAX_ONE_PANEL_ROWS {
             // Source: in place with no padding and one view, else one zero-padded copy.
             let (hs, ws) = (ih + 2 * p, iw + 2 * p);
             let copy_needed = p > 0 || inputs.len() > 1;
@@ -623,9 +630,9 @@ impl Conv {
             };
             // One panel of outputs leaves registers for twice the pixels per tile.
             let max_rows = if panels == 1 {
-                MAX_PACKED_ROWS
+                MAX_ONE_PANEL_ROWS
             } else {
-                MAX_STRIDED_ROWS
+                MAX_TWO_PANEL_ROWS
             };
             let tiles_per_row = ow.div_ceil(max_rows);
             let rows_per_unit = 8usize.div_ceil(tiles_per_row).min(oh);
@@ -668,36 +675,27 @@ impl Conv {
                 (0..units).for_each(unit);
             }
         } else {
+            // At most 24 pixels: one tile, its patches reduction-major (`[k][pixels]`).
             let m = batch * oh * ow;
-            let tiles: Vec<(usize, usize)> = packed::balanced_tiles(m, MAX_PACKED_ROWS).collect();
-            // Each tile's patches, reduction-major: `[k][rows]`.
+            let mut rows = vec![0.0; m * k];
+            self.im2col(inputs, 0, m, &mut rows, (oh, ow));
             let mut patches = vec![0.0; m * k];
-            let mut rows = vec![0.0; MAX_PACKED_ROWS * k];
-            for &(r0, count) in &tiles {
-                self.im2col(inputs, r0, count, &mut rows[..count * k], (oh, ow));
-                let dst = &mut patches[r0 * k..(r0 + count) * k];
-                for (i, row) in rows.chunks_exact(k).take(count).enumerate() {
-                    for (j, &v) in row.iter().enumerate() {
-                        dst[j * count + i] = v;
-                    }
+            for (i, row) in rows.chunks_exact(k).enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    patches[j * m + i] = v;
                 }
             }
-            let patches = SyncPtr(patches.as_ptr());
-            let unit = |u: usize| {
-                let (panel, t) = (u / tiles.len(), u % tiles.len());
-                let (r0, count) = tiles[t];
+            let unit = |panel: usize| {
                 let col = panel * packed::LANES;
                 let width = (n - col).min(packed::LANES);
-                // SAFETY: tile `t`'s patches start at `r0 * k`.
-                let a = unsafe { patches.get().add(r0 * k) };
-                let tile = tile_at(a, 0, &[0], k, r0, col, width);
-                unsafe { packed::packed_tile(count, &tile) };
+                let tile = tile_at(patches.as_ptr(), 0, &[0], k, 0, col, width);
+                // SAFETY: the tile describes `patches`, one panel and its own output columns.
+                unsafe { packed::packed_tile(m, &tile) };
             };
-            let units = panels * tiles.len();
             if parallel {
-                (0..units).into_par_iter().for_each(unit);
+                (0..panels).into_par_iter().for_each(unit);
             } else {
-                (0..units).for_each(unit);
+                (0..panels).for_each(unit);
             }
         }
     }
@@ -750,16 +748,7 @@ impl Conv {
                         dst.fill(0.0);
                         continue;
                     }
-                    let pixel = line + ix as usize;
-                    let mut at = 0;
-                    for v in inputs {
-                        let src = pixel * v.maps.channels + v.offset;
-                        copy(
-                            &mut dst[at..at + v.channels],
-                            &v.maps.data[src..src + v.channels],
-                        );
-                        at += v.channels;
-                    }
+                    gather_pixel(inputs, line + ix as usize, dst);
                 }
             }
             ox += 1;
@@ -772,6 +761,20 @@ impl Conv {
                 }
             }
         }
+    }
+}
+
+/// The channels of every view at `pixel`, side by side, into `dst`.
+#[inline(always)]
+fn gather_pixel(inputs: &[View], pixel: usize, dst: &mut [f32]) {
+    let mut at = 0;
+    for v in inputs {
+        let src = pixel * v.maps.channels + v.offset;
+        copy(
+            &mut dst[at..at + v.channels],
+            &v.maps.data[src..src + v.channels],
+        );
+        at += v.channels;
     }
 }
 
@@ -934,16 +937,11 @@ impl Deconv {
     ) -> Self {
         assert_eq!(weight.len(), in_channels * out_channels * kernel * kernel);
         assert_eq!(bias.len(), out_channels);
-        let area = kernel * kernel;
-        let mut taps = vec![0.0; weight.len()];
-        for ci in 0..in_channels {
-            for co in 0..out_channels {
-                for t in 0..area {
-                    taps[(t * in_channels + ci) * out_channels + co] =
-                        weight[(ci * out_channels + co) * area + t];
-                }
-            }
-        }
+        let taps = tap_major(
+            weight,
+            [in_channels, out_channels, kernel * kernel],
+            |ci, co| ci * out_channels + co,
+        );
         Self {
             in_channels,
             out_channels,

@@ -214,7 +214,7 @@ mod avx512 {
 
     /// # Safety
     /// AVX-512F present; every address the tile describes valid for its reads and writes;
-    /// `1 <= rows <= MAX_STRIDED_ROWS`, `nv` 1 or 2.
+    /// `nv` 1 or 2, `1 <= rows <=` [`MAX_ONE_PANEL_ROWS`] or [`MAX_TWO_PANEL_ROWS`] for it.
     pub unsafe fn run_strided(rows: usize, nv: usize, t: &Tile) {
         match (nv, t.prefetch) {
             (1, false) => dispatch!(
@@ -243,7 +243,7 @@ mod avx512 {
     }
 
     /// # Safety
-    /// As [`run_strided`], `1 <= rows <= MAX_PACKED_ROWS`, one panel.
+    /// As [`run_strided`], `1 <= rows <= MAX_ONE_PANEL_ROWS`, one panel.
     pub unsafe fn run_packed(rows: usize, t: &Tile) {
         dispatch!(
             rows,
@@ -256,11 +256,11 @@ mod avx512 {
     }
 }
 
-/// Most rows of a strided tile (12 x 2 registers of accumulators).
-pub const MAX_STRIDED_ROWS: usize = 12;
-/// Most rows of a packed tile (24 accumulators, one panel: each weight is loaded once per 24
-/// output pixels, for the layers that stream their weights).
-pub const MAX_PACKED_ROWS: usize = 24;
+/// Most rows of a tile of two panels (12 x 2 registers of accumulators).
+pub const MAX_TWO_PANEL_ROWS: usize = 12;
+/// Most rows of a tile of one panel, strided or packed (24 accumulators: each weight is loaded
+/// once per 24 output pixels).
+pub const MAX_ONE_PANEL_ROWS: usize = 24;
 
 /// Runs one strided tile of `rows` rows and `nv` panels.
 ///
