@@ -1,0 +1,303 @@
+//! Convolutions against a direct loop over the definition, on shapes that take every path:
+//! in place and padded sources, one block per kernel row or per tap (dilation, channel slices),
+//! wide (strided tiles) and narrow (gathered tiles) outputs, partial panels, residuals, batches.
+//! Shared by `conv.rs` (the kernels this CPU picks) and `fallback.rs` (im2col + gemm).
+use grasp_kernels::{Conv, Maps, Target, View};
+
+/// Deterministic values in [-1, 1).
+fn values(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn maps(batch: usize, side: usize, channels: usize, seed: u64) -> Maps {
+    Maps {
+        batch,
+        height: side,
+        width: side + 1,
+        channels,
+        data: values(batch * side * (side + 1) * channels, seed),
+    }
+}
+
+/// The convolution by its definition, OIHW weights, inputs' channels concatenated.
+#[allow(clippy::too_many_arguments)]
+fn reference(
+    inputs: &[View],
+    weight: &[f32],
+    bias: &[f32],
+    [n, cin, k]: [usize; 3],
+    (s, p, d): (usize, usize, usize),
+    residual: Option<&Maps>,
+    relu: bool,
+) -> Maps {
+    let x = inputs[0].maps;
+    let oh = (x.height + 2 * p - d * (k - 1) - 1) / s + 1;
+    let ow = (x.width + 2 * p - d * (k - 1) - 1) / s + 1;
+    let mut out = Maps::zeros(x.batch, oh, ow, n);
+    for b in 0..x.batch {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                for co in 0..n {
+                    let mut acc = bias[co] as f64;
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let iy = (oy * s + ky * d) as isize - p as isize;
+                            let ix = (ox * s + kx * d) as isize - p as isize;
+                            if iy < 0 || ix < 0 || iy >= x.height as isize || ix >= x.width as isize
+                            {
+                                continue;
+                            }
+                            let pixel = (b * x.height + iy as usize) * x.width + ix as usize;
+                            let mut ci = 0;
+                            for v in inputs {
+                                for c in 0..v.channels {
+                                    let xv = v.maps.data[pixel * v.maps.channels + v.offset + c];
+                                    let w = weight[((co * cin + ci) * k + ky) * k + kx];
+                                    acc += (xv * w) as f64;
+                                    ci += 1;
+                                }
+                            }
+                        }
+                    }
+                    let at = ((b * oh + oy) * ow + ox) * n + co;
+                    if let Some(r) = residual {
+                        acc += r.data[at] as f64;
+                    }
+                    out.data[at] = if relu {
+                        acc.max(0.0) as f32
+                    } else {
+                        acc as f32
+                    };
+                }
+            }
+        }
+    }
+    out
+}
+
+struct Case {
+    batch: usize,
+    side: usize,
+    /// Channels of each input's maps and the slice of them the view takes.
+    views: Vec<(usize, usize, usize)>,
+    out: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    dilation: usize,
+    residual: bool,
+    relu: bool,
+}
+
+fn check(case: &Case, seed: u64) {
+    let sources: Vec<Maps> = case
+        .views
+        .iter()
+        .enumerate()
+        .map(|(i, &(c, _, _))| maps(case.batch, case.side, c, seed + i as u64))
+        .collect();
+    let views: Vec<View> = sources
+        .iter()
+        .zip(&case.views)
+        .map(|(m, &(_, offset, channels))| View {
+            maps: m,
+            offset,
+            channels,
+        })
+        .collect();
+    let cin: usize = views.iter().map(|v| v.channels).sum();
+    let (n, k) = (case.out, case.kernel);
+    let weight = values(n * cin * k * k, seed + 100);
+    let bias = values(n, seed + 200);
+    let conv = Conv::from_oihw(
+        &weight,
+        bias.clone(),
+        [n, cin, k],
+        case.stride,
+        case.padding,
+        case.dilation,
+    );
+    let (oh, ow) = (conv.output_side(case.side), conv.output_side(case.side + 1));
+    let residual = case.residual.then(|| Maps {
+        batch: case.batch,
+        height: oh,
+        width: ow,
+        channels: n,
+        data: values(case.batch * oh * ow * n, seed + 300),
+    });
+    let expected = reference(
+        &views,
+        &weight,
+        &bias,
+        [n, cin, k],
+        (case.stride, case.padding, case.dilation),
+        residual.as_ref(),
+        case.relu,
+    );
+    let got = conv.forward_with(&views, residual.as_ref().map(|r| r.view()), case.relu);
+    assert_eq!(
+        (got.height, got.width, got.channels),
+        (expected.height, expected.width, expected.channels)
+    );
+    let worst = got
+        .data
+        .iter()
+        .zip(&expected.data)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    let tolerance = 1e-5 * (cin * k * k) as f32;
+    assert!(
+        worst <= tolerance,
+        "worst difference {worst} (tolerance {tolerance}) for {} x {} x {} in, {n} out, {k}x{k}/{} pad {} dil {}",
+        case.batch,
+        case.side,
+        cin,
+        case.stride,
+        case.padding,
+        case.dilation
+    );
+    // Written into a slice of wider maps, the other channels untouched.
+    let mut wide = Maps::zeros(case.batch, oh, ow, n + 5);
+    wide.data.iter_mut().for_each(|v| *v = 7.0);
+    conv.run(
+        &views,
+        Target {
+            maps: &mut wide,
+            offset: 3,
+        },
+        residual.as_ref().map(|r| r.view()),
+        case.relu,
+    );
+    for (px, want) in wide.data.chunks(n + 5).zip(got.data.chunks(n)) {
+        assert_eq!(&px[3..3 + n], want);
+        assert!(px[..3].iter().chain(&px[3 + n..]).all(|&v| v == 7.0));
+    }
+}
+
+fn case(side: usize, cin: usize, out: usize, kernel: usize, stride: usize, padding: usize) -> Case {
+    Case {
+        batch: 1,
+        side,
+        views: vec![(cin, 0, cin)],
+        out,
+        kernel,
+        stride,
+        padding,
+        dilation: 1,
+        residual: false,
+        relu: true,
+    }
+}
+
+pub fn wide_outputs_match_the_definition() {
+    check(&case(30, 7, 24, 7, 2, 3), 1); // a stem, partial second panel
+    check(&case(20, 5, 16, 3, 1, 1), 2);
+    check(&case(17, 9, 40, 1, 1, 0), 3); // 1x1 read in place
+    check(&case(26, 6, 3, 1, 2, 0), 4); // 1x1 stride 2, few outputs
+    check(&case(14, 4, 33, 3, 1, 0), 5); // valid padding in place
+}
+
+pub fn narrow_outputs_match_the_definition() {
+    check(&case(4, 40, 70, 3, 1, 1), 6); // a few pixels: gathered tiles
+    check(&case(9, 12, 18, 3, 2, 1), 7);
+    check(&case(7, 30, 16, 1, 1, 0), 8);
+    check(&case(1, 8, 5, 3, 1, 1), 9);
+}
+
+pub fn slices_dilation_residual_and_batches_match_the_definition() {
+    let mut c = case(24, 0, 20, 3, 1, 2);
+    c.views = vec![(10, 2, 5), (6, 0, 6)]; // two views, one a channel slice
+    c.dilation = 2;
+    c.residual = true;
+    check(&c, 10);
+    let mut c = case(16, 0, 12, 3, 1, 0);
+    c.views = vec![(9, 4, 5)]; // one slice in place: a block per tap
+    c.relu = false;
+    check(&c, 11);
+    let mut c = case(13, 6, 19, 3, 1, 1);
+    c.batch = 3;
+    c.residual = true;
+    check(&c, 12);
+    let mut c = case(5, 6, 35, 3, 1, 1);
+    c.batch = 2;
+    c.residual = true;
+    check(&c, 13);
+}
+
+/// The transposed convolution by its definition: every input pixel scatters its kernel.
+fn deconv_reference(
+    x: &Maps,
+    weight: &[f32],
+    bias: &[f32],
+    [ci_n, co_n, k]: [usize; 3],
+    s: usize,
+    p: usize,
+) -> Maps {
+    let side = |n: usize| (n - 1) * s + k - 2 * p;
+    let (oh, ow) = (side(x.height), side(x.width));
+    let mut out = Maps::zeros(x.batch, oh, ow, co_n);
+    for px in out.data.chunks_mut(co_n) {
+        px.copy_from_slice(bias);
+    }
+    for b in 0..x.batch {
+        for iy in 0..x.height {
+            for ix in 0..x.width {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let oy = (iy * s + ky) as isize - p as isize;
+                        let ox = (ix * s + kx) as isize - p as isize;
+                        if oy < 0 || ox < 0 || oy >= oh as isize || ox >= ow as isize {
+                            continue;
+                        }
+                        for ci in 0..ci_n {
+                            let v = x.data[((b * x.height + iy) * x.width + ix) * ci_n + ci];
+                            for co in 0..co_n {
+                                let at = ((b * oh + oy as usize) * ow + ox as usize) * co_n + co;
+                                out.data[at] += v * weight[((ci * co_n + co) * k + ky) * k + kx];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+pub fn transposed_convolutions_match_the_definition() {
+    // GraspNet's upsampling shapes (2 classes, kernel twice the stride) and odd ones.
+    for (i, &(batch, side, ci, co, k, s, p)) in [
+        (1, 7, 2, 2, 4, 2, 1),
+        (2, 6, 2, 2, 16, 8, 4),
+        (1, 5, 3, 4, 3, 2, 0),
+        (1, 9, 2, 2, 4, 2, 0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let x = maps(batch, side, ci, 50 + i as u64);
+        let weight = values(ci * co * k * k, 60 + i as u64);
+        let bias = values(co, 70 + i as u64);
+        let deconv = grasp_kernels::Deconv::from_iokk(&weight, bias.clone(), [ci, co, k], s, p);
+        let got = deconv.forward(&x);
+        let want = deconv_reference(&x, &weight, &bias, [ci, co, k], s, p);
+        assert_eq!((got.height, got.width), (want.height, want.width));
+        let worst = got
+            .data
+            .iter()
+            .zip(&want.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 1e-5, "case {i}: worst difference {worst}");
+    }
+}
