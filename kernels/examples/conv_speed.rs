@@ -1,4 +1,4 @@
-//! Throughput of one convolution shape, one thread by default:
+//! Throughput of one convolution shape (its fastest run), one thread by default:
 //! `cargo run --release -p grasp_kernels --example conv_speed -- SIDE IN OUT KERNEL STRIDE PAD DIL`
 //! (no arguments: a few of the shipped networks' hot shapes). `GRASP_NO_AVX512=1` times the
 //! fallback (im2col + the gemm crate) instead of the micro-kernels.
@@ -6,26 +6,36 @@ use grasp_kernels::{Conv, Maps};
 use std::time::Instant;
 
 fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usize) {
-    let x = Maps {
-        batch: 1,
-        height: side,
-        width: side,
-        channels: cin,
-        data: (0..side * side * cin)
-            .map(|i| (i % 7) as f32 * 0.1)
-            .collect(),
-    };
+    // `VIEWS=96,64,...`: the input as separate maps of these channels (a concatenation read in
+    // place); else one.
+    let split: Vec<usize> = std::env::var("VIEWS").map_or(vec![cin], |v| {
+        v.split(',').map(|c| c.parse().expect("VIEWS")).collect()
+    });
+    assert_eq!(split.iter().sum::<usize>(), cin, "VIEWS must add up to IN");
+    let maps: Vec<Maps> = split
+        .iter()
+        .map(|&c| Maps {
+            batch: 1,
+            height: side,
+            width: side,
+            channels: c,
+            data: (0..side * side * c).map(|i| (i % 7) as f32 * 0.1).collect(),
+        })
+        .collect();
+    let views: Vec<_> = maps.iter().map(Maps::view).collect();
     let w: Vec<f32> = (0..n * cin * k * k)
         .map(|i| (i % 5) as f32 * 0.01)
         .collect();
     let conv = Conv::from_oihw(&w, vec![0.0; n], [n, cin, k], s, p, d);
-    let out = conv.forward(&[x.view()], true);
-    let reps = (2e9 / (out.data.len() * cin * k * k) as f64).clamp(3.0, 2000.0) as usize;
-    let t = Instant::now();
-    for _ in 0..reps {
-        std::hint::black_box(conv.forward(&[x.view()], true));
+    let out = conv.forward(&views, true);
+    // The fastest run in a second of runs: the least disturbed by whatever else shares the cores.
+    let started = Instant::now();
+    let mut dt = f64::INFINITY;
+    while started.elapsed().as_secs_f64() < 1.0 {
+        let t = Instant::now();
+        std::hint::black_box(conv.forward(&views, true));
+        dt = dt.min(t.elapsed().as_secs_f64());
     }
-    let dt = t.elapsed().as_secs_f64() / reps as f64;
     let macs = (out.data.len() * cin * k * k) as f64;
     println!(
         "{side}x{side}x{cin} -> {}x{}x{n}, {k}x{k}/{s} pad {p} dil {d}: {:.3} ms, {:.1} GMAC/s",

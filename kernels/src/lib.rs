@@ -6,9 +6,12 @@
 pub mod packed;
 
 use gemm::Parallelism;
-use packed::{PackedWeights, Tile, MAX_ONE_PANEL_ROWS, MAX_TWO_PANEL_ROWS};
+use packed::{
+    Block, PackedWeights, Tile, MAX_FOUR_PANEL_ROWS, MAX_ONE_PANEL_ROWS, MAX_TWO_PANEL_ROWS,
+};
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::ops::Range;
 use std::sync::OnceLock;
 
 /// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
@@ -238,56 +241,59 @@ fn tap_major(
     out
 }
 
-/// Most reduction elements of one part of a strided convolution: 256 rows of two weight panels
-/// are 32 KB, inside L1.
-const KC_MAX: usize = 256;
+/// Weights of one part of a strided convolution's reduction, in floats: 32 KB, so that they
+/// stay in L1 while every tile of a unit uses them.
+const PART_FLOATS: usize = 8 * 1024;
 
-/// Strided blocks of `kc` elements cut into blocks of at most [`KC_MAX`] where `kc` has a
-/// divisor that allows it (not below 64, where the blocks' overhead would outweigh it).
-fn split_blocks(offsets: Vec<usize>, kc: usize) -> (Vec<usize>, usize) {
-    if kc <= KC_MAX {
-        return (offsets, kc);
-    }
-    match (64..=KC_MAX).rev().find(|d| kc.is_multiple_of(*d)) {
-        Some(sub) => {
-            let split = offsets
-                .iter()
-                .flat_map(|&o| (0..kc / sub).map(move |i| o + i * sub))
-                .collect();
-            (split, sub)
-        }
-        None => (offsets, kc),
-    }
+/// The kernel taps `t` whose input position `o * stride + t * dilation - padding` along one
+/// side lies inside `0..n`: always one run.
+fn taps_inside(
+    o: usize,
+    n: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    dilation: usize,
+) -> Range<usize> {
+    let pos = o * stride;
+    let lo = padding.saturating_sub(pos).div_ceil(dilation).min(kernel);
+    let hi = (n + padding)
+        .saturating_sub(pos)
+        .div_ceil(dilation)
+        .min(kernel);
+    lo..hi.max(lo)
 }
 
-/// The views' channels side by side, in maps with `padding` zero pixels around each side.
-fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
-    let first = inputs[0].maps;
-    let (h, w) = (first.height, first.width);
-    let (hs, ws) = (h + 2 * padding, w + 2 * padding);
-    let mut out = vec![0.0; first.batch * hs * ws * channels];
-    let whole = inputs.len() == 1 && first.channels == channels;
-    let row = |(r, dst): (usize, &mut [f32])| {
-        let (b, y) = (r / hs, r % hs);
-        if y < padding || y >= h + padding {
-            return;
+/// Output columns `start..end` whose kernel columns inside the input are the same `taps`.
+struct Segment {
+    start: usize,
+    end: usize,
+    taps: Range<usize>,
+}
+
+/// The output row `0..ow` cut where a kernel column enters or leaves the input (width `iw`):
+/// a tile within one segment reads no padding, and skips the taps outside for all its pixels.
+fn row_segments(
+    ow: usize,
+    iw: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    dilation: usize,
+) -> Vec<Segment> {
+    let mut segments: Vec<Segment> = Vec::new();
+    for ox in 0..ow {
+        let taps = taps_inside(ox, iw, kernel, stride, padding, dilation);
+        match segments.last_mut() {
+            Some(last) if last.taps == taps => last.end = ox + 1,
+            _ => segments.push(Segment {
+                start: ox,
+                end: ox + 1,
+                taps,
+            }),
         }
-        let src_row = (b * h + y - padding) * w;
-        let dst = &mut dst[padding * channels..(padding + w) * channels];
-        if whole {
-            dst.copy_from_slice(&first.data[src_row * channels..(src_row + w) * channels]);
-            return;
-        }
-        for (x, px) in dst.chunks_exact_mut(channels).enumerate() {
-            gather_pixel(inputs, src_row + x, px);
-        }
-    };
-    if out.len() >= PARALLEL_MACS && rayon::current_num_threads() > 1 {
-        out.par_chunks_mut(ws * channels).enumerate().for_each(row);
-    } else {
-        out.chunks_mut(ws * channels).enumerate().for_each(row);
     }
-    out
+    segments
 }
 
 impl Conv {
@@ -536,11 +542,13 @@ impl Conv {
         })
     }
 
-    /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read the input in
-    /// place (or from one zero-padded copy) as strided matrices, one per kernel row or tap, in
-    /// tiles of up to 12 pixels along a row, the reduction in parts whose weights stay in L1
-    /// while every tile of a unit of rows uses them. Up to 24 pixels (where streaming the
-    /// weights is the cost) gather their patches into one tile, so each weight is read once.
+    /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read every view of
+    /// the input in place as strided matrices, one per kernel row or tap, in tiles along a row
+    /// cut where a tap enters or leaves the image, so that no tile reads padding and taps
+    /// outside are skipped, not multiplied by zeros (most of a dilated layer on a small map);
+    /// the reduction runs in parts whose weights stay in L1 while every tile of a unit of rows
+    /// uses them. Up to 24 pixels (where streaming the weights is the cost) gather their
+    /// patches into one tile, so each weight is read once.
     fn run_micro(
         &self,
         inputs: &[View],
@@ -561,26 +569,17 @@ impl Conv {
         let oc = out.channels;
         let c_base = SyncMut(out.data.as_mut_ptr());
         let res = residual.map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels));
-        let tile_at = |a: *const f32,
-                       lda: usize,
-                       offsets: &[usize],
-                       kc: usize,
-                       row: usize,
-                       col: usize,
-                       width: usize| {
+        let tile_at = |blocks: &[Block], row: usize, col: usize, width: usize| {
             let (residual, residual_stride) = match &res {
                 // SAFETY (here and below): `row < batch * oh * ow` and `col < n`.
                 Some((r, stride)) => (unsafe { r.get().add(row * stride + col) }, *stride),
                 None => (std::ptr::null(), 0),
             };
             Tile {
-                a,
-                lda,
-                offsets: offsets.as_ptr(),
-                blocks: offsets.len(),
-                kc,
+                blocks: blocks.as_ptr(),
+                block_count: blocks.len(),
                 b: unsafe {
-                    pw.data
+                    pw.data()
                         .as_ptr()
                         .add((col / packed::LANES) * k * packed::LANES)
                 },
@@ -599,71 +598,129 @@ impl Conv {
         };
         let panels = pw.panels();
         if batch * oh * ow > MAX_ONE_PANEL_ROWS {
-            // Source: in place with no padding and one view, else one zero-padded copy.
-            let (hs, ws) = (ih + 2 * p, iw + 2 * p);
-            let copy_needed = p > 0 || inputs.len() > 1;
-            let padded = copy_needed.then(|| pad_inputs(inputs, p, cin));
-            let (src, pixel) = match &padded {
-                Some(buf) => (&buf[..], cin),
-                None => (&inputs[0].maps.data[inputs[0].offset..], first.channels),
-            };
-            // One strided block per kernel row when its taps are one contiguous run, else
-            // one per tap; the packed weights' rows are in the same order.
-            let (offsets, kc): (Vec<usize>, usize) = if pixel == cin && d == 1 {
-                ((0..kk).map(|ky| ky * ws * pixel).collect(), kk * cin)
-            } else {
-                let tap = |t: usize| ((t / kk) * d * ws + (t % kk) * d) * pixel;
-                ((0..kk * kk).map(tap).collect(), cin)
-            };
-            // The reduction in parts of at most KC_MAX, so that a part's weights stay in L1
-            // while every tile of a unit uses them.
-            let (offsets, kc) = split_blocks(offsets, kc);
-            let per_part = (KC_MAX / kc).max(1);
-            let src = SyncPtr(src.as_ptr());
-            let groups = panels.div_ceil(2);
             // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
             // whole batch: one long row of output pixels.
-            let (batch, oh, ow, hs, ws) = if kk == 1 && s == 1 && p == 0 {
-                (1, 1, batch * oh * ow, 1, batch * oh * ow)
+            let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
+                let pixels = batch * oh * ow;
+                (1, 1, pixels, 1, pixels)
             } else {
-                (batch, oh, ow, hs, ws)
+                (batch, ih, iw, oh, ow)
             };
-            // One panel of outputs leaves registers for twice the pixels per tile.
-            let max_rows = if panels == 1 {
-                MAX_ONE_PANEL_ROWS
-            } else {
-                MAX_TWO_PANEL_ROWS
+            let segments = row_segments(ow, iw, kk, s, p, d);
+            // Per view: its first channel, pixel stride and first row of the reduction.
+            let mut views = Vec::with_capacity(inputs.len());
+            let mut row0 = 0;
+            for v in inputs {
+                views.push((
+                    SyncPtr(v.maps.data[v.offset..].as_ptr()),
+                    v.maps.channels,
+                    v.channels,
+                    row0,
+                ));
+                row0 += v.channels;
+            }
+            // A kernel row's taps are one contiguous run of one whole view when they are one
+            // pixel apart; else every tap of every view is a block.
+            let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
+            // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
+            // Four panels per tile load four weight vectors and broadcast six inputs per step,
+            // the fewest loads and address computations for 24 multiply-adds.
+            let (group_panels, max_rows) = match panels {
+                1 => (1, MAX_ONE_PANEL_ROWS),
+                2 => (2, MAX_TWO_PANEL_ROWS),
+                3 => (3, MAX_FOUR_PANEL_ROWS),
+                _ => (4, MAX_FOUR_PANEL_ROWS),
             };
-            let tiles_per_row = ow.div_ceil(max_rows);
+            // The reduction in parts whose weights stay in L1 while every tile of a unit
+            // uses them.
+            let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
+            let parts = k.div_ceil(kc_max);
+            let groups = panels.div_ceil(group_panels);
+            let tiles_per_row: usize = segments
+                .iter()
+                .map(|sg| (sg.end - sg.start).div_ceil(max_rows))
+                .sum();
             let rows_per_unit = 8usize.div_ceil(tiles_per_row).min(oh);
             let chunks = oh.div_ceil(rows_per_unit);
+            // Consecutive units (one thread's share) keep the larger of the weights and the
+            // input in cache: the units of one channel group in turn when its weights are
+            // larger, else all groups of one chunk of rows.
+            let weights_major = k * n > batch * ih * iw * cin;
             let unit = |u: usize| {
-                let (chunk, g) = (u / groups, u % groups);
+                let (chunk, g) = if weights_major {
+                    (u % (batch * chunks), u / (batch * chunks))
+                } else {
+                    (u / groups, u % groups)
+                };
                 let (b, y0) = (chunk / chunks, (chunk % chunks) * rows_per_unit);
-                let col = 2 * g * packed::LANES;
-                let width = (n - col).min(2 * packed::LANES);
+                let col = group_panels * g * packed::LANES;
+                let width = (n - col).min(group_panels * packed::LANES);
                 let nv = width.div_ceil(packed::LANES);
-                let parts = offsets.chunks(per_part).enumerate();
-                let last_part = offsets.len().div_ceil(per_part) - 1;
-                for (part, part_offsets) in parts {
+                let mut blocks = Vec::with_capacity(kk * kk * views.len());
+                for part in 0..parts {
+                    let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
+                    let last = part + 1 == parts;
                     let mut first = true;
                     for oy in y0..(y0 + rows_per_unit).min(oh) {
-                        let row = b * oh + oy;
-                        for (ox0, count) in packed::balanced_tiles(ow, max_rows) {
-                            // SAFETY: the pixel (b, oy * s, ox0 * s) of the source and its taps
-                            // are inside it; the tile's outputs are this unit's own.
-                            let a = unsafe {
-                                src.get().add(((b * hs + oy * s) * ws + ox0 * s) * pixel)
-                            };
-                            let mut t =
-                                tile_at(a, s * pixel, part_offsets, kc, row * ow + ox0, col, width);
-                            // SAFETY: the part's first weight row is inside the panel.
-                            t.b = unsafe { t.b.add(part * per_part * kc * packed::LANES) };
-                            t.accumulate = part > 0;
-                            t.last = part == last_part;
-                            t.prefetch = first;
-                            first = false;
-                            unsafe { packed::strided_tile(count, nv, &t) };
+                        let row_taps = taps_inside(oy, ih, kk, s, p, d);
+                        for sg in &segments {
+                            for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
+                                let ox0 = sg.start + x0;
+                                blocks.clear();
+                                // Whether an earlier part of the reduction wrote this tile.
+                                let mut earlier = false;
+                                let mut push =
+                                    |a: *const f32, lda: usize, kc: usize, w_row: usize| {
+                                        earlier |= w_row < part_rows.start;
+                                        let lo = w_row.max(part_rows.start);
+                                        let hi = (w_row + kc).min(part_rows.end);
+                                        if lo < hi {
+                                            // SAFETY: `lo - w_row < kc`, inside the block's run.
+                                            let a = unsafe { a.add(lo - w_row) };
+                                            blocks.push(Block {
+                                                a,
+                                                lda,
+                                                kc: hi - lo,
+                                                w_row: lo,
+                                            });
+                                        }
+                                    };
+                                for ky in row_taps.clone() {
+                                    let iy = oy * s + ky * d - p;
+                                    let taps = if whole_rows {
+                                        sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
+                                    } else {
+                                        sg.taps.clone()
+                                    };
+                                    for kx in taps {
+                                        let ix = ox0 * s + kx * d - p;
+                                        for (base, pixel, channels, row0) in &views {
+                                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside
+                                            // the input (`row_taps`, `sg.taps`).
+                                            let a = unsafe {
+                                                base.get().add(((b * ih + iy) * iw + ix) * pixel)
+                                            };
+                                            let kc = if whole_rows {
+                                                sg.taps.len() * channels
+                                            } else {
+                                                *channels
+                                            };
+                                            push(a, s * pixel, kc, (ky * kk + kx) * cin + row0);
+                                        }
+                                    }
+                                }
+                                if blocks.is_empty() && !last {
+                                    continue;
+                                }
+                                let mut t = tile_at(&blocks, (b * oh + oy) * ow + ox0, col, width);
+                                t.accumulate = earlier;
+                                t.last = last;
+                                t.prefetch = first;
+                                first = false;
+                                // SAFETY: the blocks are inside the inputs, the tile's outputs
+                                // this unit's own.
+                                unsafe { packed::strided_tile(count, nv, &t) };
+                            }
                         }
                     }
                 }
@@ -688,7 +745,13 @@ impl Conv {
             let unit = |panel: usize| {
                 let col = panel * packed::LANES;
                 let width = (n - col).min(packed::LANES);
-                let tile = tile_at(patches.as_ptr(), 0, &[0], k, 0, col, width);
+                let block = Block {
+                    a: patches.as_ptr(),
+                    lda: 0,
+                    kc: k,
+                    w_row: 0,
+                };
+                let tile = tile_at(std::slice::from_ref(&block), 0, col, width);
                 // SAFETY: the tile describes `patches`, one panel and its own output columns.
                 unsafe { packed::packed_tile(m, &tile) };
             };

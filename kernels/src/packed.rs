@@ -5,9 +5,9 @@
 //! Why not the `gemm` crate here: it packs the weight matrix again on every call, which doubles
 //! the memory traffic of the layers whose cost is streaming their weights (few output pixels),
 //! and it needs the input as an im2col matrix, which costs more than the arithmetic for layers
-//! with few channels. Here a convolution reads its input in place (or from one zero-padded copy):
-//! output pixels along a row are `stride * pixel` floats apart in the input, so every tap is a
-//! strided matrix over the same rows.
+//! with few channels. Here a convolution reads its input in place: output pixels along a row
+//! are `stride * pixel` floats apart in the input, so every tap is a strided matrix over the
+//! same rows.
 
 /// Output channels per panel: one AVX-512 register of `f32`.
 pub const LANES: usize = 16;
@@ -18,7 +18,11 @@ pub const LANES: usize = 16;
 pub struct PackedWeights {
     pub k: usize,
     pub n: usize,
-    pub data: Vec<f32>,
+    /// The panels start `start` floats in, on a 64-byte boundary: every weight row is one
+    /// cache line (a load across two costs twice, and where the heap put the buffer would
+    /// decide a layer's speed).
+    storage: Vec<f32>,
+    start: usize,
     pub bias: Vec<f32>,
 }
 
@@ -28,7 +32,9 @@ impl PackedWeights {
         assert_eq!(weights.len(), k * n, "packed weights: matrix size");
         assert_eq!(bias.len(), n, "packed weights: bias size");
         let panels = n.div_ceil(LANES);
-        let mut data = vec![0.0; panels * k * LANES];
+        let mut storage = vec![0.0; panels * k * LANES + LANES];
+        let start = storage.as_ptr().align_offset(64).min(LANES);
+        let data = &mut storage[start..start + panels * k * LANES];
         for (p, panel) in data.chunks_exact_mut(k * LANES).enumerate() {
             let (c0, c1) = (p * LANES, ((p + 1) * LANES).min(n));
             for (row, dst) in panel.chunks_exact_mut(LANES).enumerate() {
@@ -40,9 +46,15 @@ impl PackedWeights {
         Self {
             k,
             n,
-            data,
+            storage,
+            start,
             bias: padded,
         }
+    }
+
+    /// The panels, one after another.
+    pub fn data(&self) -> &[f32] {
+        &self.storage[self.start..self.start + self.panels() * self.k * LANES]
     }
 
     pub fn panels(&self) -> usize {
@@ -66,16 +78,24 @@ pub fn available() -> bool {
     })
 }
 
-/// One tile of output pixels (rows) by one or two panels of output channels.
-///
-/// Strided input: row `i`, reduction index `blk * kc + j` reads `a[i * lda + offsets[blk] + j]`.
-/// Packed input: reduction index `j` of row `i` is `a[j * rows + i]`.
-pub struct Tile {
+/// A run of the reduction: `kc` consecutive weight rows from `w_row`, and the strided input
+/// matrix they multiply (row `i`, element `j` at `a[i * lda + j]`).
+#[derive(Debug, Clone, Copy)]
+pub struct Block {
     pub a: *const f32,
     pub lda: usize,
-    pub offsets: *const usize,
-    pub blocks: usize,
     pub kc: usize,
+    pub w_row: usize,
+}
+
+/// One tile of output pixels (rows) by one or two panels of output channels.
+///
+/// Strided input: the reduction is the `block_count` blocks at `blocks`, in turn (those it
+/// leaves out are zeros: taps outside the image). Packed input: one block whose element `j`
+/// of row `i` is `a[j * rows + i]`.
+pub struct Tile {
+    pub blocks: *const Block,
+    pub block_count: usize,
     /// The first panel's row 0; the next panel is `panel_stride` floats on.
     pub b: *const f32,
     pub panel_stride: usize,
@@ -101,7 +121,7 @@ pub struct Tile {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Tile, LANES};
+    use super::{Block, Tile, LANES};
     use std::arch::x86_64::*;
 
     /// How far ahead of the packed kernel's weights to prefetch.
@@ -158,28 +178,50 @@ mod avx512 {
         }
     }
 
+    /// One reduction step of a strided tile: element `j` of every row times weight row `b`.
+    #[inline(always)]
+    unsafe fn strided_step<const R: usize, const NV: usize, const PREFETCH: bool>(
+        acc: &mut [[__m512; NV]; R],
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        panel_stride: usize,
+    ) {
+        if PREFETCH {
+            for v in 0..NV {
+                let ahead = b.wrapping_add(v * panel_stride + PREFETCH_FLOATS);
+                _mm_prefetch::<_MM_HINT_T0>(ahead as *const i8);
+            }
+        }
+        let w: [__m512; NV] = std::array::from_fn(|v| _mm512_loadu_ps(b.add(v * panel_stride)));
+        for (i, row) in acc.iter_mut().enumerate() {
+            let x = _mm512_set1_ps(*a.add(i * lda));
+            for v in 0..NV {
+                row[v] = _mm512_fmadd_ps(x, w[v], row[v]);
+            }
+        }
+    }
+
     #[target_feature(enable = "avx512f")]
     unsafe fn strided<const R: usize, const NV: usize, const PREFETCH: bool>(t: &Tile) {
         let mut acc = start::<R, NV>(t);
-        let mut b = t.b;
-        for blk in 0..t.blocks {
-            let a = t.a.add(*t.offsets.add(blk));
-            for j in 0..t.kc {
-                if PREFETCH {
-                    for v in 0..NV {
-                        let ahead = b.wrapping_add(v * t.panel_stride + PREFETCH_FLOATS);
-                        _mm_prefetch::<_MM_HINT_T0>(ahead as *const i8);
-                    }
-                }
-                let w: [__m512; NV] =
-                    std::array::from_fn(|v| _mm512_loadu_ps(b.add(v * t.panel_stride)));
-                for (i, row) in acc.iter_mut().enumerate() {
-                    let x = _mm512_set1_ps(*a.add(i * t.lda + j));
-                    for v in 0..NV {
-                        row[v] = _mm512_fmadd_ps(x, w[v], row[v]);
-                    }
-                }
-                b = b.add(LANES);
+        let ps = t.panel_stride;
+        for blk in 0..t.block_count {
+            let Block { a, lda, kc, w_row } = *t.blocks.add(blk);
+            let b = t.b.add(w_row * LANES);
+            // Four steps per iteration: the rows' addresses are computed once for all four.
+            let mut j = 0;
+            while j + 4 <= kc {
+                let (a, b) = (a.add(j), b.add(j * LANES));
+                strided_step::<R, NV, PREFETCH>(&mut acc, a, lda, b, ps);
+                strided_step::<R, NV, PREFETCH>(&mut acc, a.add(1), lda, b.add(LANES), ps);
+                strided_step::<R, NV, PREFETCH>(&mut acc, a.add(2), lda, b.add(2 * LANES), ps);
+                strided_step::<R, NV, PREFETCH>(&mut acc, a.add(3), lda, b.add(3 * LANES), ps);
+                j += 4;
+            }
+            while j < kc {
+                strided_step::<R, NV, PREFETCH>(&mut acc, a.add(j), lda, b.add(j * LANES), ps);
+                j += 1;
             }
         }
         finish(t, &acc);
@@ -188,8 +230,9 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     unsafe fn packed<const R: usize>(t: &Tile) {
         let mut acc = start::<R, 1>(t);
-        let (mut a, mut b) = (t.a, t.b);
-        for _ in 0..t.kc {
+        let Block { a, kc, w_row, .. } = *t.blocks;
+        let (mut a, mut b) = (a, t.b.add(w_row * LANES));
+        for _ in 0..kc {
             // The weights stream from memory once per tile: fetch a few pages ahead, across
             // the page boundaries where the hardware prefetcher stops.
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PREFETCH_FLOATS) as *const i8);
@@ -214,7 +257,8 @@ mod avx512 {
 
     /// # Safety
     /// AVX-512F present; every address the tile describes valid for its reads and writes;
-    /// `nv` 1 or 2, `1 <= rows <=` [`MAX_ONE_PANEL_ROWS`] or [`MAX_TWO_PANEL_ROWS`] for it.
+    /// `nv` 1 to 4, `1 <= rows <=` [`MAX_ONE_PANEL_ROWS`], [`MAX_TWO_PANEL_ROWS`] or
+    /// [`MAX_FOUR_PANEL_ROWS`] for it.
     pub unsafe fn run_strided(rows: usize, nv: usize, t: &Tile) {
         match (nv, t.prefetch) {
             (1, false) => dispatch!(
@@ -233,12 +277,16 @@ mod avx512 {
                 ],
                 |R| strided::<R, 1, true>(t)
             ),
-            (_, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+            (2, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
                 strided::<R, 2, false>(t)
             }),
-            (_, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
+            (2, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], |R| {
                 strided::<R, 2, true>(t)
             }),
+            (3, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6], |R| strided::<R, 3, false>(t)),
+            (3, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6], |R| strided::<R, 3, true>(t)),
+            (_, false) => dispatch!(rows, [1, 2, 3, 4, 5, 6], |R| strided::<R, 4, false>(t)),
+            (_, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6], |R| strided::<R, 4, true>(t)),
         }
     }
 
@@ -256,6 +304,8 @@ mod avx512 {
     }
 }
 
+/// Most rows of a tile of three or four panels (6 x 4 registers of accumulators).
+pub const MAX_FOUR_PANEL_ROWS: usize = 6;
 /// Most rows of a tile of two panels (12 x 2 registers of accumulators).
 pub const MAX_TWO_PANEL_ROWS: usize = 12;
 /// Most rows of a tile of one panel, strided or packed (24 accumulators: each weight is loaded

@@ -18,6 +18,11 @@ fn slices_dilation_residual_and_batches_match_the_definition() {
 }
 
 #[test]
+fn skipped_taps_match_the_definition() {
+    common::skipped_taps_match_the_definition();
+}
+
+#[test]
 fn transposed_convolutions_match_the_definition() {
     common::transposed_convolutions_match_the_definition();
 }

@@ -15,4 +15,5 @@ fn the_fallback_path_matches_the_definition() {
     common::wide_outputs_match_the_definition();
     common::narrow_outputs_match_the_definition();
     common::slices_dilation_residual_and_batches_match_the_definition();
+    common::skipped_taps_match_the_definition();
 }

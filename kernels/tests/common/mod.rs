@@ -205,6 +205,7 @@ pub fn wide_outputs_match_the_definition() {
     check(&case(17, 9, 40, 1, 1, 0), 3); // 1x1 read in place
     check(&case(26, 6, 3, 1, 2, 0), 4); // 1x1 stride 2, few outputs
     check(&case(14, 4, 33, 3, 1, 0), 5); // valid padding in place
+    check(&case(12, 20, 90, 3, 1, 1), 25); // tiles of four panels and of the last two
 }
 
 pub fn narrow_outputs_match_the_definition() {
@@ -232,6 +233,27 @@ pub fn slices_dilation_residual_and_batches_match_the_definition() {
     c.batch = 2;
     c.residual = true;
     check(&c, 13);
+}
+
+/// Taps outside the input skipped per segment of a row and per row: dilations as large as the
+/// map, reductions of several parts that cut a tap's channels, views read in place, outputs
+/// none of whose taps is inside (the bias alone).
+pub fn skipped_taps_match_the_definition() {
+    let mut c = case(14, 0, 40, 3, 1, 8);
+    c.views = vec![(150, 0, 150), (30, 0, 30), (20, 4, 12)]; // 3 x 3 x 192: parts cross taps
+    c.dilation = 8;
+    check(&c, 20);
+    let mut c = case(11, 70, 16, 3, 1, 6);
+    c.dilation = 6;
+    c.residual = true;
+    check(&c, 21);
+    let mut c = case(9, 0, 33, 1, 1, 0);
+    c.views = vec![(20, 0, 20), (8, 3, 5)]; // 1x1 over two views: one long row
+    check(&c, 22);
+    let mut c = case(7, 5, 18, 1, 1, 2); // a 1x1 with padding: a border of bias alone
+    c.relu = false;
+    check(&c, 23);
+    check(&case(19, 100, 20, 3, 2, 1), 24); // stride 2, 900-row reduction
 }
 
 /// The transposed convolution by its definition: every input pixel scatters its kernel.
