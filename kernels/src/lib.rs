@@ -79,12 +79,25 @@ impl Maps {
         let total = input.len() / (batch * side * side).max(1);
         let area = side * side;
         let mut out = Self::zeros(batch, side, side, planes.len());
+        let np = planes.len();
         for b in 0..batch {
-            let pixels = &mut out.data[b * area * planes.len()..(b + 1) * area * planes.len()];
-            for (c, &plane) in planes.iter().enumerate() {
-                let src = &input[(b * total + plane) * area..(b * total + plane + 1) * area];
-                for (p, &v) in src.iter().enumerate() {
-                    pixels[p * planes.len() + c] = v;
+            let pixels = &mut out.data[b * area * np..(b + 1) * area * np];
+            let src: Vec<&[f32]> = planes
+                .iter()
+                .map(|&plane| &input[(b * total + plane) * area..(b * total + plane + 1) * area])
+                .collect();
+            // One pass writing each pixel whole (not one strided pass per plane).
+            match &src[..] {
+                [r, g, bl] => {
+                    for (((px, &r), &g), &bl) in pixels.chunks_exact_mut(3).zip(*r).zip(*g).zip(*bl)
+                    {
+                        px.copy_from_slice(&[r, g, bl]);
+                    }
+                }
+                _ => {
+                    for (p, px) in pixels.chunks_exact_mut(np).enumerate() {
+                        px.iter_mut().zip(&src).for_each(|(d, s)| *d = s[p]);
+                    }
                 }
             }
         }
@@ -886,15 +899,25 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
         for ox in 0..ow {
             let x0 = (ox * stride).saturating_sub(padding);
             let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
-            let px = &mut dst[ox * c..(ox + 1) * c];
-            px.fill(f32::NEG_INFINITY);
-            for y in y0..y1 {
-                for xx in x0..x1 {
-                    let src = ((b * x.height + y) * x.width + xx) * c;
-                    px.iter_mut()
-                        .zip(&x.data[src..src + c])
-                        .for_each(|(m, &v)| *m = m.max(v));
+            // Sixteen channels at a time, their maxima kept in registers over the window.
+            for (c0, px) in (0..c)
+                .step_by(16)
+                .zip(dst[ox * c..(ox + 1) * c].chunks_mut(16))
+            {
+                let mut acc = [f32::NEG_INFINITY; 16];
+                for y in y0..y1 {
+                    let line = (b * x.height + y) * x.width;
+                    for xx in x0..x1 {
+                        let src = &x.data[(line + xx) * c + c0..][..px.len()];
+                        // A comparison, not `f32::max`: its NaN rules cost three times as much.
+                        let max = |(a, &v): (&mut f32, &f32)| *a = if v > *a { v } else { *a };
+                        match <&[f32; 16]>::try_from(src) {
+                            Ok(full) => acc.iter_mut().zip(full).for_each(max),
+                            Err(_) => acc.iter_mut().zip(src).for_each(max),
+                        }
+                    }
                 }
+                px.copy_from_slice(&acc[..px.len()]);
             }
         }
     };

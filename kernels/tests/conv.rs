@@ -26,3 +26,8 @@ fn skipped_taps_match_the_definition() {
 fn transposed_convolutions_match_the_definition() {
     common::transposed_convolutions_match_the_definition();
 }
+
+#[test]
+fn max_pooling_matches_the_definition() {
+    common::max_pooling_matches_the_definition();
+}

@@ -323,3 +323,36 @@ pub fn transposed_convolutions_match_the_definition() {
         assert!(worst < 1e-5, "case {i}: worst difference {worst}");
     }
 }
+
+/// Max pooling by its definition (padding never wins), against the kernel on channel counts
+/// of whole and partial blocks of sixteen.
+pub fn max_pooling_matches_the_definition() {
+    for (i, &(batch, side, c, k, s, p)) in [
+        (1, 12, 16, 3, 2, 1),
+        (2, 9, 20, 3, 2, 1),
+        (1, 8, 5, 2, 2, 0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let x = maps(batch, side, c, 80 + i as u64);
+        let got = grasp_kernels::max_pool(&x, k, s, p);
+        for b in 0..batch {
+            for oy in 0..got.height {
+                for ox in 0..got.width {
+                    for ch in 0..c {
+                        let mut want = f32::NEG_INFINITY;
+                        for y in (oy * s).saturating_sub(p)..(oy * s + k - p).min(x.height) {
+                            for xx in (ox * s).saturating_sub(p)..(ox * s + k - p).min(x.width) {
+                                want =
+                                    want.max(x.data[((b * x.height + y) * x.width + xx) * c + ch]);
+                            }
+                        }
+                        let at = ((b * got.height + oy) * got.width + ox) * c + ch;
+                        assert_eq!(got.data[at], want, "case {i} at ({b}, {oy}, {ox}, {ch})");
+                    }
+                }
+            }
+        }
+    }
+}
