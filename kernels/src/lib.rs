@@ -39,6 +39,17 @@ pub fn retain_freed_memory() {
     }
 }
 
+/// ReLU by comparison (NaN gives 0, as with `f32::max`, whose NaN rules cost three times as
+/// much where it runs per element).
+#[inline(always)]
+fn positive(y: f32) -> f32 {
+    if y > 0.0 {
+        y
+    } else {
+        0.0
+    }
+}
+
 /// Output side of a convolution or pooling layer.
 pub fn conv_out(n: usize, kernel: usize, stride: usize, padding: usize, dilation: usize) -> usize {
     (n + 2 * padding).saturating_sub(dilation * (kernel - 1) + 1) / stride + 1
@@ -169,7 +180,7 @@ impl Affine {
         let run = |(dst, src): (&mut [f32], &[f32])| {
             for (((d, v), s), t) in dst.iter_mut().zip(src).zip(&self.scale).zip(&self.shift) {
                 let y = v * s + t;
-                *d = if relu { y.max(0.0) } else { y };
+                *d = if relu { positive(y) } else { y };
             }
         };
         if out.data.len() >= PARALLEL_MACS {
@@ -509,13 +520,13 @@ impl Conv {
                         let skip = &r.maps.data[p..p + n];
                         for ((d, b), s) in dst.iter_mut().zip(&self.bias).zip(skip) {
                             let v = *d + b + s;
-                            *d = if relu { v.max(0.0) } else { v };
+                            *d = if relu { positive(v) } else { v };
                         }
                     }
                     None => {
                         for (d, b) in dst.iter_mut().zip(&self.bias) {
                             let v = *d + b;
-                            *d = if relu { v.max(0.0) } else { v };
+                            *d = if relu { positive(v) } else { v };
                         }
                     }
                 }
@@ -993,7 +1004,7 @@ impl Dense {
             };
         }
         if relu {
-            out.iter_mut().for_each(|v| *v = v.max(0.0));
+            out.iter_mut().for_each(|v| *v = positive(*v));
         }
         out
     }
