@@ -8,6 +8,13 @@ use thiserror::Error;
 /// Depth in metres, one `f32` per pixel; holes are NaN.
 pub type DepthImage = ImageBuffer<Luma<f32>, Vec<f32>>;
 
+/// Whether a depth reading is a real distance: positive and finite (holes are NaN, zero or
+/// infinite). Two comparisons, no classification, so that loops over frames vectorise.
+#[inline(always)]
+pub fn is_valid_depth(d: f32) -> bool {
+    d > 0.0 && d < f32::INFINITY
+}
+
 #[derive(Debug, Error, PartialEq)]
 pub enum FrameError {
     #[error("frame is empty ({width}x{height})")]
@@ -161,7 +168,7 @@ impl RgbdFrame {
         for yy in (cy - r).max(0)..=(cy + r).min(i64::from(h) - 1) {
             for xx in (cx - r).max(0)..=(cx + r).min(i64::from(w) - 1) {
                 let d = self.depth.get_pixel(xx as u32, yy as u32).0[0];
-                if d.is_finite() && d > 0.0 {
+                if is_valid_depth(d) {
                     values.push(d);
                 }
             }

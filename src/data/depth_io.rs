@@ -2,7 +2,7 @@
 
 use super::DataError;
 use crate::files::write_atomic;
-use crate::frame::DepthImage;
+use crate::frame::{is_valid_depth, DepthImage};
 use std::io::BufReader;
 use std::path::Path;
 use tiff::decoder::{Decoder, DecodingResult};
@@ -38,13 +38,7 @@ pub fn read_depth_tiff(path: &Path) -> Result<DepthImage, DataError> {
     }
     let values = values
         .into_iter()
-        .map(|d| {
-            if d.is_finite() && d > 0.0 {
-                d
-            } else {
-                f32::NAN
-            }
-        })
+        .map(|d| if is_valid_depth(d) { d } else { f32::NAN })
         .collect();
     DepthImage::from_raw(width, height, values)
         .ok_or_else(|| DataError::format(path, "depth TIFF size mismatch"))

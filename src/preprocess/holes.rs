@@ -1,4 +1,4 @@
-use crate::frame::DepthImage;
+use crate::frame::{is_valid_depth, DepthImage};
 
 /// Fills NaN (and non-positive) depth by push-pull: average the valid pixels down a pyramid until
 /// every level is covered, then fill each hole from the coarser level on the way back up. Linear in
@@ -10,13 +10,7 @@ pub fn fill_holes(depth: &DepthImage) -> DepthImage {
     let mut values: Vec<f32> = depth
         .as_raw()
         .iter()
-        .map(|&d| {
-            if d.is_finite() && d > 0.0 {
-                d
-            } else {
-                f32::NAN
-            }
-        })
+        .map(|&d| if is_valid_depth(d) { d } else { f32::NAN })
         .collect();
     push_pull(&mut values, w, h);
     DepthImage::from_raw(w as u32, h as u32, values).expect("same size")
@@ -24,7 +18,7 @@ pub fn fill_holes(depth: &DepthImage) -> DepthImage {
 
 /// Fills the NaNs of `values` (a `w x h` image) in place.
 fn push_pull(values: &mut [f32], w: usize, h: usize) {
-    if !values.iter().any(|v| v.is_nan()) {
+    if !has_nan(values) {
         return;
     }
     if w <= 1 && h <= 1 {
@@ -53,6 +47,13 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
                 + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay;
         }
     }
+}
+
+/// Whether any value is NaN, in blocks whose test vectorises (no exit per element).
+fn has_nan(values: &[f32]) -> bool {
+    values
+        .chunks(1024)
+        .any(|block| block.iter().fold(false, |nan, v| nan | v.is_nan()))
 }
 
 /// Push: each coarse pixel is the mean of the valid pixels of its 2x2 block (summed in f64 in

@@ -85,14 +85,19 @@ pub fn seven_channels(rgb: &PlanarImage, depth: &DepthImage, k: &Intrinsics) -> 
     out.data[..3 * w * h].copy_from_slice(&rgb.data[..3 * w * h]);
     out.plane_mut(channel::DEPTH)
         .copy_from_slice(depth.as_raw());
-    let normals = surface_normals(depth, k);
-    for (i, c) in [channel::NX, channel::NY, channel::NZ]
-        .into_iter()
-        .enumerate()
-    {
-        out.plane_mut(c).copy_from_slice(normals.plane(i));
-    }
+    add_normals(&mut out, k);
     out
+}
+
+/// Fills the normal planes of a seven-channel image from its depth plane.
+pub(crate) fn add_normals(image: &mut PlanarImage, k: &Intrinsics) {
+    let (w, h) = (image.width, image.height);
+    let n = w * h;
+    // The planes are in this order, so depth and normals are two disjoint runs.
+    const _: () = assert!(channel::NX == channel::DEPTH + 1 && channel::NZ == channel::DEPTH + 3);
+    let (head, normals) = image.data.split_at_mut(channel::NX * n);
+    let depth = &head[channel::DEPTH * n..];
+    normals::surface_normals_into(depth, w, h, k, &mut normals[..3 * n]);
 }
 
 /// A whole frame as seven channels, holes filled, without any warp.

@@ -7,23 +7,37 @@ use crate::frame::{DepthImage, Intrinsics};
 pub fn surface_normals(depth: &DepthImage, k: &Intrinsics) -> PlanarImage {
     let (w, h) = (depth.width() as usize, depth.height() as usize);
     let mut out = PlanarImage::zeros(3, w, h);
-    if w < 2 || h < 2 {
-        out.plane_mut(2).fill(-1.0);
-        return out;
-    }
-    let d = depth.as_raw();
-    let point = |x: usize, y: usize| {
-        let z = f64::from(d[y * w + x]);
-        k.deproject(x as f64, y as f64, z)
-    };
-    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    surface_normals_into(depth.as_raw(), w, h, k, &mut out.data);
+    out
+}
+
+/// [`surface_normals`] of a `w x h` depth image into three planes (`out`, `3 * w * h`).
+pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics, out: &mut [f32]) {
     let n = w * h;
+    assert_eq!(out.len(), 3 * n, "three planes of normals");
+    if w < 2 || h < 2 {
+        out[..2 * n].fill(0.0);
+        out[2 * n..].fill(-1.0);
+        return;
+    }
+    // Every pixel back-projected once (each is a neighbour of four others).
+    let mut points = Vec::with_capacity(n);
+    for (y, row) in d.chunks_exact(w).enumerate() {
+        points.extend(
+            row.iter()
+                .enumerate()
+                .map(|(x, &z)| k.deproject(x as f64, y as f64, f64::from(z))),
+        );
+    }
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let (nx, rest) = out.split_at_mut(n);
+    let (ny, nz) = rest.split_at_mut(n);
     for y in 0..h {
         let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
         for x in 0..w {
             let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let du = sub(point(x1, y), point(x0, y));
-            let dv = sub(point(x, y1), point(x, y0));
+            let du = sub(points[y * w + x1], points[y * w + x0]);
+            let dv = sub(points[y1 * w + x], points[y0 * w + x]);
             let mut nrm = [
                 du[1] * dv[2] - du[2] * dv[1],
                 du[2] * dv[0] - du[0] * dv[2],
@@ -37,12 +51,11 @@ pub fn surface_normals(depth: &DepthImage, k: &Intrinsics) -> PlanarImage {
                 nrm = [0.0, 0.0, -1.0];
             }
             let i = y * w + x;
-            for (c, v) in nrm.iter().enumerate() {
-                out.data[c * n + i] = *v as f32;
-            }
+            nx[i] = nrm[0] as f32;
+            ny[i] = nrm[1] as f32;
+            nz[i] = nrm[2] as f32;
         }
     }
-    out
 }
 
 #[cfg(test)]

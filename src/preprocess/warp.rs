@@ -1,5 +1,5 @@
-use super::{fill_holes, intrinsics_or_default, seven_channels, PlanarImage};
-use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
+use super::{add_normals, channel, fill_holes, intrinsics_or_default, PlanarImage};
+use crate::frame::{is_valid_depth, Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
 use image::RgbImage;
 use std::borrow::Cow;
@@ -149,9 +149,14 @@ impl Bilinear {
     /// The sample of a plane read through `at(pixel index)`.
     #[inline(always)]
     fn sample(&self, at: impl Fn(usize) -> f32) -> f32 {
+        self.mix([at(self.i00), at(self.i10), at(self.i01), at(self.i11)])
+    }
+
+    /// The sample from the four neighbours' values (in the order of their indices).
+    #[inline(always)]
+    fn mix(&self, [v00, v10, v01, v11]: [f32; 4]) -> f32 {
         let (ax, ay) = (self.ax, self.ay);
-        (at(self.i00) * (1.0 - ax) + at(self.i10) * ax) * (1.0 - ay)
-            + (at(self.i01) * (1.0 - ax) + at(self.i11) * ax) * ay
+        (v00 * (1.0 - ax) + v10 * ax) * (1.0 - ay) + (v01 * (1.0 - ax) + v11 * ax) * ay
     }
 }
 
@@ -170,7 +175,11 @@ pub struct PreparedFrame<'a> {
 impl<'a> PreparedFrame<'a> {
     pub fn new(frame: &'a RgbdFrame) -> Self {
         let raw = frame.depth.as_raw();
-        let depth = if raw.iter().all(|&d| d.is_finite() && d > 0.0) {
+        // In blocks whose test vectorises (no exit per element).
+        let hole_free = raw
+            .chunks(1024)
+            .all(|block| block.iter().fold(true, |ok, &d| ok & is_valid_depth(d)));
+        let depth = if hole_free {
             Cow::Borrowed(&raw[..])
         } else {
             Cow::Owned(fill_holes(&frame.depth).into_raw())
@@ -214,6 +223,17 @@ pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
     PreparedFrame::new(frame).warp(warp)
 }
 
+/// `v / 255` for every 8-bit value (a table: three divisions per tap cost more than the rest).
+static UNIT: [f32; 256] = {
+    let mut t = [0.0; 256];
+    let mut v = 0;
+    while v < 256 {
+        t[v] = v as f32 / 255.0;
+        v += 1;
+    }
+    t
+};
+
 /// [`PreparedFrame::warp`] on interleaved 8-bit RGB and hole-free depth.
 fn warp_planes(
     rgb: &[u8],
@@ -224,8 +244,9 @@ fn warp_planes(
     warp: &CropWarp,
 ) -> PlanarImage {
     let n = warp.output as usize;
-    let mut out_rgb = PlanarImage::zeros(3, n, n);
-    let mut out_depth = vec![0.0f32; n * n];
+    let mut out = PlanarImage::zeros(channel::COUNT, n, n);
+    let (rgb_planes, rest) = out.data.split_at_mut(3 * n * n);
+    let out_depth = &mut rest[..n * n];
     // Source position of output pixel (u, v) = origin + u * du + v * dv (the warp is affine).
     let origin = warp.to_source(0.0, 0.0);
     let step = |p: [f64; 2]| [p[0] - origin[0], p[1] - origin[1]];
@@ -238,15 +259,17 @@ fn warp_planes(
             let y = origin[1] + uf * du[1] + vf * dv[1];
             let b = Bilinear::at(w, h, x, y);
             let i = v * n + u;
+            let pixel = |p: usize| &rgb[p * 3..p * 3 + 3];
+            let taps = [pixel(b.i00), pixel(b.i10), pixel(b.i01), pixel(b.i11)];
             for c in 0..3 {
-                out_rgb.data[c * n * n + i] = b.sample(|p| f32::from(rgb[p * 3 + c]) / 255.0);
+                rgb_planes[c * n * n + i] = b.mix(taps.map(|t| UNIT[usize::from(t[c])]));
             }
             out_depth[i] = b.sample(|p| depth[p]);
         }
     }
-    let depth = DepthImage::from_raw(n as u32, n as u32, out_depth).expect("n x n");
     let k = warp.intrinsics(&intrinsics_or_default(intrinsics, w as u32, h as u32));
-    seven_channels(&out_rgb, &depth, &k)
+    add_normals(&mut out, &k);
+    out
 }
 
 /// Nearest-pixel resample of a colour image through a warp, for drawing and tests.
