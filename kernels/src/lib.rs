@@ -25,6 +25,18 @@ fn profiling() -> bool {
     *ON.get_or_init(|| std::env::var_os("GRASP_KERNEL_PROFILE").is_some())
 }
 
+/// With profiling on, prints what ran and how long it took since `started`.
+fn report(started: Option<std::time::Instant>, what: impl FnOnce() -> String) {
+    if let Some(t) = started {
+        eprintln!("{}: {:.3} ms", what(), t.elapsed().as_secs_f64() * 1e3);
+    }
+}
+
+/// `[batch, height, width, channels]` of some maps, for profile lines.
+fn shape(m: &Maps) -> [usize; 4] {
+    [m.batch, m.height, m.width, m.channels]
+}
+
 /// Makes glibc's allocator keep freed memory for reuse instead of returning it to the system:
 /// every layer's output and padded input are new buffers, and with the default thresholds most
 /// of them come back as fresh pages whose faults cost as much as the small layers themselves.
@@ -219,6 +231,27 @@ pub struct Target<'a> {
 
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static UNIT_SCRATCH: RefCell<UnitScratch> = const { RefCell::new(UnitScratch::new()) };
+}
+
+/// A work unit's tiles (output index, pixels, their blocks in `all`), the first block of each
+/// not yet finished, and the blocks of one part: kept per thread, not allocated per unit.
+struct UnitScratch {
+    tiles: Vec<(usize, usize, Range<usize>)>,
+    all: Vec<Block>,
+    cursors: Vec<usize>,
+    blocks: Vec<Block>,
+}
+
+impl UnitScratch {
+    const fn new() -> Self {
+        Self {
+            tiles: Vec::new(),
+            all: Vec::new(),
+            cursors: Vec::new(),
+            blocks: Vec::new(),
+        }
+    }
 }
 
 struct SyncPtr(*const f32);
@@ -297,6 +330,7 @@ struct Segment {
 
 /// The output row `0..ow` cut where a kernel column enters or leaves the input (width `iw`):
 /// a tile within one segment reads no padding, and skips the taps outside for all its pixels.
+/// Only the borders are worked out pixel by pixel: in between every tap is inside.
 fn row_segments(
     ow: usize,
     iw: usize,
@@ -305,17 +339,33 @@ fn row_segments(
     padding: usize,
     dilation: usize,
 ) -> Vec<Segment> {
+    let taps = |ox: usize| taps_inside(ox, iw, kernel, stride, padding, dilation);
     let mut segments: Vec<Segment> = Vec::new();
-    for ox in 0..ow {
-        let taps = taps_inside(ox, iw, kernel, stride, padding, dilation);
-        match segments.last_mut() {
-            Some(last) if last.taps == taps => last.end = ox + 1,
-            _ => segments.push(Segment {
-                start: ox,
-                end: ox + 1,
-                taps,
-            }),
-        }
+    let push = |segments: &mut Vec<Segment>, range: Range<usize>, taps: Range<usize>| match segments
+        .last_mut()
+    {
+        Some(last) if last.taps == taps => last.end = range.end,
+        _ => segments.push(Segment {
+            start: range.start,
+            end: range.end,
+            taps,
+        }),
+    };
+    // The taps inside shrink at both ends only (they are an interval sliding with `ox`).
+    let mut left = 0;
+    while left < ow && taps(left) != (0..kernel) {
+        push(&mut segments, left..left + 1, taps(left));
+        left += 1;
+    }
+    let mut right = ow;
+    while right > left && taps(right - 1) != (0..kernel) {
+        right -= 1;
+    }
+    if left < right {
+        push(&mut segments, left..right, 0..kernel);
+    }
+    for ox in right.max(left)..ow {
+        push(&mut segments, ox..ox + 1, taps(ox));
     }
     segments
 }
@@ -631,6 +681,8 @@ impl Conv {
                 (batch, ih, iw, oh, ow)
             };
             let segments = row_segments(ow, iw, kk, s, p, d);
+            let row_taps: Vec<Range<usize>> =
+                (0..oh).map(|oy| taps_inside(oy, ih, kk, s, p, d)).collect();
             // Per view: its first channel, pixel stride and first row of the reduction.
             let mut views = Vec::with_capacity(inputs.len());
             let mut row0 = 0;
@@ -680,36 +732,24 @@ impl Conv {
                 let col = group_panels * g * packed::LANES;
                 let width = (n - col).min(group_panels * packed::LANES);
                 let nv = width.div_ceil(packed::LANES);
-                let mut blocks = Vec::with_capacity(kk * kk * views.len());
-                for part in 0..parts {
-                    let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
-                    let last = part + 1 == parts;
-                    let mut first = true;
-                    for oy in y0..(y0 + rows_per_unit).min(oh) {
-                        let row_taps = taps_inside(oy, ih, kk, s, p, d);
+                // Every tile of the unit (output index, pixels) with its blocks, whole and in
+                // reduction order, worked out once for all parts.
+                UNIT_SCRATCH.with_borrow_mut(|scratch| {
+                    let UnitScratch {
+                        tiles,
+                        all,
+                        cursors,
+                        blocks,
+                    } = scratch;
+                    tiles.clear();
+                    all.clear();
+                    let unit_rows = y0..(y0 + rows_per_unit).min(oh);
+                    for (oy, ky_taps) in unit_rows.clone().zip(&row_taps[unit_rows]) {
                         for sg in &segments {
                             for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
                                 let ox0 = sg.start + x0;
-                                blocks.clear();
-                                // Whether an earlier part of the reduction wrote this tile.
-                                let mut earlier = false;
-                                let mut push =
-                                    |a: *const f32, lda: usize, kc: usize, w_row: usize| {
-                                        earlier |= w_row < part_rows.start;
-                                        let lo = w_row.max(part_rows.start);
-                                        let hi = (w_row + kc).min(part_rows.end);
-                                        if lo < hi {
-                                            // SAFETY: `lo - w_row < kc`, inside the block's run.
-                                            let a = unsafe { a.add(lo - w_row) };
-                                            blocks.push(Block {
-                                                a,
-                                                lda,
-                                                kc: hi - lo,
-                                                w_row: lo,
-                                            });
-                                        }
-                                    };
-                                for ky in row_taps.clone() {
+                                let start = all.len();
+                                for ky in ky_taps.clone() {
                                     let iy = oy * s + ky * d - p;
                                     let taps = if whole_rows {
                                         sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
@@ -719,8 +759,8 @@ impl Conv {
                                     for kx in taps {
                                         let ix = ox0 * s + kx * d - p;
                                         for (base, pixel, channels, row0) in &views {
-                                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside
-                                            // the input (`row_taps`, `sg.taps`).
+                                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the
+                                            // input (`row_taps`, `sg.taps`).
                                             let a = unsafe {
                                                 base.get().add(((b * ih + iy) * iw + ix) * pixel)
                                             };
@@ -729,25 +769,63 @@ impl Conv {
                                             } else {
                                                 *channels
                                             };
-                                            push(a, s * pixel, kc, (ky * kk + kx) * cin + row0);
+                                            let w_row = (ky * kk + kx) * cin + row0;
+                                            all.push(Block {
+                                                a,
+                                                lda: s * pixel,
+                                                kc,
+                                                w_row,
+                                            });
                                         }
                                     }
                                 }
-                                if blocks.is_empty() && !last {
-                                    continue;
-                                }
-                                let mut t = tile_at(&blocks, (b * oh + oy) * ow + ox0, col, width);
-                                t.accumulate = earlier;
-                                t.last = last;
-                                t.prefetch = first;
-                                first = false;
-                                // SAFETY: the blocks are inside the inputs, the tile's outputs
-                                // this unit's own.
-                                unsafe { packed::strided_tile(count, nv, &t) };
+                                tiles.push(((b * oh + oy) * ow + ox0, count, start..all.len()));
                             }
                         }
                     }
-                }
+                    // Per tile, its first block not yet finished by the parts before.
+                    cursors.clear();
+                    cursors.extend(tiles.iter().map(|t| t.2.start));
+                    for part in 0..parts {
+                        let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
+                        let last = part + 1 == parts;
+                        let mut first = true;
+                        for ((output, count, range), cursor) in tiles.iter().zip(cursors.iter_mut())
+                        {
+                            blocks.clear();
+                            while *cursor < range.end && all[*cursor].w_row < part_rows.end {
+                                let blk = all[*cursor];
+                                let lo = blk.w_row.max(part_rows.start);
+                                let hi = (blk.w_row + blk.kc).min(part_rows.end);
+                                // SAFETY: `lo - w_row < kc`, inside the block's run.
+                                let a = unsafe { blk.a.add(lo - blk.w_row) };
+                                blocks.push(Block {
+                                    a,
+                                    kc: hi - lo,
+                                    w_row: lo,
+                                    ..blk
+                                });
+                                if blk.w_row + blk.kc > part_rows.end {
+                                    break;
+                                }
+                                *cursor += 1;
+                            }
+                            if blocks.is_empty() && !last {
+                                continue;
+                            }
+                            let mut t = tile_at(blocks, *output, col, width);
+                            // Whether an earlier part of the reduction wrote this tile.
+                            t.accumulate =
+                                !range.is_empty() && all[range.start].w_row < part_rows.start;
+                            t.last = last;
+                            t.prefetch = first;
+                            first = false;
+                            // SAFETY: the blocks are inside the inputs, the tile's outputs this
+                            // unit's own.
+                            unsafe { packed::strided_tile(*count, nv, &t) };
+                        }
+                    }
+                });
             };
             let units = batch * chunks * groups;
             if parallel {
@@ -898,6 +976,7 @@ fn copy(dst: &mut [f32], src: &[f32]) {
 
 /// Max pooling (padding never wins), without the indices training would need.
 pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps {
+    let started = profiling().then(std::time::Instant::now);
     let oh = conv_out(x.height, kernel, stride, padding, 1);
     let ow = conv_out(x.width, kernel, stride, padding, 1);
     let c = x.channels;
@@ -937,6 +1016,13 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
     } else {
         out.data.chunks_mut(ow * c).enumerate().for_each(row);
     }
+    report(started, || {
+        format!(
+            "max pool {kernel}x{kernel}/{stride}: {:?} -> {:?}",
+            shape(x),
+            shape(&out)
+        )
+    });
     out
 }
 
@@ -1010,6 +1096,10 @@ impl Dense {
     }
 }
 
+/// A kernel offset and the input position it reads, for one output position of a transposed
+/// convolution along one side.
+type Source = (usize, usize);
+
 /// A transposed convolution (groups 1, no output padding), its weights kept tap-major:
 /// `[ky][kx][in][out]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -1053,6 +1143,7 @@ impl Deconv {
     /// Each output pixel gathers the input pixels whose stride-spaced footprint covers it, so
     /// that output rows are independent (and run in parallel).
     pub fn forward(&self, x: &Maps) -> Maps {
+        let started = profiling().then(std::time::Instant::now);
         assert_eq!(x.channels, self.in_channels, "transposed convolution input");
         let side =
             |n: usize| ((n - 1) * self.stride + self.kernel).saturating_sub(2 * self.padding);
@@ -1064,27 +1155,31 @@ impl Deconv {
             self.stride,
         );
         let mut out = Maps::zeros(x.batch, oh, ow, co_n);
-        // The kernel offsets `kk` and input positions `i` with `i * s + kk - padding == o`.
-        let sources = |o: usize, n: usize| {
-            let shifted = o + self.padding;
-            (0..k).filter_map(move |kk| {
-                let t = shifted.checked_sub(kk)?;
-                (t % s == 0 && t / s < n).then_some((kk, t / s))
-            })
+        // The kernel offsets `kk` and input positions `i` with `i * s + kk - padding == o`, per
+        // output position along each side: worked out once, not per pixel and tap.
+        let sources = |n_out: usize, n: usize| -> Vec<Vec<Source>> {
+            (0..n_out)
+                .map(|o| {
+                    let shifted = o + self.padding;
+                    (0..k)
+                        .filter_map(|kk| {
+                            let t = shifted.checked_sub(kk)?;
+                            (t % s == 0 && t / s < n).then_some((kk, t / s))
+                        })
+                        .collect()
+                })
+                .collect()
         };
+        let (rows, cols) = (sources(oh, x.height), sources(ow, x.width));
         let row = |(r, dst): (usize, &mut [f32])| {
             let (b, oy) = (r / oh, r % oh);
-            for (ox, px) in dst.chunks_exact_mut(co_n).enumerate() {
-                px.copy_from_slice(&self.bias);
-                for (ky, iy) in sources(oy, x.height) {
-                    for (kx, ix) in sources(ox, x.width) {
-                        let at = ((b * x.height + iy) * x.width + ix) * ci_n;
-                        let tap = &self.taps[(ky * k + kx) * ci_n * co_n..][..ci_n * co_n];
-                        for (&v, w) in x.data[at..at + ci_n].iter().zip(tap.chunks_exact(co_n)) {
-                            px.iter_mut().zip(w).for_each(|(d, w)| *d += v * w);
-                        }
-                    }
-                }
+            let sources = (&rows[oy][..], &cols[..]);
+            // GraspNet's upsampling has two classes in and out: sizes known to the compiler,
+            // so each pixel's few products are unrolled (7x faster than loops of two).
+            if (ci_n, co_n) == (2, 2) {
+                self.output_row::<2>(x, b, sources, dst);
+            } else {
+                self.output_row::<0>(x, b, sources, dst);
             }
         };
         if out.data.len() * ci_n * k * k / (s * s) >= PARALLEL_MACS {
@@ -1092,6 +1187,42 @@ impl Deconv {
         } else {
             out.data.chunks_mut(ow * co_n).enumerate().for_each(row);
         }
+        report(started, || {
+            let k = self.kernel;
+            format!(
+                "transposed conv {k}x{k}/{s}: {:?} -> {:?}",
+                shape(x),
+                shape(&out)
+            )
+        });
         out
+    }
+
+    /// One row of outputs: per pixel the bias plus its source taps (`ky`, input row) x (`kx`,
+    /// input column). `CHANNELS` > 0 fixes both channel counts to it at compile time.
+    fn output_row<const CHANNELS: usize>(
+        &self,
+        x: &Maps,
+        b: usize,
+        (rows, cols): (&[Source], &[Vec<Source>]),
+        dst: &mut [f32],
+    ) {
+        let (ci_n, co_n) = match CHANNELS {
+            0 => (self.in_channels, self.out_channels),
+            c => (c, c),
+        };
+        let k = self.kernel;
+        for (px, col) in dst.chunks_exact_mut(co_n).zip(cols) {
+            px.copy_from_slice(&self.bias[..co_n]);
+            for &(ky, iy) in rows {
+                for &(kx, ix) in col {
+                    let at = ((b * x.height + iy) * x.width + ix) * ci_n;
+                    let tap = &self.taps[(ky * k + kx) * ci_n * co_n..][..ci_n * co_n];
+                    for (&v, w) in x.data[at..at + ci_n].iter().zip(tap.chunks_exact(co_n)) {
+                        px.iter_mut().zip(w).for_each(|(d, w)| *d += v * w);
+                    }
+                }
+            }
+        }
     }
 }

@@ -6,7 +6,7 @@ use super::msgs::{
     Quaternion, RegionOfInterest,
 };
 use crate::detector::{Detections, Grasp};
-use crate::frame::{DepthImage, Intrinsics};
+use crate::frame::{is_valid_depth, DepthImage, Intrinsics};
 use crate::overlay::{draw_rect, RectStyle};
 use image::{GrayImage, RgbImage};
 use serde_bytes::ByteBuf;
@@ -187,11 +187,7 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
                 } else {
                     f32::from_le_bytes(b)
                 };
-                *d = if m.is_finite() && m > 0.0 {
-                    m
-                } else {
-                    f32::NAN
-                };
+                *d = if is_valid_depth(m) { m } else { f32::NAN };
             }
         }
     }
