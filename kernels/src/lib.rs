@@ -974,6 +974,98 @@ fn copy(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// Output size and window of a max pool.
+struct PoolShape {
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    oh: usize,
+    ow: usize,
+}
+
+/// [`pool_row`] on AVX-512: sixteen channels per register, the last block masked.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let PoolShape {
+        kernel,
+        stride,
+        padding,
+        oh,
+        ow,
+    } = *shape;
+    let c = x.channels;
+    assert_eq!(dst.len(), ow * c, "one output row");
+    let (b, oy) = (r / oh, r % oh);
+    let y0 = (oy * stride).saturating_sub(padding);
+    let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
+    for ox in 0..ow {
+        let x0 = (ox * stride).saturating_sub(padding);
+        let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
+        for c0 in (0..c).step_by(16) {
+            let width = (c - c0).min(16);
+            let mask = (u32::MAX >> (32 - width)) as u16;
+            let mut acc = _mm512_set1_ps(f32::NEG_INFINITY);
+            for y in y0..y1 {
+                let line = (b * x.height + y) * x.width;
+                for xx in x0..x1 {
+                    // SAFETY: pixel (b, y, xx) is inside the input; `width` channels from
+                    // `c0` are inside the pixel.
+                    let v = _mm512_maskz_loadu_ps(mask, x.data.as_ptr().add((line + xx) * c + c0));
+                    // `v` where it is larger, else the maximum so far (NaN never wins).
+                    acc = _mm512_max_ps(v, acc);
+                }
+            }
+            // SAFETY: output pixel `ox` is inside the row.
+            _mm512_mask_storeu_ps(dst.as_mut_ptr().add(ox * c + c0), mask, acc);
+        }
+    }
+}
+
+/// Output row `r` (batch-major) of a max pool: sixteen channels at a time, their maxima kept
+/// over the window, by comparison (`f32::max`'s NaN rules cost three times as much).
+fn pool_row(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]) {
+    let PoolShape {
+        kernel,
+        stride,
+        padding,
+        oh,
+        ow,
+    } = *shape;
+    let c = x.channels;
+    let (b, oy) = (r / oh, r % oh);
+    let y0 = (oy * stride).saturating_sub(padding);
+    let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
+    for ox in 0..ow {
+        let x0 = (ox * stride).saturating_sub(padding);
+        let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
+        let px = &mut dst[ox * c..(ox + 1) * c];
+        let mut c0 = 0;
+        while c0 < c {
+            let width = (c - c0).min(16);
+            let mut acc = [f32::NEG_INFINITY; 16];
+            for y in y0..y1 {
+                let line = (b * x.height + y) * x.width;
+                for xx in x0..x1 {
+                    let src = &x.data[(line + xx) * c + c0..][..width];
+                    if let Ok(full) = <&[f32; 16]>::try_from(src) {
+                        for i in 0..16 {
+                            acc[i] = if full[i] > acc[i] { full[i] } else { acc[i] };
+                        }
+                    } else {
+                        for (a, &v) in acc.iter_mut().zip(src) {
+                            *a = if v > *a { v } else { *a };
+                        }
+                    }
+                }
+            }
+            px[c0..c0 + width].copy_from_slice(&acc[..width]);
+            c0 += width;
+        }
+    }
+}
+
 /// Max pooling (padding never wins), without the indices training would need.
 pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps {
     let started = profiling().then(std::time::Instant::now);
@@ -981,35 +1073,20 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
     let ow = conv_out(x.width, kernel, stride, padding, 1);
     let c = x.channels;
     let mut out = Maps::zeros(x.batch, oh, ow, c);
+    let window = PoolShape {
+        kernel,
+        stride,
+        padding,
+        oh,
+        ow,
+    };
     let row = |(r, dst): (usize, &mut [f32])| {
-        let b = r / oh;
-        let oy = r % oh;
-        let y0 = (oy * stride).saturating_sub(padding);
-        let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
-        for ox in 0..ow {
-            let x0 = (ox * stride).saturating_sub(padding);
-            let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
-            // Sixteen channels at a time, their maxima kept in registers over the window.
-            for (c0, px) in (0..c)
-                .step_by(16)
-                .zip(dst[ox * c..(ox + 1) * c].chunks_mut(16))
-            {
-                let mut acc = [f32::NEG_INFINITY; 16];
-                for y in y0..y1 {
-                    let line = (b * x.height + y) * x.width;
-                    for xx in x0..x1 {
-                        let src = &x.data[(line + xx) * c + c0..][..px.len()];
-                        // A comparison, not `f32::max`: its NaN rules cost three times as much.
-                        let max = |(a, &v): (&mut f32, &f32)| *a = if v > *a { v } else { *a };
-                        match <&[f32; 16]>::try_from(src) {
-                            Ok(full) => acc.iter_mut().zip(full).for_each(max),
-                            Err(_) => acc.iter_mut().zip(src).for_each(max),
-                        }
-                    }
-                }
-                px.copy_from_slice(&acc[..px.len()]);
-            }
+        #[cfg(target_arch = "x86_64")]
+        if packed::available() {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { pool_row_avx512(x, &window, r, dst) };
         }
+        pool_row(x, &window, r, dst);
     };
     if out.data.len() * kernel * kernel >= PARALLEL_MACS {
         out.data.par_chunks_mut(ow * c).enumerate().for_each(row);

@@ -1,7 +1,8 @@
 //! The fallback convolution path (im2col tiles and the `gemm` crate, what CPUs without AVX-512
 //! run), forced with `GRASP_NO_AVX512` and checked against the definition on the same cases as
 //! `conv.rs`. One test, so the variable is set before any kernel reads it (once per process).
-// The transposed-convolution case has no fallback of its own: `conv.rs` runs it.
+// The transposed-convolution case has no fallback of its own: `conv.rs` runs it. Max pooling
+// has one (plain loops where the CPU lacks AVX-512).
 #[allow(dead_code)]
 mod common;
 
@@ -16,4 +17,5 @@ fn the_fallback_path_matches_the_definition() {
     common::narrow_outputs_match_the_definition();
     common::slices_dilation_residual_and_batches_match_the_definition();
     common::skipped_taps_match_the_definition();
+    common::max_pooling_matches_the_definition();
 }
