@@ -701,8 +701,12 @@ impl Conv {
             // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
             // Four panels per tile load four weight vectors and broadcast six inputs per step,
             // the fewest loads and address computations for 24 multiply-adds.
+            // Two panels of outputs over short blocks (a stem's few input channels) run
+            // faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms).
+            let block = if whole_rows { kk * cin } else { cin };
             let (group_panels, max_rows) = match panels {
                 1 => (1, MAX_ONE_PANEL_ROWS),
+                2 if block < 64 => (1, MAX_ONE_PANEL_ROWS),
                 2 => (2, MAX_TWO_PANEL_ROWS),
                 3 => (3, MAX_FOUR_PANEL_ROWS),
                 _ => (4, MAX_FOUR_PANEL_ROWS),
