@@ -1,6 +1,7 @@
 //! Convolutions against a direct loop over the definition, on shapes that take every path:
-//! in place and padded sources, one block per kernel row or per tap (dilation, channel slices),
-//! wide (strided tiles) and narrow (gathered tiles) outputs, partial panels, residuals, batches.
+//! in place (rows cut where taps leave the image) and padded (narrow maps) sources, one block
+//! per kernel row or per tap (dilation, channel slices), wide (strided tiles) and narrow
+//! (gathered tiles) outputs, partial panels, residuals, batches.
 //! Shared by `conv.rs` (the kernels this CPU picks) and `fallback.rs` (im2col + gemm).
 use grasp_kernels::{Conv, Maps, Target, View};
 
@@ -206,6 +207,7 @@ pub fn wide_outputs_match_the_definition() {
     check(&case(26, 6, 3, 1, 2, 0), 4); // 1x1 stride 2, few outputs
     check(&case(14, 4, 33, 3, 1, 0), 5); // valid padding in place
     check(&case(12, 20, 90, 3, 1, 1), 25); // tiles of four panels and of the last two
+    check(&case(40, 5, 20, 5, 2, 2), 26); // stride 2, rows cut at both borders (wider than 16)
 }
 
 pub fn narrow_outputs_match_the_definition() {
