@@ -109,19 +109,29 @@ impl Maps {
                 .iter()
                 .map(|&plane| &input[(b * total + plane) * area..(b * total + plane + 1) * area])
                 .collect();
-            // One pass writing each pixel whole (not one strided pass per plane).
-            match &src[..] {
-                [r, g, bl] => {
-                    for (((px, &r), &g), &bl) in pixels.chunks_exact_mut(3).zip(*r).zip(*g).zip(*bl)
-                    {
-                        px.copy_from_slice(&[r, g, bl]);
-                    }
-                }
+            // Blocks of pixels written whole, in parallel; the plane count known to the
+            // compiler for the networks' inputs (1, 3, 4 or 7 planes).
+            const BLOCK: usize = 4096;
+            let block = |(i, dst): (usize, &mut [f32])| match np {
+                1 => interleave::<1>(dst, &src, i * BLOCK),
+                3 => interleave::<3>(dst, &src, i * BLOCK),
+                4 => interleave::<4>(dst, &src, i * BLOCK),
+                7 => interleave::<7>(dst, &src, i * BLOCK),
                 _ => {
-                    for (p, px) in pixels.chunks_exact_mut(np).enumerate() {
-                        px.iter_mut().zip(&src).for_each(|(d, s)| *d = s[p]);
+                    for (p, px) in dst.chunks_exact_mut(np).enumerate() {
+                        px.iter_mut()
+                            .zip(&src)
+                            .for_each(|(d, s)| *d = s[i * BLOCK + p]);
                     }
                 }
+            };
+            if pixels.len() >= PARALLEL_MACS {
+                pixels
+                    .par_chunks_mut(BLOCK * np)
+                    .enumerate()
+                    .for_each(block);
+            } else {
+                pixels.chunks_mut(BLOCK * np).enumerate().for_each(block);
             }
         }
         out
@@ -165,6 +175,17 @@ impl Maps {
         let mut out = a.crop_centre(h, w);
         out.add(&b.crop_centre(h, w));
         out
+    }
+}
+
+/// Pixels `start..` of `N` planes, interleaved into `dst` (as many pixels as it holds).
+fn interleave<const N: usize>(dst: &mut [f32], planes: &[&[f32]], start: usize) {
+    let count = dst.len() / N;
+    let planes: [&[f32]; N] = std::array::from_fn(|c| &planes[c][start..start + count]);
+    for (p, px) in dst.chunks_exact_mut(N).enumerate() {
+        for (d, plane) in px.iter_mut().zip(&planes) {
+            *d = plane[p];
+        }
     }
 }
 
