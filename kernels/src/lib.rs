@@ -319,6 +319,10 @@ fn tap_major(
     out
 }
 
+/// Tiles per work unit of a strided convolution: enough that the weights of a part, brought
+/// into L1 by the first, serve several.
+const TILES_PER_UNIT: usize = 8;
+
 /// Weights of one part of a strided convolution's reduction, in floats: 32 KB, so that they
 /// stay in L1 while every tile of a unit uses them.
 const PART_FLOATS: usize = 8 * 1024;
@@ -776,23 +780,32 @@ impl Conv {
             let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
             let parts = k.div_ceil(kc_max);
             let groups = panels.div_ceil(group_panels);
-            let tiles_per_row: usize = segments
-                .iter()
-                .map(|sg| (sg.end - sg.start).div_ceil(max_rows))
-                .sum();
-            let rows_per_unit = 8usize.div_ceil(tiles_per_row).min(oh);
-            let chunks = oh.div_ceil(rows_per_unit);
+            // Every tile of the output, row by row: (batch, row, segment, first pixel, pixels).
+            let mut layer_tiles = Vec::new();
+            for b in 0..batch {
+                for oy in 0..oh {
+                    for (si, sg) in segments.iter().enumerate() {
+                        for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
+                            layer_tiles.push((b, oy, si, sg.start + x0, count));
+                        }
+                    }
+                }
+            }
+            // Units of a few consecutive tiles (so that a part's weights serve them all while
+            // in L1) by one channel group; a long 1x1 row is cut like any other.
+            let chunks = layer_tiles.len().div_ceil(TILES_PER_UNIT);
             // Consecutive units (one thread's share) keep the larger of the weights and the
             // input in cache: the units of one channel group in turn when its weights are
-            // larger, else all groups of one chunk of rows.
+            // larger, else all groups of one chunk of tiles.
             let weights_major = k * n > batch * ih * iw * cin;
             let unit = |u: usize| {
                 let (chunk, g) = if weights_major {
-                    (u % (batch * chunks), u / (batch * chunks))
+                    (u % chunks, u / chunks)
                 } else {
                     (u / groups, u % groups)
                 };
-                let (b, y0) = (chunk / chunks, (chunk % chunks) * rows_per_unit);
+                let unit_tiles = &layer_tiles
+                    [chunk * TILES_PER_UNIT..((chunk + 1) * TILES_PER_UNIT).min(layer_tiles.len())];
                 let col = group_panels * g * packed::LANES;
                 let width = (n - col).min(group_panels * packed::LANES);
                 let nv = width.div_ceil(packed::LANES);
@@ -807,45 +820,40 @@ impl Conv {
                     } = scratch;
                     tiles.clear();
                     all.clear();
-                    let unit_rows = y0..(y0 + rows_per_unit).min(oh);
-                    for (oy, ky_taps) in unit_rows.clone().zip(&row_taps[unit_rows]) {
-                        for sg in &segments {
-                            for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
-                                let ox0 = sg.start + x0;
-                                let start = all.len();
-                                for ky in ky_taps.clone() {
-                                    let iy = oy * s + ky * d - p;
-                                    let taps = if whole_rows {
-                                        sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
-                                    } else {
-                                        sg.taps.clone()
+                    for &(b, oy, si, ox0, count) in unit_tiles {
+                        let sg = &segments[si];
+                        let start = all.len();
+                        for ky in row_taps[oy].clone() {
+                            let iy = oy * s + ky * d - p;
+                            let taps = if whole_rows {
+                                sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
+                            } else {
+                                sg.taps.clone()
+                            };
+                            for kx in taps {
+                                let ix = ox0 * s + kx * d - p;
+                                for (base, pixel, channels, row0) in &views {
+                                    // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the
+                                    // input (`row_taps`, `sg.taps`).
+                                    let a = unsafe {
+                                        base.get().add(((b * ih + iy) * iw + ix) * pixel)
                                     };
-                                    for kx in taps {
-                                        let ix = ox0 * s + kx * d - p;
-                                        for (base, pixel, channels, row0) in &views {
-                                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the
-                                            // input (`row_taps`, `sg.taps`).
-                                            let a = unsafe {
-                                                base.get().add(((b * ih + iy) * iw + ix) * pixel)
-                                            };
-                                            let kc = if whole_rows {
-                                                sg.taps.len() * channels
-                                            } else {
-                                                *channels
-                                            };
-                                            let w_row = (ky * kk + kx) * cin + row0;
-                                            all.push(Block {
-                                                a,
-                                                lda: s * pixel,
-                                                kc,
-                                                w_row,
-                                            });
-                                        }
-                                    }
+                                    let kc = if whole_rows {
+                                        sg.taps.len() * channels
+                                    } else {
+                                        *channels
+                                    };
+                                    let w_row = (ky * kk + kx) * cin + row0;
+                                    all.push(Block {
+                                        a,
+                                        lda: s * pixel,
+                                        kc,
+                                        w_row,
+                                    });
                                 }
-                                tiles.push(((b * oh + oy) * ow + ox0, count, start..all.len()));
                             }
                         }
+                        tiles.push(((b * oh + oy) * ow + ox0, count, start..all.len()));
                     }
                     // Per tile, its first block not yet finished by the parts before.
                     cursors.clear();
@@ -891,7 +899,7 @@ impl Conv {
                     }
                 });
             };
-            let units = batch * chunks * groups;
+            let units = chunks * groups;
             if parallel {
                 (0..units).into_par_iter().for_each(unit);
             } else {
