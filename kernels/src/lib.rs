@@ -1055,33 +1055,33 @@ struct PoolShape {
     ow: usize,
 }
 
+impl PoolShape {
+    /// The input positions under output position `o` along a side of `n` (padding left out).
+    fn window(&self, o: usize, n: usize) -> Range<usize> {
+        let start = o * self.stride;
+        start.saturating_sub(self.padding)
+            ..(start + self.kernel).saturating_sub(self.padding).min(n)
+    }
+}
+
 /// [`pool_row`] on AVX-512: sixteen channels per register, the last block masked.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]) {
     use std::arch::x86_64::*;
-    let PoolShape {
-        kernel,
-        stride,
-        padding,
-        oh,
-        ow,
-    } = *shape;
     let c = x.channels;
-    assert_eq!(dst.len(), ow * c, "one output row");
-    let (b, oy) = (r / oh, r % oh);
-    let y0 = (oy * stride).saturating_sub(padding);
-    let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
-    for ox in 0..ow {
-        let x0 = (ox * stride).saturating_sub(padding);
-        let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
+    assert_eq!(dst.len(), shape.ow * c, "one output row");
+    let (b, oy) = (r / shape.oh, r % shape.oh);
+    let rows = shape.window(oy, x.height);
+    for ox in 0..shape.ow {
+        let cols = shape.window(ox, x.width);
         for c0 in (0..c).step_by(16) {
             let width = (c - c0).min(16);
             let mask = (u32::MAX >> (32 - width)) as u16;
             let mut acc = _mm512_set1_ps(f32::NEG_INFINITY);
-            for y in y0..y1 {
+            for y in rows.clone() {
                 let line = (b * x.height + y) * x.width;
-                for xx in x0..x1 {
+                for xx in cols.clone() {
                     // SAFETY: pixel (b, y, xx) is inside the input; `width` channels from
                     // `c0` are inside the pixel.
                     let v = _mm512_maskz_loadu_ps(mask, x.data.as_ptr().add((line + xx) * c + c0));
@@ -1095,45 +1095,23 @@ unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]
     }
 }
 
-/// Output row `r` (batch-major) of a max pool: sixteen channels at a time, their maxima kept
-/// over the window, by comparison (`f32::max`'s NaN rules cost three times as much).
+/// Output row `r` (batch-major) of a max pool, by comparison (`f32::max`'s NaN rules cost three
+/// times as much).
 fn pool_row(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]) {
-    let PoolShape {
-        kernel,
-        stride,
-        padding,
-        oh,
-        ow,
-    } = *shape;
     let c = x.channels;
-    let (b, oy) = (r / oh, r % oh);
-    let y0 = (oy * stride).saturating_sub(padding);
-    let y1 = (oy * stride + kernel).saturating_sub(padding).min(x.height);
-    for ox in 0..ow {
-        let x0 = (ox * stride).saturating_sub(padding);
-        let x1 = (ox * stride + kernel).saturating_sub(padding).min(x.width);
+    let (b, oy) = (r / shape.oh, r % shape.oh);
+    let rows = shape.window(oy, x.height);
+    for ox in 0..shape.ow {
+        let cols = shape.window(ox, x.width);
         let px = &mut dst[ox * c..(ox + 1) * c];
-        let mut c0 = 0;
-        while c0 < c {
-            let width = (c - c0).min(16);
-            let mut acc = [f32::NEG_INFINITY; 16];
-            for y in y0..y1 {
-                let line = (b * x.height + y) * x.width;
-                for xx in x0..x1 {
-                    let src = &x.data[(line + xx) * c + c0..][..width];
-                    if let Ok(full) = <&[f32; 16]>::try_from(src) {
-                        for i in 0..16 {
-                            acc[i] = if full[i] > acc[i] { full[i] } else { acc[i] };
-                        }
-                    } else {
-                        for (a, &v) in acc.iter_mut().zip(src) {
-                            *a = if v > *a { v } else { *a };
-                        }
-                    }
+        px.fill(f32::NEG_INFINITY);
+        for y in rows.clone() {
+            let line = (b * x.height + y) * x.width;
+            for src in x.data[(line + cols.start) * c..(line + cols.end) * c].chunks_exact(c) {
+                for (m, &v) in px.iter_mut().zip(src) {
+                    *m = if v > *m { v } else { *m };
                 }
             }
-            px[c0..c0 + width].copy_from_slice(&acc[..width]);
-            c0 += width;
         }
     }
 }
