@@ -352,10 +352,19 @@ impl FusedMultimodal {
     }
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
-        let rgb = Maps::from_planar(input, batch, side, &[channel::R, channel::G, channel::B]);
-        let depth = Maps::from_planar(input, batch, side, &[channel::DEPTH]);
-        let mut a = self.rgb.forward(&rgb);
-        let mut b = self.depth.forward(&depth);
+        // The two backbones side by side, one per thread where there are two: no thread then
+        // waits at the end of every small layer for the other.
+        let (mut a, mut b) = rayon::join(
+            || {
+                let rgb = [channel::R, channel::G, channel::B];
+                self.rgb
+                    .forward(&Maps::from_planar(input, batch, side, &rgb))
+            },
+            || {
+                let depth = Maps::from_planar(input, batch, side, &[channel::DEPTH]);
+                self.depth.forward(&depth)
+            },
+        );
         standardise_rows(&mut a, batch);
         standardise_rows(&mut b, batch);
         let (da, db) = (a.len() / batch, b.len() / batch);
