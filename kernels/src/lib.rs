@@ -319,6 +319,9 @@ fn tap_major(
     out
 }
 
+/// A tile of a strided convolution: batch, output row, row segment, first pixel, pixels.
+type LayerTile = (usize, usize, usize, usize, usize);
+
 /// Tiles per work unit of a strided convolution: enough that the weights of a part, brought
 /// into L1 by the first, serve several.
 const TILES_PER_UNIT: usize = 8;
@@ -780,8 +783,8 @@ impl Conv {
             let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
             let parts = k.div_ceil(kc_max);
             let groups = panels.div_ceil(group_panels);
-            // Every tile of the output, row by row: (batch, row, segment, first pixel, pixels).
-            let mut layer_tiles = Vec::new();
+            // Every tile of the output, row by row.
+            let mut layer_tiles: Vec<LayerTile> = Vec::new();
             for b in 0..batch {
                 for oy in 0..oh {
                     for (si, sg) in segments.iter().enumerate() {
@@ -798,6 +801,39 @@ impl Conv {
             // input in cache: the units of one channel group in turn when its weights are
             // larger, else all groups of one chunk of tiles.
             let weights_major = k * n > batch * ih * iw * cin;
+            // A tile's blocks, whole and in reduction order: per kernel row and column inside
+            // the image, per view.
+            let tile_blocks = |&(b, oy, si, ox0, _): &LayerTile, out: &mut Vec<Block>| {
+                let sg = &segments[si];
+                for ky in row_taps[oy].clone() {
+                    let iy = oy * s + ky * d - p;
+                    let taps = if whole_rows {
+                        sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
+                    } else {
+                        sg.taps.clone()
+                    };
+                    for kx in taps {
+                        let ix = ox0 * s + kx * d - p;
+                        for (base, pixel, channels, row0) in &views {
+                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
+                            // (`row_taps`, `sg.taps`).
+                            let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
+                            let kc = if whole_rows {
+                                sg.taps.len() * channels
+                            } else {
+                                *channels
+                            };
+                            out.push(Block {
+                                a,
+                                lda: s * pixel,
+                                kc,
+                                w_row: (ky * kk + kx) * cin + row0,
+                            });
+                        }
+                    }
+                }
+            };
+            let output_of = |&(b, oy, _, ox0, _): &LayerTile| (b * oh + oy) * ow + ox0;
             let unit = |u: usize| {
                 let (chunk, g) = if weights_major {
                     (u % chunks, u / chunks)
@@ -820,40 +856,10 @@ impl Conv {
                     } = scratch;
                     tiles.clear();
                     all.clear();
-                    for &(b, oy, si, ox0, count) in unit_tiles {
-                        let sg = &segments[si];
+                    for tile in unit_tiles {
                         let start = all.len();
-                        for ky in row_taps[oy].clone() {
-                            let iy = oy * s + ky * d - p;
-                            let taps = if whole_rows {
-                                sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
-                            } else {
-                                sg.taps.clone()
-                            };
-                            for kx in taps {
-                                let ix = ox0 * s + kx * d - p;
-                                for (base, pixel, channels, row0) in &views {
-                                    // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the
-                                    // input (`row_taps`, `sg.taps`).
-                                    let a = unsafe {
-                                        base.get().add(((b * ih + iy) * iw + ix) * pixel)
-                                    };
-                                    let kc = if whole_rows {
-                                        sg.taps.len() * channels
-                                    } else {
-                                        *channels
-                                    };
-                                    let w_row = (ky * kk + kx) * cin + row0;
-                                    all.push(Block {
-                                        a,
-                                        lda: s * pixel,
-                                        kc,
-                                        w_row,
-                                    });
-                                }
-                            }
-                        }
-                        tiles.push(((b * oh + oy) * ow + ox0, count, start..all.len()));
+                        tile_blocks(tile, all);
+                        tiles.push((output_of(tile), tile.4, start..all.len()));
                     }
                     // Per tile, its first block not yet finished by the parts before.
                     cursors.clear();
