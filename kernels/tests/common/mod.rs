@@ -86,6 +86,15 @@ fn reference(
     out
 }
 
+/// The largest absolute difference between two maps' values.
+fn worst_difference(got: &Maps, want: &Maps) -> f32 {
+    got.data
+        .iter()
+        .zip(&want.data)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+}
+
 struct Case {
     batch: usize,
     side: usize,
@@ -150,12 +159,7 @@ fn check(case: &Case, seed: u64) {
         (got.height, got.width, got.channels),
         (expected.height, expected.width, expected.channels)
     );
-    let worst = got
-        .data
-        .iter()
-        .zip(&expected.data)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let worst = worst_difference(&got, &expected);
     let tolerance = 1e-5 * (cin * k * k) as f32;
     assert!(
         worst <= tolerance,
@@ -316,12 +320,7 @@ pub fn transposed_convolutions_match_the_definition() {
         let got = deconv.forward(&x);
         let want = deconv_reference(&x, &weight, &bias, [ci, co, k], s, p);
         assert_eq!((got.height, got.width), (want.height, want.width));
-        let worst = got
-            .data
-            .iter()
-            .zip(&want.data)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
+        let worst = worst_difference(&got, &want);
         assert!(worst < 1e-5, "case {i}: worst difference {worst}");
     }
 }
