@@ -25,10 +25,10 @@ fn profiling() -> bool {
     *ON.get_or_init(|| std::env::var_os("GRASP_KERNEL_PROFILE").is_some())
 }
 
-/// With profiling on, prints what ran and how long it took since `started`.
-fn report(started: Option<std::time::Instant>, what: impl FnOnce() -> String) {
+/// With profiling on, prints the line `line` makes of the seconds since `started`.
+fn report(started: Option<std::time::Instant>, line: impl FnOnce(f64) -> String) {
     if let Some(t) = started {
-        eprintln!("{}: {:.3} ms", what(), t.elapsed().as_secs_f64() * 1e3);
+        eprintln!("{}", line(t.elapsed().as_secs_f64()));
     }
 }
 
@@ -643,17 +643,17 @@ impl Conv {
 
     /// The profile line of one run (when `GRASP_KERNEL_PROFILE` is set).
     fn report(&self, started: Option<std::time::Instant>, m: usize, n: usize, k: usize) {
-        let Some(t) = started else { return };
-        let dt = t.elapsed().as_secs_f64();
-        eprintln!(
-            "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
-            self.kernel,
-            self.kernel,
-            self.stride,
-            self.dilation,
-            dt * 1e3,
-            (m * n * k) as f64 / dt / 1e9
-        );
+        report(started, |dt| {
+            format!(
+                "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
+                self.kernel,
+                self.kernel,
+                self.stride,
+                self.dilation,
+                dt * 1e3,
+                (m * n * k) as f64 / dt / 1e9
+            )
+        });
     }
 
     /// The weights in panels for the micro-kernels (packed on first use, then kept).
@@ -665,12 +665,12 @@ impl Conv {
     }
 
     /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read every view of
-    /// the input in place as strided matrices, one per kernel row or tap, in tiles along a row
-    /// cut where a tap enters or leaves the image, so that no tile reads padding and taps
-    /// outside are skipped, not multiplied by zeros (most of a dilated layer on a small map);
-    /// the reduction runs in parts whose weights stay in L1 while every tile of a unit of rows
-    /// uses them. Up to 24 pixels (where streaming the weights is the cost) gather their
-    /// patches into one tile, so each weight is read once.
+    /// the input in place (maps at most 16 wide: one zero-padded copy) as strided matrices, one
+    /// per kernel row or tap, in tiles along a row cut where a tap enters or leaves the image,
+    /// so that no tile reads padding and taps outside are skipped, not multiplied by zeros
+    /// (most of a dilated layer on a small map); the reduction runs in parts whose weights stay
+    /// in L1 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
+    /// weights is the cost) gather their patches into one tile, so each weight is read once.
     fn run_micro(
         &self,
         inputs: &[View],
@@ -1149,11 +1149,12 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
     } else {
         out.data.chunks_mut(ow * c).enumerate().for_each(row);
     }
-    report(started, || {
+    report(started, |dt| {
         format!(
-            "max pool {kernel}x{kernel}/{stride}: {:?} -> {:?}",
+            "max pool {kernel}x{kernel}/{stride}: {:?} -> {:?}: {:.3} ms",
             shape(x),
-            shape(&out)
+            shape(&out),
+            dt * 1e3
         )
     });
     out
@@ -1320,12 +1321,13 @@ impl Deconv {
         } else {
             out.data.chunks_mut(ow * co_n).enumerate().for_each(row);
         }
-        report(started, || {
+        report(started, |dt| {
             let k = self.kernel;
             format!(
-                "transposed conv {k}x{k}/{s}: {:?} -> {:?}",
+                "transposed conv {k}x{k}/{s}: {:?} -> {:?}: {:.3} ms",
                 shape(x),
-                shape(&out)
+                shape(&out),
+                dt * 1e3
             )
         });
         out
