@@ -56,6 +56,14 @@ fn has_nan(values: &[f32]) -> bool {
         .any(|block| block.iter().fold(false, |nan, v| nan | v.is_nan()))
 }
 
+/// Whether any reading is not a valid depth (see [`is_valid_depth`]), in blocks whose test
+/// vectorises (no exit per element).
+pub fn has_holes(depth: &[f32]) -> bool {
+    !depth
+        .chunks(1024)
+        .all(|block| block.iter().fold(true, |ok, &d| ok & is_valid_depth(d)))
+}
+
 /// Push: each coarse pixel is the mean of the valid pixels of its 2x2 block (summed in f64 in
 /// row order, NaNs adding nothing: branch-free, the same numbers as skipping them).
 fn push(values: &[f32], w: usize, h: usize) -> Vec<f32> {

@@ -11,7 +11,7 @@ mod standardise;
 mod warp;
 
 pub use augment::{AugmentConfig, Augmenter};
-pub use holes::fill_holes;
+pub use holes::{fill_holes, has_holes};
 pub use normals::surface_normals;
 pub use standardise::{ChannelStats, StatsAccumulator};
 pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, PreparedFrame};

@@ -1,5 +1,5 @@
-use super::{add_normals, channel, fill_holes, intrinsics_or_default, PlanarImage};
-use crate::frame::{is_valid_depth, Intrinsics, RgbdFrame};
+use super::{add_normals, channel, fill_holes, has_holes, intrinsics_or_default, PlanarImage};
+use crate::frame::{Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
 use image::RgbImage;
 use std::borrow::Cow;
@@ -175,14 +175,10 @@ pub struct PreparedFrame<'a> {
 impl<'a> PreparedFrame<'a> {
     pub fn new(frame: &'a RgbdFrame) -> Self {
         let raw = frame.depth.as_raw();
-        // In blocks whose test vectorises (no exit per element).
-        let hole_free = raw
-            .chunks(1024)
-            .all(|block| block.iter().fold(true, |ok, &d| ok & is_valid_depth(d)));
-        let depth = if hole_free {
-            Cow::Borrowed(&raw[..])
-        } else {
+        let depth = if has_holes(raw) {
             Cow::Owned(fill_holes(&frame.depth).into_raw())
+        } else {
+            Cow::Borrowed(&raw[..])
         };
         Self {
             rgb: Cow::Borrowed(frame.rgb.as_raw()),
