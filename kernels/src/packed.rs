@@ -12,17 +12,23 @@
 /// Output channels per panel: one AVX-512 register of `f32`.
 pub const LANES: usize = 16;
 
+/// One weight row of a panel: 16 floats, one cache line, on a cache-line boundary (a load
+/// across two lines costs twice, and where the heap put the buffer would decide a layer's
+/// speed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct PanelRow([f32; LANES]);
+
+const _: () = assert!(std::mem::size_of::<PanelRow>() == LANES * std::mem::size_of::<f32>());
+
 /// A `[k, n]` weight matrix in panels of [`LANES`] columns, each panel `k x 16` contiguous and
 /// zero-padded past `n`, with the bias padded alike.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PackedWeights {
     pub k: usize,
     pub n: usize,
-    /// The panels start `start` floats in, on a 64-byte boundary: every weight row is one
-    /// cache line (a load across two costs twice, and where the heap put the buffer would
-    /// decide a layer's speed).
-    storage: Vec<f32>,
-    start: usize,
+    /// The panels' rows, one panel after another.
+    rows: Vec<PanelRow>,
     pub bias: Vec<f32>,
 }
 
@@ -32,13 +38,11 @@ impl PackedWeights {
         assert_eq!(weights.len(), k * n, "packed weights: matrix size");
         assert_eq!(bias.len(), n, "packed weights: bias size");
         let panels = n.div_ceil(LANES);
-        let mut storage = vec![0.0; panels * k * LANES + LANES];
-        let start = storage.as_ptr().align_offset(64).min(LANES);
-        let data = &mut storage[start..start + panels * k * LANES];
-        for (p, panel) in data.chunks_exact_mut(k * LANES).enumerate() {
+        let mut rows = vec![PanelRow([0.0; LANES]); panels * k];
+        for (p, panel) in rows.chunks_exact_mut(k.max(1)).enumerate().take(panels) {
             let (c0, c1) = (p * LANES, ((p + 1) * LANES).min(n));
-            for (row, dst) in panel.chunks_exact_mut(LANES).enumerate() {
-                dst[..c1 - c0].copy_from_slice(&weights[row * n + c0..row * n + c1]);
+            for (row, dst) in panel.iter_mut().enumerate() {
+                dst.0[..c1 - c0].copy_from_slice(&weights[row * n + c0..row * n + c1]);
             }
         }
         let mut padded = vec![0.0; panels * LANES];
@@ -46,15 +50,16 @@ impl PackedWeights {
         Self {
             k,
             n,
-            storage,
-            start,
+            rows,
             bias: padded,
         }
     }
 
     /// The panels, one after another.
     pub fn data(&self) -> &[f32] {
-        &self.storage[self.start..self.start + self.panels() * self.k * LANES]
+        // SAFETY: a `PanelRow` is exactly `LANES` floats (`repr(C)`, 64 bytes, no padding), so
+        // the rows are `rows.len() * LANES` contiguous floats.
+        unsafe { std::slice::from_raw_parts(self.rows.as_ptr().cast(), self.rows.len() * LANES) }
     }
 
     pub fn panels(&self) -> usize {
@@ -88,7 +93,7 @@ pub struct Block {
     pub w_row: usize,
 }
 
-/// One tile of output pixels (rows) by one or two panels of output channels.
+/// One tile of output pixels (rows) by one to four panels of output channels.
 ///
 /// Strided input: the reduction is the `block_count` blocks at `blocks`, in turn (those it
 /// leaves out are zeros: taps outside the image). Packed input: one block whose element `j`
