@@ -545,7 +545,10 @@ impl FusedModel {
             batch * INPUT_CHANNELS * side * side,
             "fused forward: input size"
         );
-        match self {
+        // The whole forward runs on one of the pool's threads: a layer's parallel loop started
+        // from outside the pool waits on a lock for its end (about 9 us a layer on this
+        // machine, 2 us from inside); `scope` runs in place when already on the pool.
+        rayon::scope(|_| match self {
             Self::ResnetGrid(m) => {
                 let planes: Vec<usize> = (0..INPUT_CHANNELS).collect();
                 m.forward(&Maps::from_planar(input, batch, side, &planes))
@@ -553,6 +556,6 @@ impl FusedModel {
             Self::ResnetUnimodal(m) => m.forward(input, batch, side),
             Self::ResnetMultimodal(m) => m.forward(input, batch, side),
             Self::Graspnet(m) => m.forward(input, batch, side),
-        }
+        })
     }
 }
