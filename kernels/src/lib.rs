@@ -4,6 +4,7 @@
 //! transposed convolutions of GraspNet's decoder.
 
 pub mod packed;
+mod recycle;
 
 use gemm::Parallelism;
 use packed::{
@@ -88,6 +89,18 @@ impl Maps {
         }
     }
 
+    /// Maps whose every value the caller writes before any is read: a buffer an earlier
+    /// layer gave back, not zeroed.
+    pub fn to_overwrite(batch: usize, height: usize, width: usize, channels: usize) -> Self {
+        Self {
+            batch,
+            height,
+            width,
+            channels,
+            data: recycle::take(batch * height * width * channels),
+        }
+    }
+
     /// All channels.
     pub fn view(&self) -> View<'_> {
         View {
@@ -101,7 +114,7 @@ impl Maps {
     pub fn from_planar(input: &[f32], batch: usize, side: usize, planes: &[usize]) -> Self {
         let total = input.len() / (batch * side * side).max(1);
         let area = side * side;
-        let mut out = Self::zeros(batch, side, side, planes.len());
+        let mut out = Self::to_overwrite(batch, side, side, planes.len());
         let np = planes.len();
         for b in 0..batch {
             let pixels = &mut out.data[b * area * np..(b + 1) * area * np];
@@ -145,7 +158,7 @@ impl Maps {
         }
         let (y0, x0) = ((self.height - h) / 2, (self.width - w) / 2);
         let c = self.channels;
-        let mut out = Maps::zeros(self.batch, h, w, c);
+        let mut out = Maps::to_overwrite(self.batch, h, w, c);
         for b in 0..self.batch {
             for y in 0..h {
                 let src = ((b * self.height + y0 + y) * self.width + x0) * c;
@@ -175,6 +188,13 @@ impl Maps {
         let mut out = a.crop_centre(h, w);
         out.add(&b.crop_centre(h, w));
         out
+    }
+}
+
+impl Drop for Maps {
+    /// The buffer goes back for a later layer's [`Maps::to_overwrite`].
+    fn drop(&mut self) {
+        recycle::give(std::mem::take(&mut self.data));
     }
 }
 
@@ -209,7 +229,7 @@ impl Affine {
     pub fn apply(&self, x: &Maps, relu: bool) -> Maps {
         assert_eq!(x.channels, self.scale.len(), "affine channel count");
         let c = x.channels;
-        let mut out = Maps::zeros(x.batch, x.height, x.width, c);
+        let mut out = Maps::to_overwrite(x.batch, x.height, x.width, c);
         let run = |(dst, src): (&mut [f32], &[f32])| {
             for (((d, v), s), t) in dst.iter_mut().zip(src).zip(&self.scale).zip(&self.shift) {
                 let y = v * s + t;
@@ -499,7 +519,7 @@ impl Conv {
             self.output_side(first.height),
             self.output_side(first.width),
         );
-        let mut out = Maps::zeros(first.batch, oh, ow, self.out_channels);
+        let mut out = Maps::to_overwrite(first.batch, oh, ow, self.out_channels);
         self.run(
             inputs,
             Target {
@@ -1128,7 +1148,7 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
     let oh = conv_out(x.height, kernel, stride, padding, 1);
     let ow = conv_out(x.width, kernel, stride, padding, 1);
     let c = x.channels;
-    let mut out = Maps::zeros(x.batch, oh, ow, c);
+    let mut out = Maps::to_overwrite(x.batch, oh, ow, c);
     let window = PoolShape {
         kernel,
         stride,
@@ -1288,7 +1308,7 @@ impl Deconv {
             self.kernel,
             self.stride,
         );
-        let mut out = Maps::zeros(x.batch, oh, ow, co_n);
+        let mut out = Maps::to_overwrite(x.batch, oh, ow, co_n);
         // The kernel offsets `kk` and input positions `i` with `i * s + kk - padding == o`, per
         // output position along each side: worked out once, not per pixel and tap.
         let sources = |n_out: usize, n: usize| -> Vec<Vec<Source>> {

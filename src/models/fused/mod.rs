@@ -418,7 +418,7 @@ impl FusedFire {
 
     fn forward(&self, x: View) -> Maps {
         let s = self.squeeze.forward(&[x], true);
-        let mut out = Maps::zeros(s.batch, s.height, s.width, self.out_channels());
+        let mut out = Maps::to_overwrite(s.batch, s.height, s.width, self.out_channels());
         for (c, offset) in [
             (&self.expand1, 0),
             (&self.expand3, self.expand1.out_channels),

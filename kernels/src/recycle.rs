@@ -1,0 +1,174 @@
+//! Layer outputs reuse the buffers of earlier layers (of this frame or the last) instead of new
+//! zeroed ones: every layer writes all of its output, so zeroing it first is wasted work (the
+//! `memset` was 4-5 % of a small network's time).
+
+use std::cell::RefCell;
+
+/// Most buffers one thread keeps: a forward has a few maps alive at a time, so a few more
+/// cover every size it asks for.
+const KEPT: usize = 16;
+
+thread_local! {
+    static FREE: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A buffer of `len` floats holding whatever an earlier user left (zeros where it grew).
+pub(crate) fn take(len: usize) -> Vec<f32> {
+    let kept = FREE
+        .try_with(|free| {
+            let mut free = free.try_borrow_mut().ok()?;
+            // The smallest kept buffer that holds `len`, so that large ones stay for large maps.
+            let (i, _) = free
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| b.capacity() >= len)
+                .min_by_key(|(_, b)| b.capacity())?;
+            Some(free.swap_remove(i))
+        })
+        .ok()
+        .flatten();
+    let mut buffer = kept.unwrap_or_default();
+    if buffer.len() >= len {
+        buffer.truncate(len);
+    } else {
+        buffer.resize(len, 0.0);
+    }
+    buffer
+}
+
+/// Keeps `buffer` for a later [`take`] on this thread (or frees it when enough are kept).
+pub(crate) fn give(buffer: Vec<f32>) {
+    if buffer.capacity() == 0 {
+        return;
+    }
+    // At thread exit the list may be gone already: then the buffer is simply freed.
+    let _ = FREE.try_with(|free| {
+        if let Ok(mut free) = free.try_borrow_mut() {
+            if free.len() < KEPT {
+                free.push(buffer);
+            } else if let Some(smallest) = free.iter_mut().min_by_key(|b| b.capacity()) {
+                if smallest.capacity() < buffer.capacity() {
+                    *smallest = buffer;
+                }
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{max_pool, Affine, Conv, Deconv, Maps};
+
+    /// Fills this thread's list with NaN buffers large enough for every map below.
+    fn poison() {
+        FREE.with_borrow_mut(|free| {
+            free.clear();
+            free.extend((0..KEPT).map(|_| vec![f32::NAN; 1 << 16]));
+        });
+    }
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        (0..n)
+            .map(|i| {
+                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / 16777216.0
+                    - 0.5
+            })
+            .collect()
+    }
+
+    fn maps(b: usize, h: usize, w: usize, c: usize) -> Maps {
+        Maps {
+            batch: b,
+            height: h,
+            width: w,
+            channels: c,
+            data: values(b * h * w * c, 3),
+        }
+    }
+
+    #[test]
+    fn every_layer_writes_all_of_a_recycled_output() {
+        poison();
+        let unwritten = Maps::to_overwrite(1, 4, 4, 4);
+        assert!(
+            unwritten.data.iter().all(|v| v.is_nan()),
+            "the poison reaches new maps"
+        );
+        drop(unwritten);
+        // Border segments, a padded narrow map, strides, 1x1 rows, a dilated layer, over 24 and
+        // under 24 output pixels.
+        let convs = [
+            (20, 5, 16, 3, 1, 1, 1),
+            (9, 8, 40, 3, 2, 1, 1),
+            (12, 6, 70, 1, 1, 0, 1),
+            (14, 4, 17, 3, 1, 2, 2),
+            (4, 3, 20, 3, 1, 1, 1),
+            (30, 3, 24, 7, 2, 3, 1),
+        ];
+        for (side, cin, cout, k, s, p, d) in convs {
+            let x = maps(1, side, side, cin);
+            let conv = Conv::from_oihw(
+                &values(cout * cin * k * k, 1),
+                values(cout, 2),
+                [cout, cin, k],
+                s,
+                p,
+                d,
+            );
+            let clean = conv.forward(&[x.view()], true).data.clone();
+            poison();
+            let reused = conv.forward(&[x.view()], true);
+            assert!(
+                reused
+                    .data
+                    .iter()
+                    .zip(&clean)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "conv {side} {cin}->{cout} {k}x{k}/{s}"
+            );
+        }
+        let x = maps(2, 9, 7, 5);
+        let checks: [(&str, &dyn Fn() -> Maps); 3] = [
+            ("max pool", &|| max_pool(&x, 3, 2, 1)),
+            ("affine", &|| {
+                Affine {
+                    scale: values(5, 4),
+                    shift: values(5, 5),
+                }
+                .apply(&x, true)
+            }),
+            ("transposed conv", &|| {
+                Deconv::from_iokk(&values(5 * 3 * 16, 6), values(3, 7), [5, 3, 4], 2, 1).forward(&x)
+            }),
+        ];
+        for (name, run) in checks {
+            let clean = run().data.clone();
+            poison();
+            assert_eq!(run().data, clean, "{name}");
+        }
+        let planar = values(2 * 7 * 6 * 6, 8);
+        let clean = Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data.clone();
+        poison();
+        assert_eq!(Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data, clean);
+    }
+
+    #[test]
+    fn a_given_buffer_comes_back_without_a_new_allocation() {
+        let mut b = take(1000);
+        assert_eq!(b.len(), 1000);
+        b.iter_mut().for_each(|v| *v = 7.0);
+        let at = b.as_ptr();
+        give(b);
+        let again = take(600);
+        assert_eq!(again.len(), 600);
+        assert_eq!(again.as_ptr(), at, "the kept buffer is reused");
+        // Not zeroed: the earlier values are still there.
+        assert!(again.iter().all(|&v| v == 7.0));
+        give(again);
+        // Growing past the earlier length zero-fills only the new part.
+        let grown = take(1000);
+        assert!(grown[..600].iter().all(|&v| v == 7.0));
+        assert!(grown[600..].iter().all(|&v| v == 0.0));
+    }
+}
