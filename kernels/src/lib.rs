@@ -275,10 +275,11 @@ thread_local! {
     static UNIT_SCRATCH: RefCell<UnitScratch> = const { RefCell::new(UnitScratch::new()) };
 }
 
-/// A work unit's tiles (output index, pixels, their blocks in `all`), the first block of each
-/// not yet finished, and the blocks of one part: kept per thread, not allocated per unit.
+/// A work unit's tiles (output index, pixels, output pixels between them, their blocks in
+/// `all`), the first block of each not yet finished, and the blocks of one part: kept per
+/// thread, not allocated per unit.
 struct UnitScratch {
-    tiles: Vec<(usize, usize, Range<usize>)>,
+    tiles: Vec<(usize, usize, usize, Range<usize>)>,
     all: Vec<Block>,
     cursors: Vec<usize>,
     blocks: Vec<Block>,
@@ -339,8 +340,17 @@ fn tap_major(
     out
 }
 
-/// A tile of a strided convolution: batch, output row, row segment, first pixel, pixels.
-type LayerTile = (usize, usize, usize, usize, usize);
+/// A tile of a strided convolution: `count` output pixels of image `b` from (`oy`, `ox`),
+/// along the row or, for `down`, down the column, all in row segment `si`.
+#[derive(Clone, Copy)]
+struct LayerTile {
+    b: usize,
+    oy: usize,
+    ox: usize,
+    si: usize,
+    count: usize,
+    down: bool,
+}
 
 /// Tiles per work unit of a strided convolution: enough that the weights of a part, brought
 /// into L1 by the first, serve several.
@@ -686,9 +696,10 @@ impl Conv {
 
     /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read every view of
     /// the input in place (maps at most 16 wide: one zero-padded copy) as strided matrices, one
-    /// per kernel row or tap, in tiles along a row cut where a tap enters or leaves the image,
-    /// so that no tile reads padding and taps outside are skipped, not multiplied by zeros
-    /// (most of a dilated layer on a small map); the reduction runs in parts whose weights stay
+    /// per kernel row or tap, in tiles along a row cut where a tap enters or leaves the image
+    /// (border pixels in tiles down their column), so that no tile reads padding and taps
+    /// outside are skipped, not multiplied by zeros (most of a dilated layer on a small map);
+    /// the reduction runs in parts whose weights stay
     /// in L1 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
     /// weights is the cost) gather their patches into one tile, so each weight is read once.
     fn run_micro(
@@ -711,33 +722,38 @@ impl Conv {
         let oc = out.channels;
         let c_base = SyncMut(out.data.as_mut_ptr());
         let res = residual.map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels));
-        let tile_at = |blocks: &[Block], row: usize, col: usize, width: usize| {
-            let (residual, residual_stride) = match &res {
-                // SAFETY (here and below): `row < batch * oh * ow` and `col < n`.
-                Some((r, stride)) => (unsafe { r.get().add(row * stride + col) }, *stride),
-                None => (std::ptr::null(), 0),
+        // `rows_apart`: output pixels from one row of the tile to the next.
+        let tile_at =
+            |blocks: &[Block], row: usize, rows_apart: usize, col: usize, width: usize| {
+                let (residual, residual_stride) = match &res {
+                    // SAFETY (here and below): `row < batch * oh * ow` and `col < n`.
+                    Some((r, stride)) => (
+                        unsafe { r.get().add(row * stride + col) },
+                        stride * rows_apart,
+                    ),
+                    None => (std::ptr::null(), 0),
+                };
+                Tile {
+                    blocks: blocks.as_ptr(),
+                    block_count: blocks.len(),
+                    b: unsafe {
+                        pw.data()
+                            .as_ptr()
+                            .add((col / packed::LANES) * k * packed::LANES)
+                    },
+                    panel_stride: k * packed::LANES,
+                    c: unsafe { c_base.get().add(row * oc + offset + col) },
+                    ldc: oc * rows_apart,
+                    bias: unsafe { pw.bias.as_ptr().add(col) },
+                    residual,
+                    residual_stride,
+                    relu,
+                    width,
+                    accumulate: false,
+                    last: true,
+                    prefetch: false,
+                }
             };
-            Tile {
-                blocks: blocks.as_ptr(),
-                block_count: blocks.len(),
-                b: unsafe {
-                    pw.data()
-                        .as_ptr()
-                        .add((col / packed::LANES) * k * packed::LANES)
-                },
-                panel_stride: k * packed::LANES,
-                c: unsafe { c_base.get().add(row * oc + offset + col) },
-                ldc: oc,
-                bias: unsafe { pw.bias.as_ptr().add(col) },
-                residual,
-                residual_stride,
-                relu,
-                width,
-                accumulate: false,
-                last: true,
-                prefetch: false,
-            }
-        };
         let panels = pw.panels();
         if batch * oh * ow > MAX_ONE_PANEL_ROWS {
             // Narrow maps with taps one pixel apart read one zero-padded copy (small at these
@@ -803,13 +819,49 @@ impl Conv {
             let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
             let parts = k.div_ceil(kc_max);
             let groups = panels.div_ceil(group_panels);
-            // Every tile of the output, row by row.
+            // Every tile of the output, row by row; but the few pixels of a border segment
+            // would be tiles of one pixel (one chain of dependent multiply-adds, a quarter of
+            // the speed), so in the rows where every kernel row is inside, border pixels are
+            // tiles down their column, `s * iw` pixels apart in the input.
+            let interior = |oy: usize| row_taps[oy] == (0..kk);
+            let by_column = |sg: &Segment| sg.taps != (0..kk);
             let mut layer_tiles: Vec<LayerTile> = Vec::new();
             for b in 0..batch {
                 for oy in 0..oh {
                     for (si, sg) in segments.iter().enumerate() {
+                        if interior(oy) && by_column(sg) {
+                            continue;
+                        }
                         for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
-                            layer_tiles.push((b, oy, si, sg.start + x0, count));
+                            let (ox, down) = (sg.start + x0, false);
+                            layer_tiles.push(LayerTile {
+                                b,
+                                oy,
+                                ox,
+                                si,
+                                count,
+                                down,
+                            });
+                        }
+                    }
+                }
+                // The interior rows are one run (the taps inside shrink at both ends only).
+                let first = (0..oh).find(|&oy| interior(oy)).unwrap_or(oh);
+                let rows = (first..oh).take_while(|&oy| interior(oy)).count();
+                for (si, sg) in segments.iter().enumerate().filter(|(_, sg)| by_column(sg)) {
+                    for ox in sg.start..sg.end {
+                        for (y0, count) in packed::balanced_tiles(rows, max_rows) {
+                            let (oy, down) = (first + y0, true);
+                            if count > 0 {
+                                layer_tiles.push(LayerTile {
+                                    b,
+                                    oy,
+                                    ox,
+                                    si,
+                                    count,
+                                    down,
+                                });
+                            }
                         }
                     }
                 }
@@ -823,8 +875,10 @@ impl Conv {
             let weights_major = k * n > batch * ih * iw * cin;
             // A tile's blocks, whole and in reduction order: per kernel row and column inside
             // the image, per view.
-            let tile_blocks = |&(b, oy, si, ox0, _): &LayerTile, out: &mut Vec<Block>| {
-                let sg = &segments[si];
+            let tile_blocks = |t: &LayerTile, out: &mut Vec<Block>| {
+                let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &segments[t.si]);
+                // Input pixels between the tile's rows.
+                let lda = if t.down { s * iw } else { s };
                 for ky in row_taps[oy].clone() {
                     let iy = oy * s + ky * d - p;
                     let taps = if whole_rows {
@@ -845,7 +899,7 @@ impl Conv {
                             };
                             out.push(Block {
                                 a,
-                                lda: s * pixel,
+                                lda: lda * pixel,
                                 kc,
                                 w_row: (ky * kk + kx) * cin + row0,
                             });
@@ -853,7 +907,7 @@ impl Conv {
                     }
                 }
             };
-            let output_of = |&(b, oy, _, ox0, _): &LayerTile| (b * oh + oy) * ow + ox0;
+            let output_of = |t: &LayerTile| (t.b * oh + t.oy) * ow + t.ox;
             let unit = |u: usize| {
                 let (chunk, g) = if weights_major {
                     (u % chunks, u / chunks)
@@ -879,16 +933,19 @@ impl Conv {
                     for tile in unit_tiles {
                         let start = all.len();
                         tile_blocks(tile, all);
-                        tiles.push((output_of(tile), tile.4, start..all.len()));
+                        let rows_apart = if tile.down { ow } else { 1 };
+                        let blocks = start..all.len();
+                        tiles.push((output_of(tile), tile.count, rows_apart, blocks));
                     }
                     // Per tile, its first block not yet finished by the parts before.
                     cursors.clear();
-                    cursors.extend(tiles.iter().map(|t| t.2.start));
+                    cursors.extend(tiles.iter().map(|t| t.3.start));
                     for part in 0..parts {
                         let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
                         let last = part + 1 == parts;
                         let mut first = true;
-                        for ((output, count, range), cursor) in tiles.iter().zip(cursors.iter_mut())
+                        for ((output, count, rows_apart, range), cursor) in
+                            tiles.iter().zip(cursors.iter_mut())
                         {
                             blocks.clear();
                             while *cursor < range.end && all[*cursor].w_row < part_rows.end {
@@ -911,7 +968,7 @@ impl Conv {
                             if blocks.is_empty() && !last {
                                 continue;
                             }
-                            let mut t = tile_at(blocks, *output, col, width);
+                            let mut t = tile_at(blocks, *output, *rows_apart, col, width);
                             // Whether an earlier part of the reduction wrote this tile.
                             t.accumulate =
                                 !range.is_empty() && all[range.start].w_row < part_rows.start;
@@ -951,7 +1008,7 @@ impl Conv {
                     kc: k,
                     w_row: 0,
                 };
-                let tile = tile_at(std::slice::from_ref(&block), 0, col, width);
+                let tile = tile_at(std::slice::from_ref(&block), 0, 1, col, width);
                 // SAFETY: the tile describes `patches`, one panel and its own output columns.
                 unsafe { packed::packed_tile(m, &tile) };
             };
