@@ -20,41 +20,75 @@ pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics
         out[2 * n..].fill(-1.0);
         return;
     }
-    // Every pixel back-projected once (each is a neighbour of four others).
-    let mut points = Vec::with_capacity(n);
-    for (y, row) in d.chunks_exact(w).enumerate() {
-        points.extend(
-            row.iter()
-                .enumerate()
-                .map(|(x, &z)| k.deproject(x as f64, y as f64, f64::from(z))),
-        );
+    // Every pixel back-projected once (each is a neighbour of four others), as three planes
+    // so that the interior loop below runs on whole vectors.
+    let mut points = [vec![0.0f64; n], vec![0.0f64; n], vec![0.0f64; n]];
+    for (i, &z) in d.iter().enumerate() {
+        let p = k.deproject((i % w) as f64, (i / w) as f64, f64::from(z));
+        for (plane, c) in points.iter_mut().zip(p) {
+            plane[i] = c;
+        }
     }
-    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let [px, py, pz] = &points;
     let (nx, rest) = out.split_at_mut(n);
     let (ny, nz) = rest.split_at_mut(n);
     for y in 0..h {
-        let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let du = sub(points[y * w + x1], points[y * w + x0]);
-            let dv = sub(points[y1 * w + x], points[y0 * w + x]);
-            let mut nrm = [
-                du[1] * dv[2] - du[2] * dv[1],
-                du[2] * dv[0] - du[0] * dv[2],
-                du[0] * dv[1] - du[1] * dv[0],
-            ];
-            let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
-            if len > 0.0 && len.is_finite() {
-                let flip = if nrm[2] > 0.0 { -1.0 } else { 1.0 };
-                nrm = nrm.map(|c| flip * c / len);
-            } else {
-                nrm = [0.0, 0.0, -1.0];
-            }
-            let i = y * w + x;
-            nx[i] = nrm[0] as f32;
-            ny[i] = nrm[1] as f32;
-            nz[i] = nrm[2] as f32;
+        let (r0, r, r1) = (y.saturating_sub(1) * w, y * w, (y + 1).min(h - 1) * w);
+        // The tangents of pixel `x` from its left/right (`a`, `b`) and upper/lower (`c`, `d`)
+        // neighbours' indices; the borders with one-sided differences.
+        let mut border = |x: usize, a: usize, b: usize, c: usize, d: usize| {
+            let du = [px[b] - px[a], py[b] - py[a], pz[b] - pz[a]];
+            let dv = [px[d] - px[c], py[d] - py[c], pz[d] - pz[c]];
+            [nx[r + x], ny[r + x], nz[r + x]] = facing_normal(du, dv);
+        };
+        border(0, r, r + 1, r0, r1);
+        border(w - 1, r + w - 2, r + w - 1, r0 + w - 1, r1 + w - 1);
+        // In between, slices of one length (no bounds checks, so the loop vectorises): each
+        // plane's left, right, upper and lower neighbours.
+        let m = w - 2;
+        fn around(p: &[f64], [r0, r, r1, m]: [usize; 4]) -> [&[f64]; 4] {
+            [
+                &p[r..][..m],
+                &p[r + 2..][..m],
+                &p[r0 + 1..][..m],
+                &p[r1 + 1..][..m],
+            ]
         }
+        let at = [r0, r, r1, m];
+        let ([xl, xr, xu, xd], [yl, yr, yu, yd], [zl, zr, zu, zd]) =
+            (around(px, at), around(py, at), around(pz, at));
+        let (ox, oy, oz) = (
+            &mut nx[r + 1..][..m],
+            &mut ny[r + 1..][..m],
+            &mut nz[r + 1..][..m],
+        );
+        for i in 0..m {
+            let du = [xr[i] - xl[i], yr[i] - yl[i], zr[i] - zl[i]];
+            let dv = [xd[i] - xu[i], yd[i] - yu[i], zd[i] - zu[i]];
+            [ox[i], oy[i], oz[i]] = facing_normal(du, dv);
+        }
+    }
+}
+
+/// The unit normal of tangents `du`, `dv` turned to face the camera (Nz <= 0); straight at the
+/// camera where they are degenerate.
+#[inline(always)]
+fn facing_normal(du: [f64; 3], dv: [f64; 3]) -> [f32; 3] {
+    let nrm = [
+        du[1] * dv[2] - du[2] * dv[1],
+        du[2] * dv[0] - du[0] * dv[2],
+        du[0] * dv[1] - du[1] * dv[0],
+    ];
+    let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+    let flip = if nrm[2] > 0.0 { -1.0 } else { 1.0 };
+    let ok = len > 0.0 && len.is_finite();
+    // One division for the three components.
+    let scale = flip / len;
+    let unit = nrm.map(|c| c * scale);
+    if ok {
+        unit.map(|c| c as f32)
+    } else {
+        [0.0, 0.0, -1.0]
     }
 }
 

@@ -130,19 +130,41 @@ struct Bilinear {
     ay: f32,
 }
 
+/// Along one side of `n` pixels, the two neighbours of position `p` (clamped to the edges) and
+/// the fraction between them.
+#[derive(Clone, Copy)]
+struct AxisTaps {
+    lo: usize,
+    hi: usize,
+    frac: f32,
+}
+
+impl AxisTaps {
+    fn at(n: usize, p: f64) -> Self {
+        let p = p.clamp(0.0, (n - 1) as f64);
+        let lo = p as usize; // non-negative, so truncation is floor
+        Self {
+            lo,
+            hi: (lo + 1).min(n - 1),
+            frac: (p - lo as f64) as f32,
+        }
+    }
+}
+
 impl Bilinear {
     fn at(w: usize, h: usize, x: f64, y: f64) -> Self {
-        let x = x.clamp(0.0, (w - 1) as f64);
-        let y = y.clamp(0.0, (h - 1) as f64);
-        let (x0, y0) = (x as usize, y as usize); // non-negative, so truncation is floor
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        Self::of(w, AxisTaps::at(w, x), AxisTaps::at(h, y))
+    }
+
+    /// From the taps along x and along y of an image `w` wide.
+    fn of(w: usize, x: AxisTaps, y: AxisTaps) -> Self {
         Self {
-            i00: y0 * w + x0,
-            i10: y0 * w + x1,
-            i01: y1 * w + x0,
-            i11: y1 * w + x1,
-            ax: (x - x0 as f64) as f32,
-            ay: (y - y0 as f64) as f32,
+            i00: y.lo * w + x.lo,
+            i10: y.lo * w + x.hi,
+            i01: y.hi * w + x.lo,
+            i11: y.hi * w + x.hi,
+            ax: x.frac,
+            ay: y.frac,
         }
     }
 
@@ -248,24 +270,54 @@ fn warp_planes(
     let step = |p: [f64; 2]| [p[0] - origin[0], p[1] - origin[1]];
     let du = step(warp.to_source(1.0, 0.0));
     let dv = step(warp.to_source(0.0, 1.0));
-    for v in 0..n {
-        for u in 0..n {
-            let (uf, vf) = (u as f64, v as f64);
-            let x = origin[0] + uf * du[0] + vf * dv[0];
-            let y = origin[1] + uf * du[1] + vf * dv[1];
-            let b = Bilinear::at(w, h, x, y);
-            let i = v * n + u;
-            let pixel = |p: usize| &rgb[p * 3..p * 3 + 3];
-            let taps = [pixel(b.i00), pixel(b.i10), pixel(b.i01), pixel(b.i11)];
-            for c in 0..3 {
-                rgb_planes[c * n * n + i] = b.mix(taps.map(|t| UNIT[usize::from(t[c])]));
+    if du[1] == 0.0 && dv[0] == 0.0 {
+        // Unturned (every inference crop): x depends on u only and y on v only, so the taps
+        // along each side are worked out once per column and row, not per pixel. The same
+        // values as below: the terms left out are exact zeros.
+        let columns: Vec<AxisTaps> = (0..n)
+            .map(|u| AxisTaps::at(w, origin[0] + u as f64 * du[0]))
+            .collect();
+        for v in 0..n {
+            let row = AxisTaps::at(h, origin[1] + v as f64 * dv[1]);
+            for (u, &column) in columns.iter().enumerate() {
+                let b = Bilinear::of(w, column, row);
+                sample_pixel(rgb, depth, rgb_planes, out_depth, v * n + u, &b);
             }
-            out_depth[i] = b.sample(|p| depth[p]);
+        }
+    } else {
+        for v in 0..n {
+            for u in 0..n {
+                let (uf, vf) = (u as f64, v as f64);
+                let x = origin[0] + uf * du[0] + vf * dv[0];
+                let y = origin[1] + uf * du[1] + vf * dv[1];
+                let b = Bilinear::at(w, h, x, y);
+                sample_pixel(rgb, depth, rgb_planes, out_depth, v * n + u, &b);
+            }
         }
     }
     let k = warp.intrinsics(&intrinsics_or_default(intrinsics, w as u32, h as u32));
     add_normals(&mut out, &k);
     out
+}
+
+/// Output pixel `i` of the colour planes (each `out_depth.len()` long) and the depth plane,
+/// sampled at `b` (a function, not a closure: inlined into both loops of [`warp_planes`]).
+#[inline(always)]
+fn sample_pixel(
+    rgb: &[u8],
+    depth: &[f32],
+    rgb_planes: &mut [f32],
+    out_depth: &mut [f32],
+    i: usize,
+    b: &Bilinear,
+) {
+    let plane = out_depth.len();
+    let pixel = |p: usize| &rgb[p * 3..p * 3 + 3];
+    let taps = [pixel(b.i00), pixel(b.i10), pixel(b.i01), pixel(b.i11)];
+    for c in 0..3 {
+        rgb_planes[c * plane + i] = b.mix(taps.map(|t| UNIT[usize::from(t[c])]));
+    }
+    out_depth[i] = b.sample(|p| depth[p]);
 }
 
 /// Nearest-pixel resample of a colour image through a warp, for drawing and tests.
@@ -303,6 +355,51 @@ mod tests {
         let out = w.rect_to_output(&r);
         assert!((out.angle - 0.7).abs() < 1e-9);
         assert!((out.width - 60.0 * 224.0 / 320.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn warps_sample_each_output_pixel_at_its_source_position() {
+        // A frame with texture and a depth ramp with holes (filled by `PreparedFrame`).
+        let (w, h) = (97u32, 73u32);
+        let rgb = RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 7 + y) as u8, (x * y) as u8, (255 - x * 3) as u8])
+        });
+        let depth = crate::frame::DepthImage::from_fn(w, h, |x, y| {
+            let z = 0.5 + 0.004 * x as f32 + 0.002 * y as f32;
+            image::Luma([if (x + 2 * y) % 23 == 0 { f32::NAN } else { z }])
+        });
+        let frame = RgbdFrame::new(rgb, depth, None).unwrap();
+        let prepared = PreparedFrame::new(&frame);
+        // Unturned (columns and rows worked out once), turned (per pixel), partly outside.
+        for (center, size, angle, output) in [
+            ([48.0, 36.0], 60.0, 0.0, 32),
+            ([10.3, 60.7], 41.5, 0.0, 45),
+            ([50.0, 30.0], 50.0, 0.4, 40),
+        ] {
+            let warp = CropWarp {
+                angle,
+                ..CropWarp::crop(center, size, output)
+            };
+            let out = prepared.warp(&warp);
+            let n = output as usize;
+            for v in 0..n {
+                for u in 0..n {
+                    let [x, y] = warp.to_source(u as f64, v as f64);
+                    let b = Bilinear::at(w as usize, h as usize, x, y);
+                    let mut expect: Vec<f32> = (0..3)
+                        .map(|c| b.sample(|p| f32::from(prepared.rgb[p * 3 + c]) / 255.0))
+                        .collect();
+                    expect.push(b.sample(|p| prepared.depth[p]));
+                    for (c, e) in expect.iter().enumerate() {
+                        let got = out.at(c, u, v);
+                        assert!(
+                            (got - e).abs() < 1e-5,
+                            "{angle} ({u}, {v}) plane {c}: {got} vs {e}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
