@@ -107,8 +107,9 @@ fn check_layout(
 
 const RGB_ENCODINGS: &str = "rgb8, bgr8, rgba8, bgra8 or mono8";
 
-/// A colour image from rgb8, bgr8, rgba8, bgra8 or mono8.
-pub fn rgb_from_msg(msg: &Image) -> Result<RgbImage, InputError> {
+/// A colour image from rgb8, bgr8, rgba8, bgra8 or mono8. Takes the message: a packed rgb8
+/// frame (the common case, already our layout) keeps its buffer, uncopied.
+pub fn rgb_from_msg(msg: Image) -> Result<RgbImage, InputError> {
     const TOPIC: &str = "rgb/image";
     // (bytes per pixel, index of R, G, B)
     let (bpp, order): (u64, [usize; 3]) = match msg.encoding.as_str() {
@@ -125,13 +126,14 @@ pub fn rgb_from_msg(msg: &Image) -> Result<RgbImage, InputError> {
             })
         }
     };
-    let step = check_layout(TOPIC, msg, bpp)?;
+    let step = check_layout(TOPIC, &msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
     let bpp = bpp as usize;
     if msg.encoding == "rgb8" && step == w * 3 {
-        // The common case is already our layout: one copy.
-        return Ok(RgbImage::from_raw(msg.width, msg.height, msg.data.to_vec())
-            .expect("length checked against step x height"));
+        return Ok(
+            RgbImage::from_raw(msg.width, msg.height, msg.data.into_vec())
+                .expect("length checked against step x height"),
+        );
     }
     let mut out = Vec::with_capacity(w * h * 3);
     for row in msg.data.chunks_exact(step).take(h) {
@@ -160,15 +162,12 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     let step = check_layout(TOPIC, msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
     let big = msg.is_bigendian != 0;
-    // Filled in place row by row, with selects rather than branches, so the loops vectorise.
-    let mut out = vec![0.0f32; w * h];
-    for (row, dst) in msg
-        .data
-        .chunks_exact(step)
-        .zip(out.chunks_exact_mut(w.max(1)))
-    {
+    // Appended row by row (no zero fill first), with selects rather than branches, so the
+    // loops vectorise.
+    let mut out = Vec::with_capacity(w * h);
+    for row in msg.data.chunks_exact(step).take(h) {
         if millimetres {
-            for (d, b) in dst.iter_mut().zip(row[..w * 2].chunks_exact(2)) {
+            out.extend(row[..w * 2].chunks_exact(2).map(|b| {
                 let b: [u8; 2] = b.try_into().expect("chunks of 2");
                 let mm = if big {
                     u16::from_be_bytes(b)
@@ -176,10 +175,14 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
                     u16::from_le_bytes(b)
                 };
                 let m = f32::from(mm) / 1000.0;
-                *d = if mm == 0 { f32::NAN } else { m };
-            }
+                if mm == 0 {
+                    f32::NAN
+                } else {
+                    m
+                }
+            }));
         } else {
-            for (d, b) in dst.iter_mut().zip(row[..w * 4].chunks_exact(4)) {
+            out.extend(row[..w * 4].chunks_exact(4).map(|b| {
                 // One 4-byte load (byte-by-byte assembly costs several times more).
                 let b: [u8; 4] = b.try_into().expect("chunks of 4");
                 let m = if big {
@@ -187,8 +190,12 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
                 } else {
                     f32::from_le_bytes(b)
                 };
-                *d = if is_valid_depth(m) { m } else { f32::NAN };
-            }
+                if is_valid_depth(m) {
+                    m
+                } else {
+                    f32::NAN
+                }
+            }));
         }
     }
     // An all-NaN depth is refused with the frame (`FrameError::NoValidDepth`).
@@ -341,29 +348,29 @@ mod tests {
     #[test]
     fn colour_orders_and_padding() {
         // 2x1 with two bytes of row padding.
-        let rgb = rgb_from_msg(&image("rgb8", 2, 1, 8, vec![1, 2, 3, 4, 5, 6, 0, 0])).unwrap();
+        let rgb = rgb_from_msg(image("rgb8", 2, 1, 8, vec![1, 2, 3, 4, 5, 6, 0, 0])).unwrap();
         assert_eq!(rgb.as_raw(), &vec![1, 2, 3, 4, 5, 6]);
-        let packed = rgb_from_msg(&image("rgb8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        let packed = rgb_from_msg(image("rgb8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
         assert_eq!(packed, rgb);
-        let bgr = rgb_from_msg(&image("bgr8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        let bgr = rgb_from_msg(image("bgr8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
         assert_eq!(bgr.as_raw(), &vec![3, 2, 1, 6, 5, 4]);
-        let bgra = rgb_from_msg(&image("bgra8", 1, 1, 4, vec![1, 2, 3, 9])).unwrap();
+        let bgra = rgb_from_msg(image("bgra8", 1, 1, 4, vec![1, 2, 3, 9])).unwrap();
         assert_eq!(bgra.as_raw(), &vec![3, 2, 1]);
-        let mono = rgb_from_msg(&image("mono8", 1, 1, 1, vec![7])).unwrap();
+        let mono = rgb_from_msg(image("mono8", 1, 1, 1, vec![7])).unwrap();
         assert_eq!(mono.as_raw(), &vec![7, 7, 7]);
     }
 
     #[test]
     fn bad_images_are_refused_with_the_reason() {
-        let e = rgb_from_msg(&image("yuv422", 2, 2, 4, vec![0; 8])).unwrap_err();
+        let e = rgb_from_msg(image("yuv422", 2, 2, 4, vec![0; 8])).unwrap_err();
         assert_eq!(e.kind(), "encoding");
-        let e = rgb_from_msg(&image("rgb8", 2, 2, 5, vec![0; 10])).unwrap_err();
+        let e = rgb_from_msg(image("rgb8", 2, 2, 5, vec![0; 10])).unwrap_err();
         assert_eq!(e.kind(), "step");
-        let e = rgb_from_msg(&image("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
+        let e = rgb_from_msg(image("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
         assert_eq!(e.kind(), "data_length");
-        let e = rgb_from_msg(&image("rgb8", 0, 2, 0, vec![])).unwrap_err();
+        let e = rgb_from_msg(image("rgb8", 0, 2, 0, vec![])).unwrap_err();
         assert_eq!(e.kind(), "empty");
-        let e = rgb_from_msg(&image("rgb8", 100_000, 100_000, 300_000, vec![])).unwrap_err();
+        let e = rgb_from_msg(image("rgb8", 100_000, 100_000, 300_000, vec![])).unwrap_err();
         assert_eq!(e.kind(), "too_large");
         // step x height overflowing u32 arithmetic must not wrap.
         let e = depth_from_msg(&image("32FC1", 70_000, 70_000, u32::MAX, vec![])).unwrap_err();

@@ -532,7 +532,7 @@ fn inference_loop(s: &Shared, out: &Outputs) {
             continue;
         };
         // Whatever goes wrong with one frame, the node keeps serving the next.
-        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, &rgb, &depth)));
+        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, rgb, &depth)));
         match outcome {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
@@ -575,8 +575,9 @@ impl std::fmt::Display for FrameSkip {
     }
 }
 
-fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Result<(), FrameSkip> {
+fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Result<(), FrameSkip> {
     let start = Instant::now();
+    let header: Header = rgb_msg.header.clone();
     let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
     let depth = convert::depth_from_msg(depth_msg).map_err(FrameSkip::Input)?;
     let (w, h) = rgb.dimensions();
@@ -589,7 +590,6 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: &Image, depth_msg: &Image) -> Res
             .ok()
     });
     let converted = start.elapsed();
-    let header: Header = rgb_msg.header.clone();
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
     let frame = RgbdFrame::new(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
