@@ -39,7 +39,7 @@ fn shape(m: &Maps) -> [usize; 4] {
 }
 
 /// Makes glibc's allocator keep freed memory for reuse instead of returning it to the system:
-/// every layer's output and padded input are new buffers, and with the default thresholds most
+/// buffers of every size come and go each frame, and with the default thresholds most
 /// of them come back as fresh pages whose faults cost as much as the small layers themselves.
 /// Process-wide, so the binaries call it once at start; elsewhere it does nothing.
 pub fn retain_freed_memory() {
@@ -360,26 +360,6 @@ const TILES_PER_UNIT: usize = 8;
 /// stay in L1 while every tile of a unit uses them.
 const PART_FLOATS: usize = 8 * 1024;
 
-/// The views' channels side by side, in maps with `padding` zero pixels around each side.
-fn pad_inputs(inputs: &[View], padding: usize, channels: usize) -> Vec<f32> {
-    let first = inputs[0].maps;
-    let (h, w) = (first.height, first.width);
-    let (hs, ws) = (h + 2 * padding, w + 2 * padding);
-    let mut out = vec![0.0; first.batch * hs * ws * channels];
-    for (r, dst) in out.chunks_mut(ws * channels).enumerate() {
-        let (b, y) = (r / hs, r % hs);
-        if y < padding || y >= h + padding {
-            continue;
-        }
-        let src_row = (b * h + y - padding) * w;
-        let dst = &mut dst[padding * channels..(padding + w) * channels];
-        for (x, px) in dst.chunks_exact_mut(channels).enumerate() {
-            gather_pixel(inputs, src_row + x, px);
-        }
-    }
-    out
-}
-
 /// The kernel taps `t` whose input position `o * stride + t * dilation - padding` along one
 /// side lies inside `0..n`: always one run.
 fn taps_inside(
@@ -695,11 +675,10 @@ impl Conv {
     }
 
     /// [`Conv::run`] on the micro-kernels. Outputs of more than 24 pixels read every view of
-    /// the input in place (maps at most 16 wide: one zero-padded copy) as strided matrices, one
-    /// per kernel row or tap, in tiles along a row cut where a tap enters or leaves the image
-    /// (border pixels in tiles down their column), so that no tile reads padding and taps
-    /// outside are skipped, not multiplied by zeros (most of a dilated layer on a small map);
-    /// the reduction runs in parts whose weights stay
+    /// the input in place as strided matrices, one per kernel row or tap, in tiles along a row
+    /// cut where a tap enters or leaves the image (border pixels in tiles down their column),
+    /// so that no tile reads padding and taps outside are skipped, not multiplied by zeros
+    /// (most of a dilated layer on a small map); the reduction runs in parts whose weights stay
     /// in L1 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
     /// weights is the cost) gather their patches into one tile, so each weight is read once.
     fn run_micro(
@@ -756,25 +735,6 @@ impl Conv {
             };
         let panels = pw.panels();
         if batch * oh * ow > MAX_ONE_PANEL_ROWS {
-            // Narrow maps with taps one pixel apart read one zero-padded copy (small at these
-            // sizes), so that their rows are whole tiles, not single-pixel tiles at each border
-            // (a quarter of a 7-wide row, at a quarter of the speed).
-            let padded = (d == 1 && p > 0 && ow <= 16).then(|| Maps {
-                batch,
-                height: ih + 2 * p,
-                width: iw + 2 * p,
-                channels: cin,
-                data: pad_inputs(inputs, p, cin),
-            });
-            let padded_view;
-            let (inputs, ih, iw, p) = match &padded {
-                Some(m) => {
-                    padded_view = [m.view()];
-                    (&padded_view[..], m.height, m.width, 0)
-                }
-                None => (inputs, ih, iw, p),
-            };
-            let first = inputs[0].maps;
             // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
             // whole batch: one long row of output pixels.
             let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
