@@ -20,8 +20,8 @@ pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics
         out[2 * n..].fill(-1.0);
         return;
     }
-    // Every pixel back-projected once (each is a neighbour of four others), as three planes
-    // so that the interior loop below runs on whole vectors.
+    // Every pixel back-projected once (each is a neighbour of four others), as three planes:
+    // a pixel's neighbours are then runs of each plane.
     let mut points = [vec![0.0f64; n], vec![0.0f64; n], vec![0.0f64; n]];
     for (i, &z) in d.iter().enumerate() {
         let p = k.deproject((i % w) as f64, (i / w) as f64, f64::from(z));
@@ -30,6 +30,16 @@ pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics
         }
     }
     let [px, py, pz] = &points;
+    // The left, right, upper and lower neighbours of the interior pixels of row `r` (rows `r0`
+    // above, `r1` below), `m` of them, in one plane.
+    fn around(p: &[f64], [r0, r, r1, m]: [usize; 4]) -> [&[f64]; 4] {
+        [
+            &p[r..][..m],
+            &p[r + 2..][..m],
+            &p[r0 + 1..][..m],
+            &p[r1 + 1..][..m],
+        ]
+    }
     let (nx, rest) = out.split_at_mut(n);
     let (ny, nz) = rest.split_at_mut(n);
     for y in 0..h {
@@ -43,17 +53,8 @@ pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics
         };
         border(0, r, r + 1, r0, r1);
         border(w - 1, r + w - 2, r + w - 1, r0 + w - 1, r1 + w - 1);
-        // In between, slices of one length (no bounds checks, so the loop vectorises): each
-        // plane's left, right, upper and lower neighbours.
+        // In between, slices of one length, so the loop runs without bounds checks.
         let m = w - 2;
-        fn around(p: &[f64], [r0, r, r1, m]: [usize; 4]) -> [&[f64]; 4] {
-            [
-                &p[r..][..m],
-                &p[r + 2..][..m],
-                &p[r0 + 1..][..m],
-                &p[r1 + 1..][..m],
-            ]
-        }
         let at = [r0, r, r1, m];
         let ([xl, xr, xu, xd], [yl, yr, yu, yd], [zl, zr, zu, zd]) =
             (around(px, at), around(py, at), around(pz, at));
