@@ -4,25 +4,32 @@
 
 use std::cell::RefCell;
 
-/// Most buffers one thread keeps: a forward has a few maps alive at a time, so a few more
-/// cover every size it asks for.
-const KEPT: usize = 16;
+/// Most buffers one thread keeps: enough for one of every map size a network's frame asks for,
+/// so that each finds its own size again the next frame.
+const KEPT: usize = 48;
 
 thread_local! {
     static FREE: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
 }
 
-/// A buffer of `len` floats holding whatever an earlier user left (zeros where it grew).
+/// A buffer of `len` floats holding whatever an earlier user left (zeros if new).
 pub(crate) fn take(len: usize) -> Vec<f32> {
     let kept = FREE
         .try_with(|free| {
             let mut free = free.try_borrow_mut().ok()?;
-            // The smallest kept buffer that holds `len`, so that large ones stay for large maps.
-            let (i, _) = free
-                .iter()
-                .enumerate()
-                .filter(|(_, b)| b.capacity() >= len)
-                .min_by_key(|(_, b)| b.capacity())?;
+            // A kept buffer of exactly `len` (a network asks for the same sizes every frame),
+            // else the shortest one at most twice as long, cut to `len`. Never one that would
+            // have to grow: a cut buffer does not know its old length, so growing it means
+            // zero-filling, and a reused wrong size pushes the right one out of its place.
+            let exact = || free.iter().position(|b| b.len() == len);
+            let longer = || {
+                let longer = free
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, b)| b.len() > len && b.len() <= 2 * len);
+                longer.min_by_key(|(_, b)| b.len()).map(|(i, _)| i)
+            };
+            let i = exact().or_else(longer)?;
             Some(free.swap_remove(i))
         })
         .ok()
@@ -60,11 +67,12 @@ mod tests {
     use super::*;
     use crate::{max_pool, Affine, Conv, Deconv, Maps};
 
-    /// Fills this thread's list with NaN buffers large enough for every map below.
-    fn poison() {
+    /// Fills this thread's list with NaN buffers of `len` floats (the size of the maps the
+    /// layer under test makes).
+    fn poison(len: usize) {
         FREE.with_borrow_mut(|free| {
             free.clear();
-            free.extend((0..KEPT).map(|_| vec![f32::NAN; 1 << 16]));
+            free.extend((0..KEPT).map(|_| vec![f32::NAN; len]));
         });
     }
 
@@ -89,7 +97,7 @@ mod tests {
 
     #[test]
     fn every_layer_writes_all_of_a_recycled_output() {
-        poison();
+        poison(64);
         let unwritten = Maps::to_overwrite(1, 4, 4, 4);
         assert!(
             unwritten.data.iter().all(|v| v.is_nan()),
@@ -117,7 +125,7 @@ mod tests {
                 d,
             );
             let clean = conv.forward(&[x.view()], true).data.clone();
-            poison();
+            poison(clean.len());
             let reused = conv.forward(&[x.view()], true);
             assert!(
                 reused
@@ -144,31 +152,38 @@ mod tests {
         ];
         for (name, run) in checks {
             let clean = run().data.clone();
-            poison();
+            poison(clean.len());
             assert_eq!(run().data, clean, "{name}");
         }
         let planar = values(2 * 7 * 6 * 6, 8);
         let clean = Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data.clone();
-        poison();
+        poison(clean.len());
         assert_eq!(Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data, clean);
     }
 
     #[test]
     fn a_given_buffer_comes_back_without_a_new_allocation() {
+        FREE.with_borrow_mut(Vec::clear);
         let mut b = take(1000);
         assert_eq!(b.len(), 1000);
         b.iter_mut().for_each(|v| *v = 7.0);
         let at = b.as_ptr();
         give(b);
-        let again = take(600);
-        assert_eq!(again.len(), 600);
+        let again = take(1000);
         assert_eq!(again.as_ptr(), at, "the kept buffer is reused");
         // Not zeroed: the earlier values are still there.
         assert!(again.iter().all(|&v| v == 7.0));
         give(again);
-        // Growing past the earlier length zero-fills only the new part.
-        let grown = take(1000);
-        assert!(grown[..600].iter().all(|&v| v == 7.0));
-        assert!(grown[600..].iter().all(|&v| v == 0.0));
+        // A somewhat smaller map takes it, cut; a much smaller one or a larger one gets a new
+        // zeroed buffer and leaves it for its own size.
+        let cut = take(600);
+        assert_eq!((cut.len(), cut.as_ptr()), (600, at));
+        give(cut);
+        let small = take(100);
+        assert_ne!(small.as_ptr(), at);
+        let large = take(601);
+        assert_ne!(large.as_ptr(), at);
+        assert!(small.iter().chain(&large).all(|&v| v == 0.0));
+        assert_eq!(take(600).as_ptr(), at);
     }
 }
