@@ -184,6 +184,7 @@ mod tests {
         let large = take(601);
         assert_ne!(large.as_ptr(), at);
         assert!(small.iter().chain(&large).all(|&v| v == 0.0));
-        assert_eq!(take(600).as_ptr(), at);
+        let again = take(600);
+        assert_eq!(again.as_ptr(), at);
     }
 }
