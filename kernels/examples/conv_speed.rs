@@ -28,21 +28,25 @@ fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usiz
         .collect();
     let conv = Conv::from_oihw(&w, vec![0.0; n], [n, cin, k], s, p, d);
     let out = conv.forward(&views, true);
-    // The fastest run in a second of runs: the least disturbed by whatever else shares the cores.
+    // The fastest run in a second of runs: the least disturbed by whatever else shares the cores
+    // (the median too, for how it runs under that load).
     let started = Instant::now();
-    let mut dt = f64::INFINITY;
+    let mut runs = Vec::new();
     while started.elapsed().as_secs_f64() < 1.0 {
         let t = Instant::now();
         std::hint::black_box(conv.forward(&views, true));
-        dt = dt.min(t.elapsed().as_secs_f64());
+        runs.push(t.elapsed().as_secs_f64());
     }
+    runs.sort_by(f64::total_cmp);
+    let (dt, median) = (runs[0], runs[runs.len() / 2]);
     let macs = (out.data.len() * cin * k * k) as f64;
     println!(
-        "{side}x{side}x{cin} -> {}x{}x{n}, {k}x{k}/{s} pad {p} dil {d}: {:.3} ms, {:.1} GMAC/s",
+        "{side}x{side}x{cin} -> {}x{}x{n}, {k}x{k}/{s} pad {p} dil {d}: {:.3} ms, {:.1} GMAC/s (median {:.3} ms)",
         out.height,
         out.width,
         dt * 1e3,
-        macs / dt / 1e9
+        macs / dt / 1e9,
+        median * 1e3
     );
 }
 
