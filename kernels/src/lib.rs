@@ -428,6 +428,66 @@ fn row_segments(
     segments
 }
 
+/// Every tile of a strided convolution's output (`batch` images of `oh` rows cut into
+/// `segments`, kernel rows `row_taps[oy]` inside per output row, tiles of at most `max_rows`),
+/// row by row; but the few pixels of a border segment would be tiles of one pixel (one chain of
+/// dependent multiply-adds, a quarter of the speed), so in the rows where every kernel row is
+/// inside, border pixels are tiles down their column, `stride * width` pixels apart in the input.
+fn layer_tiles(
+    batch: usize,
+    oh: usize,
+    segments: &[Segment],
+    row_taps: &[Range<usize>],
+    kernel: usize,
+    max_rows: usize,
+) -> Vec<LayerTile> {
+    let interior = |oy: usize| row_taps[oy] == (0..kernel);
+    let by_column = |sg: &Segment| sg.taps != (0..kernel);
+    let mut tiles = Vec::new();
+    for b in 0..batch {
+        for oy in 0..oh {
+            for (si, sg) in segments.iter().enumerate() {
+                if interior(oy) && by_column(sg) {
+                    continue;
+                }
+                for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
+                    let (ox, down) = (sg.start + x0, false);
+                    tiles.push(LayerTile {
+                        b,
+                        oy,
+                        ox,
+                        si,
+                        count,
+                        down,
+                    });
+                }
+            }
+        }
+        // The interior rows are one run (the taps inside shrink at both ends only).
+        let first = (0..oh).find(|&oy| interior(oy)).unwrap_or(oh);
+        let rows = (first..oh).take_while(|&oy| interior(oy)).count();
+        if rows == 0 {
+            continue;
+        }
+        for (si, sg) in segments.iter().enumerate().filter(|(_, sg)| by_column(sg)) {
+            for ox in sg.start..sg.end {
+                for (y0, count) in packed::balanced_tiles(rows, max_rows) {
+                    let (oy, down) = (first + y0, true);
+                    tiles.push(LayerTile {
+                        b,
+                        oy,
+                        ox,
+                        si,
+                        count,
+                        down,
+                    });
+                }
+            }
+        }
+    }
+    tiles
+}
+
 impl Conv {
     /// From burn's `[out, in, k, k]` weights and a bias per output channel.
     pub fn from_oihw(
@@ -779,53 +839,7 @@ impl Conv {
             let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
             let parts = k.div_ceil(kc_max);
             let groups = panels.div_ceil(group_panels);
-            // Every tile of the output, row by row; but the few pixels of a border segment
-            // would be tiles of one pixel (one chain of dependent multiply-adds, a quarter of
-            // the speed), so in the rows where every kernel row is inside, border pixels are
-            // tiles down their column, `s * iw` pixels apart in the input.
-            let interior = |oy: usize| row_taps[oy] == (0..kk);
-            let by_column = |sg: &Segment| sg.taps != (0..kk);
-            let mut layer_tiles: Vec<LayerTile> = Vec::new();
-            for b in 0..batch {
-                for oy in 0..oh {
-                    for (si, sg) in segments.iter().enumerate() {
-                        if interior(oy) && by_column(sg) {
-                            continue;
-                        }
-                        for (x0, count) in packed::balanced_tiles(sg.end - sg.start, max_rows) {
-                            let (ox, down) = (sg.start + x0, false);
-                            layer_tiles.push(LayerTile {
-                                b,
-                                oy,
-                                ox,
-                                si,
-                                count,
-                                down,
-                            });
-                        }
-                    }
-                }
-                // The interior rows are one run (the taps inside shrink at both ends only).
-                let first = (0..oh).find(|&oy| interior(oy)).unwrap_or(oh);
-                let rows = (first..oh).take_while(|&oy| interior(oy)).count();
-                for (si, sg) in segments.iter().enumerate().filter(|(_, sg)| by_column(sg)) {
-                    for ox in sg.start..sg.end {
-                        for (y0, count) in packed::balanced_tiles(rows, max_rows) {
-                            let (oy, down) = (first + y0, true);
-                            if count > 0 {
-                                layer_tiles.push(LayerTile {
-                                    b,
-                                    oy,
-                                    ox,
-                                    si,
-                                    count,
-                                    down,
-                                });
-                            }
-                        }
-                    }
-                }
-            }
+            let layer_tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
             // Units of a few consecutive tiles (so that a part's weights serve them all while
             // in L1) by one channel group; a long 1x1 row is cut like any other.
             let chunks = layer_tiles.len().div_ceil(TILES_PER_UNIT);
