@@ -824,12 +824,20 @@ impl Conv {
             // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
             // Four panels per tile load four weight vectors and broadcast six inputs per step,
             // the fewest loads and address computations for 24 multiply-adds.
-            // Two panels of outputs over short blocks (a stem's few input channels) run
-            // faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms).
+            // Two panels of outputs over short blocks (a stem's few input channels), or of a
+            // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
+            // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
+            // 56x56x24 3x3: 0.37 -> 0.30 ms; not 28 wide, nor 1x1 layers).
             let block = if whole_rows { kk * cin } else { cin };
+            let longest = segments
+                .iter()
+                .map(|sg| sg.end - sg.start)
+                .max()
+                .unwrap_or(0);
+            let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
             let (group_panels, max_rows) = match panels {
                 1 => (1, MAX_ONE_PANEL_ROWS),
-                2 if block < 64 => (1, MAX_ONE_PANEL_ROWS),
+                2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
                 2 => (2, MAX_TWO_PANEL_ROWS),
                 3 => (3, MAX_FOUR_PANEL_ROWS),
                 _ => (4, MAX_FOUR_PANEL_ROWS),
