@@ -901,6 +901,22 @@ impl Conv {
                 let col = group_panels * g * packed::LANES;
                 let width = (n - col).min(group_panels * packed::LANES);
                 let nv = width.div_ceil(packed::LANES);
+                if parts == 1 {
+                    // One part: each tile's blocks are built and run at once.
+                    UNIT_SCRATCH.with_borrow_mut(|scratch| {
+                        for (i, tile) in unit_tiles.iter().enumerate() {
+                            scratch.blocks.clear();
+                            tile_blocks(tile, &mut scratch.blocks);
+                            let rows_apart = if tile.down { ow } else { 1 };
+                            let mut t =
+                                tile_at(&scratch.blocks, output_of(tile), rows_apart, col, width);
+                            t.prefetch = i == 0;
+                            // SAFETY: as below.
+                            unsafe { packed::strided_tile(tile.count, nv, &t) };
+                        }
+                    });
+                    return;
+                }
                 // Every tile of the unit (output index, pixels) with its blocks, whole and in
                 // reduction order, worked out once for all parts.
                 UNIT_SCRATCH.with_borrow_mut(|scratch| {
