@@ -428,6 +428,63 @@ fn row_segments(
     segments
 }
 
+/// Where a convolution's tiles write: its packed weights (`k` rows), the output (`oc` channels
+/// a pixel, this layer's from `offset`) and the residual added before the ReLU.
+struct TileTarget<'a> {
+    weights: &'a PackedWeights,
+    k: usize,
+    c_base: SyncMut,
+    oc: usize,
+    offset: usize,
+    residual: Option<(SyncPtr, usize)>,
+    relu: bool,
+}
+
+impl TileTarget<'_> {
+    /// The tile of `blocks` for output pixel `row` on, its rows `rows_apart` output pixels
+    /// apart, writing `width` channels from `col`.
+    fn tile(
+        &self,
+        blocks: &[Block],
+        row: usize,
+        rows_apart: usize,
+        col: usize,
+        width: usize,
+    ) -> Tile {
+        let (k, oc) = (self.k, self.oc);
+        let (residual, residual_stride) = match &self.residual {
+            // SAFETY (here and below): the callers keep `row` inside the output's pixels and
+            // `col` inside its channels.
+            Some((r, stride)) => (
+                unsafe { r.get().add(row * stride + col) },
+                stride * rows_apart,
+            ),
+            None => (std::ptr::null(), 0),
+        };
+        Tile {
+            blocks: blocks.as_ptr(),
+            block_count: blocks.len(),
+            b: unsafe {
+                self.weights
+                    .data()
+                    .as_ptr()
+                    .add((col / packed::LANES) * k * packed::LANES)
+            },
+            panel_stride: k * packed::LANES,
+            c: unsafe { self.c_base.get().add(row * oc + self.offset + col) },
+            ldc: oc * rows_apart,
+            bias: unsafe { self.weights.bias.as_ptr().add(col) },
+            residual,
+            residual_stride,
+            relu: self.relu,
+            width,
+            accumulate: false,
+            last: true,
+            prefetch: false,
+        }
+    }
+}
+
 /// Every tile of a strided convolution's output (`batch` images of `oh` rows cut into
 /// `segments`, kernel rows `row_taps[oy]` inside per output row, tiles of at most `max_rows`),
 /// row by row; but the few pixels of a border segment would be tiles of one pixel (one chain of
@@ -750,271 +807,273 @@ impl Conv {
         relu: bool,
         (oh, ow): (usize, usize),
     ) {
-        let pw = self.packed_weights();
+        let first = inputs[0].maps;
+        let k = self.kernel * self.kernel * self.in_channels;
+        let macs = first.batch * oh * ow * self.out_channels * k;
+        let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
+        let target = TileTarget {
+            weights: self.packed_weights(),
+            k,
+            c_base: SyncMut(out.data.as_mut_ptr()),
+            oc: out.channels,
+            offset,
+            residual: residual
+                .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
+            relu,
+        };
+        if first.batch * oh * ow > MAX_ONE_PANEL_ROWS {
+            self.run_strided(inputs, &target, (oh, ow), parallel);
+        } else {
+            self.run_gathered(inputs, &target, (oh, ow), parallel);
+        }
+    }
+
+    /// [`Conv::run_micro`] for outputs of more than 24 pixels: strided tiles reading the input
+    /// in place.
+    fn run_strided(
+        &self,
+        inputs: &[View],
+        target: &TileTarget,
+        (oh, ow): (usize, usize),
+        parallel: bool,
+    ) {
+        let pw = target.weights;
         let first = inputs[0].maps;
         let (batch, ih, iw) = (first.batch, first.height, first.width);
         let (cin, n, kk) = (self.in_channels, self.out_channels, self.kernel);
         let k = kk * kk * cin;
         let (s, p, d) = (self.stride, self.padding, self.dilation);
-        let macs = batch * oh * ow * n * k;
-        let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
-        let oc = out.channels;
-        let c_base = SyncMut(out.data.as_mut_ptr());
-        let res = residual.map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels));
-        // `rows_apart`: output pixels from one row of the tile to the next.
-        let tile_at =
-            |blocks: &[Block], row: usize, rows_apart: usize, col: usize, width: usize| {
-                let (residual, residual_stride) = match &res {
-                    // SAFETY (here and below): `row < batch * oh * ow` and `col < n`.
-                    Some((r, stride)) => (
-                        unsafe { r.get().add(row * stride + col) },
-                        stride * rows_apart,
-                    ),
-                    None => (std::ptr::null(), 0),
-                };
-                Tile {
-                    blocks: blocks.as_ptr(),
-                    block_count: blocks.len(),
-                    b: unsafe {
-                        pw.data()
-                            .as_ptr()
-                            .add((col / packed::LANES) * k * packed::LANES)
-                    },
-                    panel_stride: k * packed::LANES,
-                    c: unsafe { c_base.get().add(row * oc + offset + col) },
-                    ldc: oc * rows_apart,
-                    bias: unsafe { pw.bias.as_ptr().add(col) },
-                    residual,
-                    residual_stride,
-                    relu,
-                    width,
-                    accumulate: false,
-                    last: true,
-                    prefetch: false,
-                }
-            };
         let panels = pw.panels();
-        if batch * oh * ow > MAX_ONE_PANEL_ROWS {
-            // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
-            // whole batch: one long row of output pixels.
-            let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
-                let pixels = batch * oh * ow;
-                (1, 1, pixels, 1, pixels)
-            } else {
-                (batch, ih, iw, oh, ow)
-            };
-            let segments = row_segments(ow, iw, kk, s, p, d);
-            let row_taps: Vec<Range<usize>> =
-                (0..oh).map(|oy| taps_inside(oy, ih, kk, s, p, d)).collect();
-            // Per view: its first channel, pixel stride and first row of the reduction.
-            let mut views = Vec::with_capacity(inputs.len());
-            let mut row0 = 0;
-            for v in inputs {
-                views.push((
-                    SyncPtr(v.maps.data[v.offset..].as_ptr()),
-                    v.maps.channels,
-                    v.channels,
-                    row0,
-                ));
-                row0 += v.channels;
-            }
-            // A kernel row's taps are one contiguous run of one whole view when they are one
-            // pixel apart; else every tap of every view is a block.
-            let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
-            // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
-            // Four panels per tile load four weight vectors and broadcast six inputs per step,
-            // the fewest loads and address computations for 24 multiply-adds.
-            // Two panels of outputs over short blocks (a stem's few input channels), or of a
-            // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
-            // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
-            // 56x56x24 3x3: 0.37 -> 0.30 ms; not 28 wide, nor 1x1 layers).
-            let block = if whole_rows { kk * cin } else { cin };
-            let longest = segments
-                .iter()
-                .map(|sg| sg.end - sg.start)
-                .max()
-                .unwrap_or(0);
-            let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
-            let (group_panels, max_rows) = match panels {
-                1 => (1, MAX_ONE_PANEL_ROWS),
-                2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
-                2 => (2, MAX_TWO_PANEL_ROWS),
-                3 => (3, MAX_FOUR_PANEL_ROWS),
-                _ => (4, MAX_FOUR_PANEL_ROWS),
-            };
-            // The reduction in parts whose weights stay in L1 while every tile of a unit
-            // uses them.
-            let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
-            let parts = k.div_ceil(kc_max);
-            let groups = panels.div_ceil(group_panels);
-            let layer_tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
-            // Units of a few consecutive tiles (so that a part's weights serve them all while
-            // in L1) by one channel group; a long 1x1 row is cut like any other.
-            let chunks = layer_tiles.len().div_ceil(TILES_PER_UNIT);
-            // Consecutive units (one thread's share) keep the larger of the weights and the
-            // input in cache: the units of one channel group in turn when its weights are
-            // larger, else all groups of one chunk of tiles.
-            let weights_major = k * n > batch * ih * iw * cin;
-            // A tile's blocks, whole and in reduction order: per kernel row and column inside
-            // the image, per view.
-            let tile_blocks = |t: &LayerTile, out: &mut Vec<Block>| {
-                let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &segments[t.si]);
-                // Input pixels between the tile's rows.
-                let lda = if t.down { s * iw } else { s };
-                for ky in row_taps[oy].clone() {
-                    let iy = oy * s + ky * d - p;
-                    let taps = if whole_rows {
-                        sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
-                    } else {
-                        sg.taps.clone()
-                    };
-                    for kx in taps {
-                        let ix = ox0 * s + kx * d - p;
-                        for (base, pixel, channels, row0) in &views {
-                            // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
-                            // (`row_taps`, `sg.taps`).
-                            let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
-                            let kc = if whole_rows {
-                                sg.taps.len() * channels
-                            } else {
-                                *channels
-                            };
-                            out.push(Block {
-                                a,
-                                lda: lda * pixel,
-                                kc,
-                                w_row: (ky * kk + kx) * cin + row0,
-                            });
-                        }
-                    }
-                }
-            };
-            let output_of = |t: &LayerTile| (t.b * oh + t.oy) * ow + t.ox;
-            let unit = |u: usize| {
-                let (chunk, g) = if weights_major {
-                    (u % chunks, u / chunks)
+        // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
+        // whole batch: one long row of output pixels.
+        let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
+            let pixels = batch * oh * ow;
+            (1, 1, pixels, 1, pixels)
+        } else {
+            (batch, ih, iw, oh, ow)
+        };
+        let segments = row_segments(ow, iw, kk, s, p, d);
+        let row_taps: Vec<Range<usize>> =
+            (0..oh).map(|oy| taps_inside(oy, ih, kk, s, p, d)).collect();
+        // Per view: its first channel, pixel stride and first row of the reduction.
+        let mut views = Vec::with_capacity(inputs.len());
+        let mut row0 = 0;
+        for v in inputs {
+            views.push((
+                SyncPtr(v.maps.data[v.offset..].as_ptr()),
+                v.maps.channels,
+                v.channels,
+                row0,
+            ));
+            row0 += v.channels;
+        }
+        // A kernel row's taps are one contiguous run of one whole view when they are one
+        // pixel apart; else every tap of every view is a block.
+        let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
+        // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
+        // Four panels per tile load four weight vectors and broadcast six inputs per step,
+        // the fewest loads and address computations for 24 multiply-adds.
+        // Two panels of outputs over short blocks (a stem's few input channels), or of a
+        // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
+        // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
+        // 56x56x24 3x3: 0.37 -> 0.30 ms; not 28 wide, nor 1x1 layers).
+        let block = if whole_rows { kk * cin } else { cin };
+        let longest = segments
+            .iter()
+            .map(|sg| sg.end - sg.start)
+            .max()
+            .unwrap_or(0);
+        let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
+        let (group_panels, max_rows) = match panels {
+            1 => (1, MAX_ONE_PANEL_ROWS),
+            2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
+            2 => (2, MAX_TWO_PANEL_ROWS),
+            3 => (3, MAX_FOUR_PANEL_ROWS),
+            _ => (4, MAX_FOUR_PANEL_ROWS),
+        };
+        // The reduction in parts whose weights stay in L1 while every tile of a unit
+        // uses them.
+        let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
+        let parts = k.div_ceil(kc_max);
+        let groups = panels.div_ceil(group_panels);
+        let layer_tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
+        // Units of a few consecutive tiles (so that a part's weights serve them all while
+        // in L1) by one channel group; a long 1x1 row is cut like any other.
+        let chunks = layer_tiles.len().div_ceil(TILES_PER_UNIT);
+        // Consecutive units (one thread's share) keep the larger of the weights and the
+        // input in cache: the units of one channel group in turn when its weights are
+        // larger, else all groups of one chunk of tiles.
+        let weights_major = k * n > batch * ih * iw * cin;
+        // A tile's blocks, whole and in reduction order: per kernel row and column inside
+        // the image, per view.
+        let tile_blocks = |t: &LayerTile, out: &mut Vec<Block>| {
+            let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &segments[t.si]);
+            // Input pixels between the tile's rows.
+            let lda = if t.down { s * iw } else { s };
+            for ky in row_taps[oy].clone() {
+                let iy = oy * s + ky * d - p;
+                let taps = if whole_rows {
+                    sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
                 } else {
-                    (u / groups, u % groups)
+                    sg.taps.clone()
                 };
-                let unit_tiles = &layer_tiles
-                    [chunk * TILES_PER_UNIT..((chunk + 1) * TILES_PER_UNIT).min(layer_tiles.len())];
-                let col = group_panels * g * packed::LANES;
-                let width = (n - col).min(group_panels * packed::LANES);
-                let nv = width.div_ceil(packed::LANES);
-                if parts == 1 {
-                    // One part: each tile's blocks are built and run at once.
-                    UNIT_SCRATCH.with_borrow_mut(|scratch| {
-                        for (i, tile) in unit_tiles.iter().enumerate() {
-                            scratch.blocks.clear();
-                            tile_blocks(tile, &mut scratch.blocks);
-                            let rows_apart = if tile.down { ow } else { 1 };
-                            let mut t =
-                                tile_at(&scratch.blocks, output_of(tile), rows_apart, col, width);
-                            t.prefetch = i == 0;
-                            // SAFETY: as below.
-                            unsafe { packed::strided_tile(tile.count, nv, &t) };
-                        }
-                    });
-                    return;
-                }
-                // Every tile of the unit (output index, pixels) with its blocks, whole and in
-                // reduction order, worked out once for all parts.
-                UNIT_SCRATCH.with_borrow_mut(|scratch| {
-                    let UnitScratch {
-                        tiles,
-                        all,
-                        cursors,
-                        blocks,
-                    } = scratch;
-                    tiles.clear();
-                    all.clear();
-                    for tile in unit_tiles {
-                        let start = all.len();
-                        tile_blocks(tile, all);
-                        let rows_apart = if tile.down { ow } else { 1 };
-                        let blocks = start..all.len();
-                        tiles.push((output_of(tile), tile.count, rows_apart, blocks));
+                for kx in taps {
+                    let ix = ox0 * s + kx * d - p;
+                    for (base, pixel, channels, row0) in &views {
+                        // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
+                        // (`row_taps`, `sg.taps`).
+                        let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
+                        let kc = if whole_rows {
+                            sg.taps.len() * channels
+                        } else {
+                            *channels
+                        };
+                        out.push(Block {
+                            a,
+                            lda: lda * pixel,
+                            kc,
+                            w_row: (ky * kk + kx) * cin + row0,
+                        });
                     }
-                    // Per tile, its first block not yet finished by the parts before.
-                    cursors.clear();
-                    cursors.extend(tiles.iter().map(|t| t.3.start));
-                    for part in 0..parts {
-                        let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
-                        let last = part + 1 == parts;
-                        let mut first = true;
-                        for ((output, count, rows_apart, range), cursor) in
-                            tiles.iter().zip(cursors.iter_mut())
-                        {
-                            blocks.clear();
-                            while *cursor < range.end && all[*cursor].w_row < part_rows.end {
-                                let blk = all[*cursor];
-                                let lo = blk.w_row.max(part_rows.start);
-                                let hi = (blk.w_row + blk.kc).min(part_rows.end);
-                                // SAFETY: `lo - w_row < kc`, inside the block's run.
-                                let a = unsafe { blk.a.add(lo - blk.w_row) };
-                                blocks.push(Block {
-                                    a,
-                                    kc: hi - lo,
-                                    w_row: lo,
-                                    ..blk
-                                });
-                                if blk.w_row + blk.kc > part_rows.end {
-                                    break;
-                                }
-                                *cursor += 1;
-                            }
-                            if blocks.is_empty() && !last {
-                                continue;
-                            }
-                            let mut t = tile_at(blocks, *output, *rows_apart, col, width);
-                            // Whether an earlier part of the reduction wrote this tile.
-                            t.accumulate =
-                                !range.is_empty() && all[range.start].w_row < part_rows.start;
-                            t.last = last;
-                            t.prefetch = first;
-                            first = false;
-                            // SAFETY: the blocks are inside the inputs, the tile's outputs this
-                            // unit's own.
-                            unsafe { packed::strided_tile(*count, nv, &t) };
-                        }
+                }
+            }
+        };
+        let output_of = |t: &LayerTile| (t.b * oh + t.oy) * ow + t.ox;
+        let unit = |u: usize| {
+            let (chunk, g) = if weights_major {
+                (u % chunks, u / chunks)
+            } else {
+                (u / groups, u % groups)
+            };
+            let unit_tiles = &layer_tiles
+                [chunk * TILES_PER_UNIT..((chunk + 1) * TILES_PER_UNIT).min(layer_tiles.len())];
+            let col = group_panels * g * packed::LANES;
+            let width = (n - col).min(group_panels * packed::LANES);
+            let nv = width.div_ceil(packed::LANES);
+            if parts == 1 {
+                // One part: each tile's blocks are built and run at once.
+                UNIT_SCRATCH.with_borrow_mut(|scratch| {
+                    for (i, tile) in unit_tiles.iter().enumerate() {
+                        scratch.blocks.clear();
+                        tile_blocks(tile, &mut scratch.blocks);
+                        let rows_apart = if tile.down { ow } else { 1 };
+                        let mut t =
+                            target.tile(&scratch.blocks, output_of(tile), rows_apart, col, width);
+                        t.prefetch = i == 0;
+                        // SAFETY: as below.
+                        unsafe { packed::strided_tile(tile.count, nv, &t) };
                     }
                 });
-            };
-            let units = chunks * groups;
-            if parallel {
-                (0..units).into_par_iter().for_each(unit);
-            } else {
-                (0..units).for_each(unit);
+                return;
             }
-        } else {
-            // At most 24 pixels: one tile, its patches reduction-major (`[k][pixels]`).
-            let m = batch * oh * ow;
-            let mut rows = vec![0.0; m * k];
-            self.im2col(inputs, 0, m, &mut rows, (oh, ow));
-            let mut patches = vec![0.0; m * k];
-            for (i, row) in rows.chunks_exact(k).enumerate() {
-                for (j, &v) in row.iter().enumerate() {
-                    patches[j * m + i] = v;
+            // Every tile of the unit (output index, pixels) with its blocks, whole and in
+            // reduction order, worked out once for all parts.
+            UNIT_SCRATCH.with_borrow_mut(|scratch| {
+                let UnitScratch {
+                    tiles,
+                    all,
+                    cursors,
+                    blocks,
+                } = scratch;
+                tiles.clear();
+                all.clear();
+                for tile in unit_tiles {
+                    let start = all.len();
+                    tile_blocks(tile, all);
+                    let rows_apart = if tile.down { ow } else { 1 };
+                    let blocks = start..all.len();
+                    tiles.push((output_of(tile), tile.count, rows_apart, blocks));
                 }
+                // Per tile, its first block not yet finished by the parts before.
+                cursors.clear();
+                cursors.extend(tiles.iter().map(|t| t.3.start));
+                for part in 0..parts {
+                    let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
+                    let last = part + 1 == parts;
+                    let mut first = true;
+                    for ((output, count, rows_apart, range), cursor) in
+                        tiles.iter().zip(cursors.iter_mut())
+                    {
+                        blocks.clear();
+                        while *cursor < range.end && all[*cursor].w_row < part_rows.end {
+                            let blk = all[*cursor];
+                            let lo = blk.w_row.max(part_rows.start);
+                            let hi = (blk.w_row + blk.kc).min(part_rows.end);
+                            // SAFETY: `lo - w_row < kc`, inside the block's run.
+                            let a = unsafe { blk.a.add(lo - blk.w_row) };
+                            blocks.push(Block {
+                                a,
+                                kc: hi - lo,
+                                w_row: lo,
+                                ..blk
+                            });
+                            if blk.w_row + blk.kc > part_rows.end {
+                                break;
+                            }
+                            *cursor += 1;
+                        }
+                        if blocks.is_empty() && !last {
+                            continue;
+                        }
+                        let mut t = target.tile(blocks, *output, *rows_apart, col, width);
+                        // Whether an earlier part of the reduction wrote this tile.
+                        t.accumulate =
+                            !range.is_empty() && all[range.start].w_row < part_rows.start;
+                        t.last = last;
+                        t.prefetch = first;
+                        first = false;
+                        // SAFETY: the blocks are inside the inputs, the tile's outputs this
+                        // unit's own.
+                        unsafe { packed::strided_tile(*count, nv, &t) };
+                    }
+                }
+            });
+        };
+        let units = chunks * groups;
+        if parallel {
+            (0..units).into_par_iter().for_each(unit);
+        } else {
+            (0..units).for_each(unit);
+        }
+    }
+
+    /// [`Conv::run_micro`] for at most 24 output pixels: one tile, its patches gathered
+    /// reduction-major (`[k][pixels]`), so that each weight is read once.
+    fn run_gathered(
+        &self,
+        inputs: &[View],
+        target: &TileTarget,
+        (oh, ow): (usize, usize),
+        parallel: bool,
+    ) {
+        let (n, k) = (self.out_channels, target.k);
+        let m = inputs[0].maps.batch * oh * ow;
+        let mut rows = vec![0.0; m * k];
+        self.im2col(inputs, 0, m, &mut rows, (oh, ow));
+        let mut patches = vec![0.0; m * k];
+        for (i, row) in rows.chunks_exact(k).enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                patches[j * m + i] = v;
             }
-            let unit = |panel: usize| {
-                let col = panel * packed::LANES;
-                let width = (n - col).min(packed::LANES);
-                let block = Block {
-                    a: patches.as_ptr(),
-                    lda: 0,
-                    kc: k,
-                    w_row: 0,
-                };
-                let tile = tile_at(std::slice::from_ref(&block), 0, 1, col, width);
-                // SAFETY: the tile describes `patches`, one panel and its own output columns.
-                unsafe { packed::packed_tile(m, &tile) };
+        }
+        let unit = |panel: usize| {
+            let col = panel * packed::LANES;
+            let width = (n - col).min(packed::LANES);
+            let block = Block {
+                a: patches.as_ptr(),
+                lda: 0,
+                kc: k,
+                w_row: 0,
             };
-            if parallel {
-                (0..panels).into_par_iter().for_each(unit);
-            } else {
-                (0..panels).for_each(unit);
-            }
+            let tile = target.tile(std::slice::from_ref(&block), 0, 1, col, width);
+            // SAFETY: the tile describes `patches`, one panel and its own output columns.
+            unsafe { packed::packed_tile(m, &tile) };
+        };
+        let panels = target.weights.panels();
+        if parallel {
+            (0..panels).into_par_iter().for_each(unit);
+        } else {
+            (0..panels).for_each(unit);
         }
     }
 
