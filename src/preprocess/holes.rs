@@ -5,15 +5,20 @@ use crate::frame::{is_valid_depth, DepthImage};
 /// the pixel count, smooth inside holes, and valid pixels keep their values. A frame with no valid
 /// pixel at all comes back as zeros.
 pub fn fill_holes(depth: &DepthImage) -> DepthImage {
-    let (w, h) = (depth.width() as usize, depth.height() as usize);
+    let (w, h) = (depth.width(), depth.height());
+    let values = fill_holes_in(depth.as_raw(), w as usize, h as usize);
+    DepthImage::from_raw(w, h, values).expect("same size")
+}
+
+/// [`fill_holes`] of a `w x h` depth image given as its pixels.
+pub(crate) fn fill_holes_in(depth: &[f32], w: usize, h: usize) -> Vec<f32> {
     // Holes as NaN from here on: one f32 per pixel instead of an Option.
     let mut values: Vec<f32> = depth
-        .as_raw()
         .iter()
         .map(|&d| if is_valid_depth(d) { d } else { f32::NAN })
         .collect();
     push_pull(&mut values, w, h);
-    DepthImage::from_raw(w as u32, h as u32, values).expect("same size")
+    values
 }
 
 /// Fills the NaNs of `values` (a `w x h` image) in place.

@@ -1,8 +1,10 @@
-use super::{add_normals, channel, fill_holes, has_holes, intrinsics_or_default, PlanarImage};
+use super::holes::fill_holes_in;
+use super::{add_normals, channel, has_holes, intrinsics_or_default, PlanarImage};
 use crate::frame::{Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
 use image::RgbImage;
 use std::borrow::Cow;
+use std::sync::OnceLock;
 
 /// A square crop of a frame, turned and resized: output pixel centres map to source pixels by
 /// `source = center + R(-angle) * offset`, where `offset` is the output pixel's offset from the
@@ -183,12 +185,18 @@ impl Bilinear {
 }
 
 /// A frame converted once for any number of warps: colour as it came (read as 0..1 floats when
-/// sampled, so no whole-frame conversion) and depth with its holes filled. Borrows the frame's
-/// buffers where they serve as they are (colour always, depth when it has no holes).
+/// sampled, so no whole-frame conversion) and depth as it came, its holes filled over the whole
+/// frame only once a warp's window has one. Push-pull keeps every valid pixel's value, so a
+/// window without holes reads the same numbers from either; a frame whose crops are hole-free
+/// (most frames, and both real Cornell frames) is never scanned or filled outside them.
 #[derive(Debug, Clone)]
 pub struct PreparedFrame<'a> {
     rgb: Cow<'a, [u8]>,
     depth: Cow<'a, [f32]>,
+    /// The whole frame's depth with its holes filled, made on first need.
+    filled: OnceLock<Vec<f32>>,
+    /// `depth` is known to have no holes.
+    hole_free: bool,
     width: u32,
     height: u32,
     intrinsics: Option<Intrinsics>,
@@ -196,27 +204,55 @@ pub struct PreparedFrame<'a> {
 
 impl<'a> PreparedFrame<'a> {
     pub fn new(frame: &'a RgbdFrame) -> Self {
-        let raw = frame.depth.as_raw();
-        let depth = if has_holes(raw) {
-            Cow::Owned(fill_holes(&frame.depth).into_raw())
-        } else {
-            Cow::Borrowed(&raw[..])
-        };
         Self {
             rgb: Cow::Borrowed(frame.rgb.as_raw()),
-            depth,
+            depth: Cow::Borrowed(frame.depth.as_raw()),
+            filled: OnceLock::new(),
+            hole_free: false,
             width: frame.depth.width(),
             height: frame.depth.height(),
             intrinsics: frame.intrinsics,
         }
     }
 
-    /// The same, owning its buffers (training keeps every frame prepared).
+    /// The same, owning its buffers (training keeps every frame prepared): depth with its holes
+    /// filled (one buffer, whichever windows the warps will read).
     pub fn into_owned(self) -> PreparedFrame<'static> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let depth = match self.filled.into_inner() {
+            Some(filled) => filled,
+            None if has_holes(&self.depth) => fill_holes_in(&self.depth, w, h),
+            None => self.depth.into_owned(),
+        };
         PreparedFrame {
             rgb: Cow::Owned(self.rgb.into_owned()),
-            depth: Cow::Owned(self.depth.into_owned()),
-            ..self
+            depth: Cow::Owned(depth),
+            filled: OnceLock::new(),
+            hole_free: true,
+            width: self.width,
+            height: self.height,
+            intrinsics: self.intrinsics,
+        }
+    }
+
+    /// The depth a warp reads: as it came where the warp's window (with the bilinear taps'
+    /// margin) has no hole, else the whole frame filled.
+    fn depth_for(&self, warp: &CropWarp) -> &[f32] {
+        if let Some(filled) = self.filled.get() {
+            return filled;
+        }
+        if self.hole_free {
+            return &self.depth;
+        }
+        let (w, h) = (self.width as usize, self.height as usize);
+        let [x0, y0, x1, y1] = warp
+            .source_bounds(1.0, self.width, self.height)
+            .map(|v| v as usize);
+        let window_has_holes = (y0..y1).any(|y| has_holes(&self.depth[y * w + x0..y * w + x1]));
+        if window_has_holes {
+            self.filled.get_or_init(|| fill_holes_in(&self.depth, w, h))
+        } else {
+            &self.depth
         }
     }
 
@@ -232,7 +268,8 @@ impl<'a> PreparedFrame<'a> {
     /// computed on the warped depth with the warped intrinsics.
     pub fn warp(&self, warp: &CropWarp) -> PlanarImage {
         let (w, h) = (self.width as usize, self.height as usize);
-        warp_planes(&self.rgb, &self.depth, w, h, self.intrinsics, warp)
+        let depth = self.depth_for(warp);
+        warp_planes(&self.rgb, depth, w, h, self.intrinsics, warp)
     }
 }
 
@@ -370,6 +407,7 @@ mod tests {
         });
         let frame = RgbdFrame::new(rgb, depth, None).unwrap();
         let prepared = PreparedFrame::new(&frame);
+        let filled = crate::preprocess::fill_holes(&frame.depth);
         // Unturned (columns and rows worked out once), turned (per pixel), partly outside.
         for (center, size, angle, output) in [
             ([48.0, 36.0], 60.0, 0.0, 32),
@@ -389,7 +427,7 @@ mod tests {
                     let mut expect: Vec<f32> = (0..3)
                         .map(|c| b.sample(|p| f32::from(prepared.rgb[p * 3 + c]) / 255.0))
                         .collect();
-                    expect.push(b.sample(|p| prepared.depth[p]));
+                    expect.push(b.sample(|p| filled.as_raw()[p]));
                     for (c, e) in expect.iter().enumerate() {
                         let got = out.at(c, u, v);
                         assert!(
@@ -399,6 +437,46 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn holes_are_filled_only_for_windows_that_have_one_with_the_same_numbers() {
+        let (w, h) = (120u32, 90u32);
+        let rgb = RgbImage::from_fn(w, h, |x, y| image::Rgb([x as u8, y as u8, (x ^ y) as u8]));
+        // A hole in the top left corner, and a column of holes at x = 100, which only the
+        // bilinear taps of the right edge of `edge` below reach (its pixel centres end at 99.5).
+        let depth = crate::frame::DepthImage::from_fn(w, h, |x, y| {
+            let z = 0.6 + 0.003 * x as f32 - 0.001 * y as f32;
+            let hole = (x < 12 && y < 10) || (x == 100 && (40..60).contains(&y));
+            image::Luma([if hole { f32::NAN } else { z }])
+        });
+        let frame = RgbdFrame::new(rgb, depth, None).unwrap();
+        let filled = RgbdFrame::new(
+            frame.rgb.clone(),
+            crate::preprocess::fill_holes(&frame.depth),
+            None,
+        )
+        .unwrap();
+        let bits = |p: &PlanarImage| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let away = CropWarp::crop([50.0, 60.0], 30.0, 24);
+        let over = CropWarp::crop([15.0, 15.0], 30.0, 24);
+        let prepared = PreparedFrame::new(&frame);
+        let reference = PreparedFrame::new(&filled);
+        assert_eq!(bits(&prepared.warp(&away)), bits(&reference.warp(&away)));
+        assert!(prepared.filled.get().is_none(), "no window with a hole yet");
+        assert_eq!(bits(&prepared.warp(&over)), bits(&reference.warp(&over)));
+        assert!(prepared.filled.get().is_some());
+        assert_eq!(bits(&prepared.warp(&away)), bits(&reference.warp(&away)));
+        let edge = CropWarp::crop([80.0, 50.0], 40.0, 40);
+        let fresh = PreparedFrame::new(&frame);
+        assert_eq!(bits(&fresh.warp(&edge)), bits(&reference.warp(&edge)));
+        assert!(fresh.filled.get().is_some(), "the taps' margin counts");
+        // Owned (training): filled once, whatever the windows.
+        let owned = PreparedFrame::new(&frame).into_owned();
+        assert!(owned.hole_free && !has_holes(&owned.depth));
+        for warp in [away, over, edge] {
+            assert_eq!(bits(&owned.warp(&warp)), bits(&reference.warp(&warp)));
         }
     }
 
