@@ -938,7 +938,11 @@ impl Conv {
                 }
             }
         };
-        let output_of = |t: &LayerTile| (t.b * oh + t.oy) * ow + t.ox;
+        // A tile's first output pixel and the output pixels from one of its rows to the next.
+        let placement = |t: &LayerTile| {
+            let rows_apart = if t.down { ow } else { 1 };
+            ((t.b * oh + t.oy) * ow + t.ox, rows_apart)
+        };
         let unit = |u: usize| {
             let (chunk, g) = if weights_major {
                 (u % chunks, u / chunks)
@@ -956,9 +960,8 @@ impl Conv {
                     for (i, tile) in unit_tiles.iter().enumerate() {
                         scratch.blocks.clear();
                         tile_blocks(tile, &mut scratch.blocks);
-                        let rows_apart = if tile.down { ow } else { 1 };
-                        let mut t =
-                            target.tile(&scratch.blocks, output_of(tile), rows_apart, col, width);
+                        let (output, rows_apart) = placement(tile);
+                        let mut t = target.tile(&scratch.blocks, output, rows_apart, col, width);
                         t.prefetch = i == 0;
                         // SAFETY: as below.
                         unsafe { packed::strided_tile(tile.count, nv, &t) };
@@ -980,9 +983,8 @@ impl Conv {
                 for tile in unit_tiles {
                     let start = all.len();
                     tile_blocks(tile, all);
-                    let rows_apart = if tile.down { ow } else { 1 };
-                    let blocks = start..all.len();
-                    tiles.push((output_of(tile), tile.count, rows_apart, blocks));
+                    let (output, rows_apart) = placement(tile);
+                    tiles.push((output, tile.count, rows_apart, start..all.len()));
                 }
                 // Per tile, its first block not yet finished by the parts before.
                 cursors.clear();

@@ -1,7 +1,7 @@
 //! Convolutions against a direct loop over the definition, on shapes that take every path:
-//! in place (rows cut where taps leave the image) and padded (narrow maps) sources, one block
-//! per kernel row or per tap (dilation, channel slices), wide (strided tiles) and narrow
-//! (gathered tiles) outputs, partial panels, residuals, batches.
+//! inputs read in place (rows cut where taps leave the image, border pixels in column tiles),
+//! one block per kernel row or per tap (dilation, channel slices), wide (strided tiles) and
+//! narrow (gathered tiles) outputs, partial panels, residuals, batches.
 //! Shared by `conv.rs` (the kernels this CPU picks) and `fallback.rs` (im2col + gemm).
 use grasp_kernels::{Conv, Maps, Target, View};
 
