@@ -23,7 +23,9 @@ pub(crate) fn fill_holes_in(depth: &[f32], w: usize, h: usize) -> Vec<f32> {
 
 /// Fills the NaNs of `values` (a `w x h` image) in place.
 fn push_pull(values: &mut [f32], w: usize, h: usize) {
-    if !has_nan(values) {
+    // Every value here is a valid depth or NaN (a pyramid level's means of valid depths are
+    // valid), so the hole scan finds exactly the NaNs.
+    if !has_holes(values) {
         return;
     }
     if w <= 1 && h <= 1 {
@@ -52,13 +54,6 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
                 + (at(x0, y1) * (1.0 - ax) + at(x1, y1) * ax) * ay;
         }
     }
-}
-
-/// Whether any value is NaN, in blocks whose test vectorises (no exit per element).
-fn has_nan(values: &[f32]) -> bool {
-    values
-        .chunks(1024)
-        .any(|block| block.iter().fold(false, |nan, v| nan | v.is_nan()))
 }
 
 /// Whether any reading is not a valid depth (see [`is_valid_depth`]), in blocks whose test
