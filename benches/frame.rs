@@ -1,7 +1,8 @@
 //! One real 640x480 Cornell frame (`../shared/data/cornell`, or `GRASP_SHARED_DIR`) through the
 //! stages the node runs on every frame, with the shipped `resnet_grid` bundle on the fused path:
 //! preparing the frame (depth holes filled), proposals, the crop warp with normals and
-//! standardisation, and the whole detection. `GRASP_BENCH_PROPOSALS=depth_segment` (or `full`)
+//! standardisation, the whole detection, and the node's conversion of the frame's depth message
+//! (32FC1 as the rclpy benchmark sends it, and 16UC1 millimetres as depth cameras do). `GRASP_BENCH_PROPOSALS=depth_segment` (or `full`)
 //! picks the proposal mode (default: the node's `center`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -11,6 +12,9 @@ use grasp_detector::models::bundle::{shipped_bundle_path, ModelBundle};
 use grasp_detector::models::{BackendKind, ModelKind};
 use grasp_detector::preprocess::PreparedFrame;
 use grasp_detector::proposals::{propose, ProposalConfig};
+use grasp_detector::ros::convert::depth_from_msg;
+use grasp_detector::ros::msgs::Image;
+use serde_bytes::ByteBuf;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -55,6 +59,36 @@ fn frame_stages(c: &mut Criterion) {
         })
     });
     group.bench_function("detect", |b| b.iter(|| detector.detect(&frame, None)));
+    let (w, h) = frame.depth.dimensions();
+    let depth = frame.depth.as_raw();
+    let message = |encoding: &str, data: Vec<u8>| Image {
+        width: w,
+        height: h,
+        step: data.len() as u32 / h,
+        encoding: encoding.into(),
+        data: ByteBuf::from(data),
+        ..Default::default()
+    };
+    let metres = message(
+        "32FC1",
+        depth.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    );
+    let millimetres = message(
+        "16UC1",
+        depth
+            .iter()
+            .flat_map(|&v| {
+                (if v.is_nan() {
+                    0
+                } else {
+                    (v * 1000.0).round() as u16
+                })
+                .to_le_bytes()
+            })
+            .collect(),
+    );
+    group.bench_function("depth_32fc1", |b| b.iter(|| depth_from_msg(&metres)));
+    group.bench_function("depth_16uc1", |b| b.iter(|| depth_from_msg(&millimetres)));
     group.finish();
 }
 

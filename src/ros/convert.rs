@@ -9,6 +9,7 @@ use crate::detector::{Detections, Grasp};
 use crate::frame::{is_valid_depth, DepthImage, Intrinsics};
 use crate::overlay::{draw_rect, RectStyle};
 use image::{GrayImage, RgbImage};
+use multiversion::multiversion;
 use serde_bytes::ByteBuf;
 use thiserror::Error;
 
@@ -161,45 +162,63 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     let bpp = if millimetres { 2 } else { 4 };
     let step = check_layout(TOPIC, msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
-    let big = msg.is_bigendian != 0;
-    // Appended row by row (no zero fill first), with selects rather than branches, so the
-    // loops vectorise.
     let mut out = Vec::with_capacity(w * h);
-    for row in msg.data.chunks_exact(step).take(h) {
-        if millimetres {
-            out.extend(row[..w * 2].chunks_exact(2).map(|b| {
-                let b: [u8; 2] = b.try_into().expect("chunks of 2");
-                let mm = if big {
-                    u16::from_be_bytes(b)
-                } else {
-                    u16::from_le_bytes(b)
-                };
-                let m = f32::from(mm) / 1000.0;
-                if mm == 0 {
-                    f32::NAN
-                } else {
-                    m
-                }
-            }));
-        } else {
-            out.extend(row[..w * 4].chunks_exact(4).map(|b| {
-                // One 4-byte load (byte-by-byte assembly costs several times more).
-                let b: [u8; 4] = b.try_into().expect("chunks of 4");
-                let m = if big {
-                    f32::from_be_bytes(b)
-                } else {
-                    f32::from_le_bytes(b)
-                };
-                if is_valid_depth(m) {
-                    m
-                } else {
-                    f32::NAN
-                }
-            }));
-        }
+    let rows = msg.data.chunks_exact(step).take(h);
+    match (millimetres, msg.is_bigendian != 0) {
+        (true, false) => depth_rows(rows, w, &mut out, |b: [u8; 2]| {
+            millimetres_to_metres(u16::from_le_bytes(b))
+        }),
+        (true, true) => depth_rows(rows, w, &mut out, |b: [u8; 2]| {
+            millimetres_to_metres(u16::from_be_bytes(b))
+        }),
+        (false, false) => depth_rows(rows, w, &mut out, |b: [u8; 4]| {
+            valid_or_nan(f32::from_le_bytes(b))
+        }),
+        (false, true) => depth_rows(rows, w, &mut out, |b: [u8; 4]| {
+            valid_or_nan(f32::from_be_bytes(b))
+        }),
     }
     // An all-NaN depth is refused with the frame (`FrameError::NoValidDepth`).
     Ok(DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height"))
+}
+
+/// Depth pixels of `N` bytes, `w` per row, appended to `out` as metres by `to_metres`: one loop
+/// per encoding and byte order, with no branch inside, so each vectorises (compiled also for
+/// AVX2 and AVX-512, picked at run time).
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn depth_rows<'a, const N: usize>(
+    rows: impl Iterator<Item = &'a [u8]>,
+    w: usize,
+    out: &mut Vec<f32>,
+    to_metres: impl Fn([u8; N]) -> f32,
+) {
+    for row in rows {
+        out.extend(
+            row[..w * N]
+                .chunks_exact(N)
+                .map(|b| to_metres(b.try_into().expect("chunks of N"))),
+        );
+    }
+}
+
+/// 16-bit millimetres in metres; 0 (no reading) is NaN.
+#[inline(always)]
+fn millimetres_to_metres(mm: u16) -> f32 {
+    let m = f32::from(mm) / 1000.0;
+    if mm == 0 {
+        f32::NAN
+    } else {
+        m
+    }
+}
+
+#[inline(always)]
+fn valid_or_nan(m: f32) -> f32 {
+    if is_valid_depth(m) {
+        m
+    } else {
+        f32::NAN
+    }
 }
 
 /// Intrinsics from a CameraInfo of the image's size; `None` (with the reason) when unusable.
@@ -298,7 +317,7 @@ pub fn best_pose_msg(d: &Detections, header: &Header) -> Option<PoseStamped> {
 }
 
 /// A mono8 image message.
-pub fn mono8_msg(img: &GrayImage, header: &Header) -> Image {
+pub fn mono8_msg(img: GrayImage, header: &Header) -> Image {
     Image {
         header: header.clone(),
         height: img.height(),
@@ -306,7 +325,7 @@ pub fn mono8_msg(img: &GrayImage, header: &Header) -> Image {
         encoding: "mono8".into(),
         is_bigendian: 0,
         step: img.width(),
-        data: ByteBuf::from(img.as_raw().clone()),
+        data: ByteBuf::from(img.into_raw()),
     }
 }
 
@@ -375,6 +394,83 @@ mod tests {
         // step x height overflowing u32 arithmetic must not wrap.
         let e = depth_from_msg(&image("32FC1", 70_000, 70_000, u32::MAX, vec![])).unwrap_err();
         assert_eq!(e.kind(), "too_large");
+    }
+
+    #[test]
+    fn long_padded_depth_rows_match_pixel_by_pixel_in_every_encoding() {
+        // Rows long enough for the vectorised loops and their tails, with padding between rows.
+        let (w, h, pad) = (53usize, 3usize, 6usize);
+        let metres: Vec<f32> = (0..w * h)
+            .map(|i| match i % 7 {
+                0 => f32::NAN,
+                1 => f32::INFINITY,
+                2 => -0.5,
+                3 => 0.0,
+                _ => 0.2 + i as f32 * 0.01,
+            })
+            .collect();
+        let millimetres: Vec<u16> = (0..w * h).map(|i| (i as u16 * 37) % 3000).collect();
+        for big in [false, true] {
+            let layout = |bytes: &dyn Fn(usize) -> Vec<u8>, bpp: usize| -> Vec<u8> {
+                let mut data = Vec::new();
+                for y in 0..h {
+                    (0..w).for_each(|x| data.extend(bytes(y * w + x)));
+                    data.extend(vec![0xAB; pad]);
+                }
+                assert_eq!(data.len(), h * (w * bpp + pad));
+                data
+            };
+            let f = |i: usize| {
+                let v: f32 = metres[i];
+                if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                }
+                .to_vec()
+            };
+            let mm = |i: usize| {
+                let v: u16 = millimetres[i];
+                if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                }
+                .to_vec()
+            };
+            let step = (w * 4 + pad) as u32;
+            let mut msg = image("32FC1", w as u32, h as u32, step, layout(&f, 4));
+            msg.is_bigendian = u8::from(big);
+            let d = depth_from_msg(&msg).unwrap();
+            for (i, &v) in metres.iter().enumerate() {
+                let got = d.as_raw()[i];
+                let want = if v > 0.0 && v.is_finite() {
+                    v
+                } else {
+                    f32::NAN
+                };
+                assert!(
+                    got == want || (got.is_nan() && want.is_nan()),
+                    "32FC1 {big} {i}"
+                );
+            }
+            let step = (w * 2 + pad) as u32;
+            let mut msg = image("16UC1", w as u32, h as u32, step, layout(&mm, 2));
+            msg.is_bigendian = u8::from(big);
+            let d = depth_from_msg(&msg).unwrap();
+            for (i, &v) in millimetres.iter().enumerate() {
+                let got = d.as_raw()[i];
+                let want = if v == 0 {
+                    f32::NAN
+                } else {
+                    f32::from(v) / 1000.0
+                };
+                assert!(
+                    got == want || (got.is_nan() && want.is_nan()),
+                    "16UC1 {big} {i}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -593,7 +593,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Resu
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
     let frame = RgbdFrame::new(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
-    let (detections, model) = {
+    let (mut detections, model) = {
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())
     };
@@ -610,7 +610,10 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Resu
     );
     publish(
         out.affordance
-            .publish(convert::mono8_msg(&detections.affordance, &header))
+            .publish(convert::mono8_msg(
+                std::mem::take(&mut detections.affordance),
+                &header,
+            ))
             .map_err(|e| format!("{e:?}")),
         "affordance",
     );
