@@ -5,6 +5,7 @@
 
 pub mod packed;
 mod recycle;
+pub mod resample;
 
 use gemm::Parallelism;
 use packed::{

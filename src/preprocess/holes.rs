@@ -1,4 +1,5 @@
 use crate::frame::{is_valid_depth, DepthImage};
+use multiversion::multiversion;
 
 /// Fills NaN (and non-positive) depth by push-pull: average the valid pixels down a pyramid until
 /// every level is covered, then fill each hole from the coarser level on the way back up. Linear in
@@ -57,7 +58,8 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
 }
 
 /// Whether any reading is not a valid depth (see [`is_valid_depth`]), in blocks whose test
-/// vectorises (no exit per element).
+/// vectorises (no exit per element; compiled also for AVX2 and AVX-512, picked at run time).
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2", "x86_64+avx2"))]
 pub fn has_holes(depth: &[f32]) -> bool {
     !depth
         .chunks(1024)

@@ -1,5 +1,6 @@
 use super::PlanarImage;
 use crate::frame::{DepthImage, Intrinsics};
+use multiversion::multiversion;
 
 /// Surface normals (Nx, Ny, Nz) in the camera's optical frame from hole-free depth: the cross
 /// product of the central-difference tangents of the back-projected points, turned to face the
@@ -12,67 +13,62 @@ pub fn surface_normals(depth: &DepthImage, k: &Intrinsics) -> PlanarImage {
 }
 
 /// [`surface_normals`] of a `w x h` depth image into three planes (`out`, `3 * w * h`).
+/// Compiled also for AVX2 and AVX-512 (picked at run time): without fused multiply-adds, so the
+/// numbers are the same on every CPU.
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics, out: &mut [f32]) {
     let n = w * h;
+    assert_eq!(d.len(), n, "a w x h depth image");
     assert_eq!(out.len(), 3 * n, "three planes of normals");
     if w < 2 || h < 2 {
         out[..2 * n].fill(0.0);
         out[2 * n..].fill(-1.0);
         return;
     }
-    // Every pixel back-projected once (each is a neighbour of four others), as three planes:
-    // a pixel's neighbours are then runs of each plane.
-    let mut points = [vec![0.0f64; n], vec![0.0f64; n], vec![0.0f64; n]];
-    for (i, &z) in d.iter().enumerate() {
-        let p = k.deproject((i % w) as f64, (i / w) as f64, f64::from(z));
-        for (plane, c) in points.iter_mut().zip(p) {
-            plane[i] = c;
-        }
-    }
-    let [px, py, pz] = &points;
-    // The left, right, upper and lower neighbours of the interior pixels of row `r` (rows `r0`
-    // above, `r1` below), `m` of them, in one plane.
-    fn around(p: &[f64], [r0, r, r1, m]: [usize; 4]) -> [&[f64]; 4] {
-        [
-            &p[r..][..m],
-            &p[r + 2..][..m],
-            &p[r0 + 1..][..m],
-            &p[r1 + 1..][..m],
-        ]
-    }
+    // A pixel (u, v) at depth z back-projects to (ax[u] z, ay[v] z, z), so the tangents come
+    // straight from the neighbours' depths: no per-pixel division and no point planes.
+    let ax: Vec<f64> = (0..w).map(|u| (u as f64 - k.cx) / k.fx).collect();
+    let ay: Vec<f64> = (0..h).map(|v| (v as f64 - k.cy) / k.fy).collect();
     let (nx, rest) = out.split_at_mut(n);
     let (ny, nz) = rest.split_at_mut(n);
     for y in 0..h {
-        let (r0, r, r1) = (y.saturating_sub(1) * w, y * w, (y + 1).min(h - 1) * w);
-        // The tangents of pixel `x` from its left/right (`a`, `b`) and upper/lower (`c`, `d`)
-        // neighbours' indices; the borders with one-sided differences.
-        let mut border = |x: usize, a: usize, b: usize, c: usize, d: usize| {
-            let du = [px[b] - px[a], py[b] - py[a], pz[b] - pz[a]];
-            let dv = [px[d] - px[c], py[d] - py[c], pz[d] - pz[c]];
-            [nx[r + x], ny[r + x], nz[r + x]] = facing_normal(du, dv);
+        // Rows above and below; one-sided at the top and bottom.
+        let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let (above, row, below) = (&d[yu * w..][..w], &d[y * w..][..w], &d[yd * w..][..w]);
+        let (ay_up, ay_row, ay_down) = (ay[yu], ay[y], ay[yd]);
+        let (ox, oy, oz) = (
+            &mut nx[y * w..][..w],
+            &mut ny[y * w..][..w],
+            &mut nz[y * w..][..w],
+        );
+        // Pixel `x` from its left/right neighbours `l`, `r` in this row.
+        let normal = |x: usize, l: usize, r: usize| {
+            let (zl, zr) = (f64::from(row[l]), f64::from(row[r]));
+            let (zu, zd) = (f64::from(above[x]), f64::from(below[x]));
+            let du = [ax[r] * zr - ax[l] * zl, ay_row * (zr - zl), zr - zl];
+            let dv = [ax[x] * (zd - zu), ay_down * zd - ay_up * zu, zd - zu];
+            facing_normal(du, dv)
         };
-        border(0, r, r + 1, r0, r1);
-        border(w - 1, r + w - 2, r + w - 1, r0 + w - 1, r1 + w - 1);
+        [ox[0], oy[0], oz[0]] = normal(0, 0, 1);
+        [ox[w - 1], oy[w - 1], oz[w - 1]] = normal(w - 1, w - 2, w - 1);
         // In between, slices of one length, so the loop runs without bounds checks.
         let m = w - 2;
-        let at = [r0, r, r1, m];
-        let ([xl, xr, xu, xd], [yl, yr, yu, yd], [zl, zr, zu, zd]) =
-            (around(px, at), around(py, at), around(pz, at));
-        let (ox, oy, oz) = (
-            &mut nx[r + 1..][..m],
-            &mut ny[r + 1..][..m],
-            &mut nz[r + 1..][..m],
-        );
+        let (zl, zr, zu, zd) = (&row[..m], &row[2..], &above[1..][..m], &below[1..][..m]);
+        let (axl, axr, axc) = (&ax[..m], &ax[2..], &ax[1..][..m]);
+        let (ox, oy, oz) = (&mut ox[1..][..m], &mut oy[1..][..m], &mut oz[1..][..m]);
         for i in 0..m {
-            let du = [xr[i] - xl[i], yr[i] - yl[i], zr[i] - zl[i]];
-            let dv = [xd[i] - xu[i], yd[i] - yu[i], zd[i] - zu[i]];
+            let (l, r) = (f64::from(zl[i]), f64::from(zr[i]));
+            let (u, dn) = (f64::from(zu[i]), f64::from(zd[i]));
+            let du = [axr[i] * r - axl[i] * l, ay_row * (r - l), r - l];
+            let dv = [axc[i] * (dn - u), ay_down * dn - ay_up * u, dn - u];
             [ox[i], oy[i], oz[i]] = facing_normal(du, dv);
         }
     }
 }
 
 /// The unit normal of tangents `du`, `dv` turned to face the camera (Nz <= 0); straight at the
-/// camera where they are degenerate.
+/// camera where they are degenerate. The cross product in `f64` (tangents cancel), its length
+/// and scaling in `f32`, the precision of the result (twice the lanes of `f64`).
 #[inline(always)]
 fn facing_normal(du: [f64; 3], dv: [f64; 3]) -> [f32; 3] {
     let nrm = [
@@ -80,14 +76,16 @@ fn facing_normal(du: [f64; 3], dv: [f64; 3]) -> [f32; 3] {
         du[2] * dv[0] - du[0] * dv[2],
         du[0] * dv[1] - du[1] * dv[0],
     ];
-    let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
     let flip = if nrm[2] > 0.0 { -1.0 } else { 1.0 };
-    let ok = len > 0.0 && len.is_finite();
-    // One division for the three components.
-    let scale = flip / len;
+    let len2 = nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2];
+    let ok = len2 > 0.0 && len2.is_finite();
+    // Unit length in f32: the squared length fits f32 wherever the normal can be scaled (a
+    // length outside f32's range is degenerate here anyway).
+    let nrm = nrm.map(|c| c as f32);
+    let scale = flip / (len2 as f32).sqrt();
     let unit = nrm.map(|c| c * scale);
-    if ok {
-        unit.map(|c| c as f32)
+    if ok && scale.is_finite() && scale != 0.0 {
+        unit
     } else {
         [0.0, 0.0, -1.0]
     }
@@ -97,6 +95,61 @@ fn facing_normal(du: [f64; 3], dv: [f64; 3]) -> [f32; 3] {
 mod tests {
     use super::*;
     use image::Luma;
+
+    /// The normals straight from back-projected points (each pixel's neighbours deprojected with
+    /// `Intrinsics::deproject`), as the factored tangents must reproduce.
+    fn from_points(d: &DepthImage, k: &Intrinsics) -> Vec<[f32; 3]> {
+        let (w, h) = (d.width() as i64, d.height() as i64);
+        let p = |x: i64, y: i64| {
+            let (x, y) = (x.clamp(0, w - 1), y.clamp(0, h - 1));
+            k.deproject(
+                x as f64,
+                y as f64,
+                f64::from(d.get_pixel(x as u32, y as u32).0[0]),
+            )
+        };
+        let mut out = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (l, r) = (p(x - 1, y), p(x + 1, y));
+                let (u, dn) = (p(x, y - 1), p(x, y + 1));
+                let du = [r[0] - l[0], r[1] - l[1], r[2] - l[2]];
+                let dv = [dn[0] - u[0], dn[1] - u[1], dn[2] - u[2]];
+                out.push(facing_normal(du, dv));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn normals_match_those_of_back_projected_points() {
+        let k = Intrinsics {
+            fx: 520.0,
+            fy: 515.0,
+            cx: 14.5,
+            cy: 9.0,
+        };
+        // A tilted, bumpy surface, with a step and a flat patch (degenerate only where flat
+        // tangents meet the borders' one-sided differences).
+        let d = DepthImage::from_fn(31, 19, |u, v| {
+            let (x, y) = (f64::from(u), f64::from(v));
+            let z = 0.7 + 0.01 * x + 0.004 * y + 0.003 * (0.9 * x).sin() * (1.3 * y).cos();
+            Luma([(z + if u > 20 { 0.05 } else { 0.0 }) as f32])
+        });
+        let n = surface_normals(&d, &k);
+        let (w, h) = (31, 19);
+        for (i, e) in from_points(&d, &k).iter().enumerate() {
+            let (x, y) = (i % w, i / w);
+            for (c, e) in e.iter().enumerate() {
+                let got = n.at(c, x, y);
+                assert!(
+                    (got - e).abs() < 1e-5,
+                    "channel {c} at ({x}, {y}): {got} vs {e}"
+                );
+            }
+        }
+        assert_eq!(n.data.len(), 3 * w * h);
+    }
 
     #[test]
     fn fronto_parallel_plane_faces_the_camera() {

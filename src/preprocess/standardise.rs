@@ -1,4 +1,5 @@
 use super::PlanarImage;
+use multiversion::multiversion;
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
@@ -156,11 +157,7 @@ impl ChannelStats {
     /// Standardises `image` in place: `(x - mean) / std` per channel.
     pub fn standardise(&self, image: &mut PlanarImage) {
         for c in 0..image.channels.min(self.channels()) {
-            let (m, s) = (self.mean[c], self.std[c]);
-            image
-                .plane_mut(c)
-                .iter_mut()
-                .for_each(|v| *v = (*v - m) / s);
+            standardise_plane(image.plane_mut(c), self.mean[c], self.std[c]);
         }
     }
 
@@ -178,6 +175,14 @@ impl ChannelStats {
             image.plane_mut(c).iter_mut().for_each(|v| *v += s);
         }
     }
+}
+
+/// `(x - mean) / std` over one plane, as a multiply by `1 / std` (within an ulp of dividing,
+/// several times faster), compiled also for AVX2 and AVX-512 (picked at run time).
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2", "x86_64+avx2"))]
+fn standardise_plane(plane: &mut [f32], mean: f32, std: f32) {
+    let inv = 1.0 / std;
+    plane.iter_mut().for_each(|v| *v = (*v - mean) * inv);
 }
 
 #[cfg(test)]

@@ -2,7 +2,9 @@ use super::holes::fill_holes_in;
 use super::{add_normals, channel, has_holes, intrinsics_or_default, PlanarImage};
 use crate::frame::{Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
+use grasp_kernels::resample::Taps;
 use image::RgbImage;
+use multiversion::multiversion;
 use std::borrow::Cow;
 use std::sync::OnceLock;
 
@@ -308,18 +310,44 @@ fn warp_planes(
     let du = step(warp.to_source(1.0, 0.0));
     let dv = step(warp.to_source(0.0, 1.0));
     if du[1] == 0.0 && dv[0] == 0.0 {
-        // Unturned (every inference crop): x depends on u only and y on v only, so the taps
-        // along each side are worked out once per column and row, not per pixel. The same
-        // values as below: the terms left out are exact zeros.
+        // Unturned (every inference crop): x depends on u only and y on v only. Per output row,
+        // its two source rows are blended over the columns the crop reads (contiguous, so the
+        // loop vectorises), then each output pixel mixes its two columns of that blend: the
+        // bilinear sample below with its two 1-D steps in the other order (equal within rounding).
         let columns: Vec<AxisTaps> = (0..n)
             .map(|u| AxisTaps::at(w, origin[0] + u as f64 * du[0]))
             .collect();
+        let x0 = columns.iter().map(|c| c.lo).min().unwrap_or(0);
+        let span = columns.iter().map(|c| c.hi + 1).max().unwrap_or(1) - x0;
+        let taps = Taps::new(
+            columns.iter().map(|c| (c.lo - x0) as u32).collect(),
+            columns.iter().map(|c| (c.hi - x0) as u32).collect(),
+            columns.iter().map(|c| c.frac).collect(),
+        );
+        let mut blend = vec![0.0f32; 4 * span];
+        let (r_plane, rest) = rgb_planes.split_at_mut(n * n);
+        let (g_plane, b_plane) = rest.split_at_mut(n * n);
         for v in 0..n {
             let row = AxisTaps::at(h, origin[1] + v as f64 * dv[1]);
-            for (u, &column) in columns.iter().enumerate() {
-                let b = Bilinear::of(w, column, row);
-                sample_pixel(rgb, depth, rgb_planes, out_depth, v * n + u, &b);
-            }
+            let colour_row = |y: usize| &rgb[(y * w + x0) * 3..][..3 * span];
+            let depth_row = |y: usize| &depth[y * w + x0..][..span];
+            blend_rows(
+                [colour_row(row.lo), colour_row(row.hi)],
+                [depth_row(row.lo), depth_row(row.hi)],
+                row.frac,
+                &mut blend,
+            );
+            let at = v * n..(v + 1) * n;
+            mix_columns(
+                &blend,
+                &taps,
+                [
+                    &mut r_plane[at.clone()],
+                    &mut g_plane[at.clone()],
+                    &mut b_plane[at.clone()],
+                    &mut out_depth[at],
+                ],
+            );
         }
     } else {
         for v in 0..n {
@@ -335,6 +363,41 @@ fn warp_planes(
     let k = warp.intrinsics(&intrinsics_or_default(intrinsics, w as u32, h as u32));
     add_normals(&mut out, &k);
     out
+}
+
+/// Two source rows (interleaved 8-bit colour, and depth) blended `ay` of the way from the first
+/// to the second, into four planes of the span (R, G, B as 0..1, depth) in `out`.
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn blend_rows(rgb: [&[u8]; 2], depth: [&[f32]; 2], ay: f32, out: &mut [f32]) {
+    let span = depth[0].len();
+    let (colour, out_depth) = out.split_at_mut(3 * span);
+    let (r, rest) = colour.split_at_mut(span);
+    let (g, b) = rest.split_at_mut(span);
+    let mix = |a: f32, b: f32| a * (1.0 - ay) + b * ay;
+    // Colour to 0..1 folded into the weights (no division per value).
+    let (w0, w1) = ((1.0 - ay) / 255.0, ay / 255.0);
+    let unit_mix = |a: u8, b: u8| f32::from(a) * w0 + f32::from(b) * w1;
+    for (((p0, p1), (r, g)), b) in rgb[0]
+        .chunks_exact(3)
+        .zip(rgb[1].chunks_exact(3))
+        .zip(r.iter_mut().zip(g.iter_mut()))
+        .zip(b.iter_mut())
+    {
+        *r = unit_mix(p0[0], p1[0]);
+        *g = unit_mix(p0[1], p1[1]);
+        *b = unit_mix(p0[2], p1[2]);
+    }
+    for ((o, &d0), &d1) in out_depth.iter_mut().zip(depth[0]).zip(depth[1]) {
+        *o = mix(d0, d1);
+    }
+}
+
+/// Each output pixel of one row of the four planes from its two columns of `blend` (four planes
+/// of the span, as [`blend_rows`] leaves them).
+fn mix_columns(blend: &[f32], taps: &Taps, out: [&mut [f32]; 4]) {
+    for (plane, out) in blend.chunks_exact(blend.len() / 4).zip(out) {
+        taps.mix(plane, out);
+    }
 }
 
 /// Output pixel `i` of the colour planes (each `out_depth.len()` long) and the depth plane,
