@@ -401,7 +401,7 @@ fn mix_columns(blend: &[f32], taps: &Taps, out: [&mut [f32]; 4]) {
 }
 
 /// Output pixel `i` of the colour planes (each `out_depth.len()` long) and the depth plane,
-/// sampled at `b` (a function, not a closure: inlined into both loops of [`warp_planes`]).
+/// sampled at `b` (turned crops, pixel by pixel).
 #[inline(always)]
 fn sample_pixel(
     rgb: &[u8],
