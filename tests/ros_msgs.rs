@@ -107,7 +107,9 @@ fn fields(registry: &Registry, name: &str) -> Vec<(String, Format)> {
 #[test]
 fn grasp_msgs_structs_mirror_the_msg_files() {
     let registry = traced();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("msg/msg");
+    // The repository `cargo test` runs in (the compile-time path may name another clone).
+    let repo = std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or(env!("CARGO_MANIFEST_DIR").into());
+    let dir = Path::new(&repo).join("msg/msg");
     let mut seen = BTreeMap::new();
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
