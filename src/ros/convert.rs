@@ -10,7 +10,10 @@ use crate::frame::{is_valid_depth, DepthImage, Intrinsics};
 use crate::overlay::{draw_rect, RectStyle};
 use image::{GrayImage, RgbImage};
 use multiversion::multiversion;
+use serde::de::{self, DeserializeSeed, SeqAccess, Visitor};
+use serde::{Deserialize, Deserializer};
 use serde_bytes::ByteBuf;
+use std::time::{Duration, Instant};
 use thiserror::Error;
 
 /// Largest frame accepted, in pixels (a 4K frame is 8.3 M).
@@ -65,10 +68,35 @@ impl InputError {
     }
 }
 
+/// What the checks and conversions read of a sensor_msgs/Image: all but the header, with the
+/// pixels borrowed (from a message, or straight from a DDS sample being deserialised).
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    pub width: u32,
+    pub height: u32,
+    pub encoding: &'a str,
+    pub is_bigendian: u8,
+    pub step: u32,
+    pub data: &'a [u8],
+}
+
+impl Image {
+    pub fn view(&self) -> ImageView<'_> {
+        ImageView {
+            width: self.width,
+            height: self.height,
+            encoding: &self.encoding,
+            is_bigendian: self.is_bigendian,
+            step: self.step,
+            data: &self.data,
+        }
+    }
+}
+
 /// Checks size, step and data length; returns the row stride in bytes.
 fn check_layout(
     topic: &'static str,
-    msg: &Image,
+    msg: &ImageView<'_>,
     bytes_per_pixel: u64,
 ) -> Result<usize, InputError> {
     let (width, height) = (msg.width, msg.height);
@@ -127,7 +155,7 @@ pub fn rgb_from_msg(msg: Image) -> Result<RgbImage, InputError> {
             })
         }
     };
-    let step = check_layout(TOPIC, &msg, bpp)?;
+    let step = check_layout(TOPIC, &msg.view(), bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
     let bpp = bpp as usize;
     if msg.encoding == "rgb8" && step == w * 3 {
@@ -147,8 +175,13 @@ pub fn rgb_from_msg(msg: Image) -> Result<RgbImage, InputError> {
 
 /// Depth in metres (NaN holes) from 16UC1 millimetres (0 = no reading) or 32FC1 metres.
 pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
+    depth_from_view(&msg.view())
+}
+
+/// [`depth_from_msg`] of borrowed pixels.
+pub fn depth_from_view(msg: &ImageView<'_>) -> Result<DepthImage, InputError> {
     const TOPIC: &str = "depth/image";
-    let millimetres = match msg.encoding.as_str() {
+    let millimetres = match msg.encoding {
         "16UC1" | "mono16" => true,
         "32FC1" => false,
         other => {
@@ -180,6 +213,127 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     }
     // An all-NaN depth is refused with the frame (`FrameError::NoValidDepth`).
     Ok(DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height"))
+}
+
+/// A sensor_msgs/Image of the depth topic, converted to metres as it is deserialised: the pixels
+/// are read once, from the DDS sample straight into the frame's depth, with no byte buffer
+/// copied out first (the reader thread's copy of the bytes is the conversion).
+#[derive(Debug)]
+pub struct DepthMessage {
+    pub header: Header,
+    pub depth: Result<DepthImage, InputError>,
+    /// Time the conversion took (on the DDS reader's thread).
+    pub converted_in: Duration,
+}
+
+const IMAGE_FIELDS: &[&str] = &[
+    "header",
+    "height",
+    "width",
+    "encoding",
+    "is_bigendian",
+    "step",
+    "data",
+];
+
+impl<'de> Deserialize<'de> for DepthMessage {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        deserializer.deserialize_struct("Image", IMAGE_FIELDS, DepthMessageVisitor)
+    }
+}
+
+struct DepthMessageVisitor;
+
+impl<'de> Visitor<'de> for DepthMessageVisitor {
+    type Value = DepthMessage;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a sensor_msgs/Image")
+    }
+
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<DepthMessage, A::Error> {
+        fn field<'de, T: Deserialize<'de>, A: SeqAccess<'de>>(
+            seq: &mut A,
+            i: usize,
+        ) -> Result<T, A::Error> {
+            seq.next_element()?
+                .ok_or_else(|| de::Error::invalid_length(i, &"the 7 fields of sensor_msgs/Image"))
+        }
+        let header: Header = field(&mut seq, 0)?;
+        let height: u32 = field(&mut seq, 1)?;
+        let width: u32 = field(&mut seq, 2)?;
+        let encoding: String = field(&mut seq, 3)?;
+        let is_bigendian: u8 = field(&mut seq, 4)?;
+        let step: u32 = field(&mut seq, 5)?;
+        let pixels = DepthPixels {
+            width,
+            height,
+            encoding: &encoding,
+            is_bigendian,
+            step,
+        };
+        let started = Instant::now();
+        let depth = seq
+            .next_element_seed(pixels)?
+            .ok_or_else(|| de::Error::invalid_length(6, &"the 7 fields of sensor_msgs/Image"))?;
+        Ok(DepthMessage {
+            header,
+            depth,
+            converted_in: started.elapsed(),
+        })
+    }
+}
+
+/// The `data` field of a depth image, given the fields before it: converted where it is read.
+struct DepthPixels<'a> {
+    width: u32,
+    height: u32,
+    encoding: &'a str,
+    is_bigendian: u8,
+    step: u32,
+}
+
+impl DepthPixels<'_> {
+    fn convert(&self, data: &[u8]) -> Result<DepthImage, InputError> {
+        depth_from_view(&ImageView {
+            width: self.width,
+            height: self.height,
+            encoding: self.encoding,
+            is_bigendian: self.is_bigendian,
+            step: self.step,
+            data,
+        })
+    }
+}
+
+impl<'de> DeserializeSeed<'de> for DepthPixels<'_> {
+    type Value = Result<DepthImage, InputError>;
+
+    fn deserialize<D: Deserializer<'de>>(self, deserializer: D) -> Result<Self::Value, D::Error> {
+        // CDR hands `bytes` over borrowed from the sample (`byte_buf` would copy them first).
+        deserializer.deserialize_bytes(self)
+    }
+}
+
+impl<'de> Visitor<'de> for DepthPixels<'_> {
+    type Value = Result<DepthImage, InputError>;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("the bytes of a depth image")
+    }
+
+    fn visit_bytes<E: de::Error>(self, data: &[u8]) -> Result<Self::Value, E> {
+        Ok(self.convert(data))
+    }
+
+    /// For formats that carry bytes as a sequence.
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+        let mut data = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(64 << 20));
+        while let Some(b) = seq.next_element::<u8>()? {
+            data.push(b);
+        }
+        Ok(self.convert(&data))
+    }
 }
 
 /// Depth pixels of `N` bytes, `w` per row, appended to `out` as metres by `to_metres`: one loop
@@ -470,6 +624,75 @@ mod tests {
                     "16UC1 {big} {i}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn depth_messages_convert_while_deserialised_as_the_node_receives_them() {
+        use byteorder::{BigEndian, LittleEndian};
+        let stamped = |mut m: Image| {
+            m.header.frame_id = "camera_depth_optical_frame".into();
+            m.header.stamp.sec = 17;
+            m
+        };
+        let metres: Vec<u8> = (0..40u32)
+            .flat_map(|i| [0.5 + i as f32 * 0.01, f32::NAN][i as usize % 2].to_le_bytes())
+            .chain([7; 8])
+            .collect();
+        let mut big_mm = image(
+            "16UC1",
+            5,
+            4,
+            10,
+            (0..20u16).flat_map(|v| (v * 111).to_be_bytes()).collect(),
+        );
+        big_mm.is_bigendian = 1;
+        let cases = [
+            image("32FC1", 20, 2, 80 + 4, metres),
+            big_mm,
+            image("rgb8", 2, 2, 6, vec![0; 12]),
+            image("32FC1", 2, 2, 8, vec![0; 12]),
+        ]
+        .map(stamped);
+        let bits = |d: &DepthImage| d.as_raw().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let check = |msg: &Image, got: DepthMessage| {
+            assert_eq!(got.header, msg.header);
+            match (got.depth, depth_from_msg(msg)) {
+                (Ok(a), Ok(b)) => {
+                    assert_eq!(a.dimensions(), b.dimensions());
+                    assert_eq!(bits(&a), bits(&b));
+                }
+                (Err(a), Err(b)) => assert_eq!(a, b),
+                (a, b) => panic!("{a:?} vs {b:?}"),
+            }
+        };
+        for msg in &cases {
+            let le = cdr_encoding::to_vec::<Image, LittleEndian>(msg).unwrap();
+            check(
+                msg,
+                cdr_encoding::from_bytes::<DepthMessage, LittleEndian>(&le)
+                    .unwrap()
+                    .0,
+            );
+            let be = cdr_encoding::to_vec::<Image, BigEndian>(msg).unwrap();
+            check(
+                msg,
+                cdr_encoding::from_bytes::<DepthMessage, BigEndian>(&be)
+                    .unwrap()
+                    .0,
+            );
+            // A sample cut short fails to deserialise (the reader logs it), without a panic.
+            let cut = &le[..le.len() - 5];
+            assert!(cdr_encoding::from_bytes::<DepthMessage, LittleEndian>(cut).is_err());
+            // Formats that carry the bytes as a sequence (JSON, fields in order) give the same.
+            let serde_json::Value::Object(fields) = serde_json::to_value(msg).unwrap() else {
+                panic!("an object")
+            };
+            let ordered: Vec<_> = IMAGE_FIELDS.iter().map(|f| fields[*f].clone()).collect();
+            check(
+                msg,
+                serde_json::from_value(serde_json::Value::Array(ordered)).unwrap(),
+            );
         }
     }
 

@@ -2,7 +2,7 @@
 //! detector off the DDS thread on the newest pair, and publishes grasps, the affordance mask,
 //! the best grasp's pose and (on request) an overlay.
 
-use super::convert::{self, InputError};
+use super::convert::{self, DepthMessage, InputError};
 use super::msgs::{type_names, CameraInfo, GraspDetections, Header, Image, PoseStamped};
 use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, STARTUP_ONLY};
 use super::sync::{LatestSlot, StampPairer, Stamped};
@@ -34,6 +34,12 @@ const WARN_INTERVAL: Duration = Duration::from_secs(5);
 const STATS_INTERVAL: Duration = Duration::from_secs(10);
 
 impl Stamped for Image {
+    fn stamp_nanos(&self) -> i64 {
+        self.header.stamp.to_nanos()
+    }
+}
+
+impl Stamped for DepthMessage {
     fn stamp_nanos(&self) -> i64 {
         self.header.stamp.to_nanos()
     }
@@ -106,9 +112,9 @@ impl Counters {
 struct Shared {
     params: Mutex<NodeParams>,
     detector: Mutex<Detector>,
-    pairer: Mutex<StampPairer<Image, Image>>,
+    pairer: Mutex<StampPairer<Image, DepthMessage>>,
     camera_info: Mutex<Option<CameraInfo>>,
-    frames: LatestSlot<(Image, Image)>,
+    frames: LatestSlot<(Image, DepthMessage)>,
     counters: Counters,
     warnings: WarnLimiter,
     shutdown: AtomicBool,
@@ -379,7 +385,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
         .map_err(dds)?;
     let depth_sub = node
-        .create_subscription::<Image>(&depth_topic, Some(sub_qos.clone()))
+        .create_subscription::<DepthMessage>(&depth_topic, Some(sub_qos.clone()))
         .map_err(dds)?;
     let info_sub = node
         .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
@@ -532,7 +538,7 @@ fn inference_loop(s: &Shared, out: &Outputs) {
             continue;
         };
         // Whatever goes wrong with one frame, the node keeps serving the next.
-        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, rgb, &depth)));
+        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, rgb, depth)));
         match outcome {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
@@ -575,11 +581,18 @@ impl std::fmt::Display for FrameSkip {
     }
 }
 
-fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Result<(), FrameSkip> {
+fn process(
+    s: &Shared,
+    out: &Outputs,
+    rgb_msg: Image,
+    depth_msg: DepthMessage,
+) -> Result<(), FrameSkip> {
     let start = Instant::now();
+    // The depth was converted as it was deserialised, on the reader's thread: counted here.
+    let converted_earlier = depth_msg.converted_in;
     let header: Header = rgb_msg.header.clone();
     let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
-    let depth = convert::depth_from_msg(depth_msg).map_err(FrameSkip::Input)?;
+    let depth = depth_msg.depth.map_err(FrameSkip::Input)?;
     let (w, h) = rgb.dimensions();
     let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
         convert::intrinsics_from_camera_info(info, w, h)
@@ -589,7 +602,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Resu
             })
             .ok()
     });
-    let converted = start.elapsed();
+    let converted = start.elapsed() + converted_earlier;
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
     let frame = RgbdFrame::new(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
@@ -639,7 +652,7 @@ fn process(s: &Shared, out: &Outputs, rgb_msg: Image, depth_msg: &Image) -> Resu
         t.inference,
         t.decode,
         publish_start.elapsed(),
-        start.elapsed(),
+        start.elapsed() + converted_earlier,
     ]);
     s.counters.processed.fetch_add(1, Ordering::Relaxed);
     Ok(())
