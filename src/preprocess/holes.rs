@@ -59,7 +59,7 @@ fn push_pull(values: &mut [f32], w: usize, h: usize) {
 
 /// Whether any reading is not a valid depth (see [`is_valid_depth`]), in blocks whose test
 /// vectorises (no exit per element; compiled also for AVX2 and AVX-512, picked at run time).
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2", "x86_64+avx2"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn has_holes(depth: &[f32]) -> bool {
     !depth
         .chunks(1024)

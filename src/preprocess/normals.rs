@@ -15,7 +15,7 @@ pub fn surface_normals(depth: &DepthImage, k: &Intrinsics) -> PlanarImage {
 /// [`surface_normals`] of a `w x h` depth image into three planes (`out`, `3 * w * h`).
 /// Compiled also for AVX2 and AVX-512 (picked at run time): without fused multiply-adds, so the
 /// numbers are the same on every CPU.
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics, out: &mut [f32]) {
     let n = w * h;
     assert_eq!(d.len(), n, "a w x h depth image");

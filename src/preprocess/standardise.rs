@@ -179,7 +179,7 @@ impl ChannelStats {
 
 /// `(x - mean) / std` over one plane, as a multiply by `1 / std` (within an ulp of dividing,
 /// several times faster), compiled also for AVX2 and AVX-512 (picked at run time).
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2", "x86_64+avx2"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn standardise_plane(plane: &mut [f32], mean: f32, std: f32) {
     let inv = 1.0 / std;
     plane.iter_mut().for_each(|v| *v = (*v - mean) * inv);
