@@ -22,10 +22,7 @@ fn frame_stages(c: &mut Criterion) {
     grasp_kernels::retain_freed_memory();
     let shared = std::env::var_os("GRASP_SHARED_DIR")
         .map(PathBuf::from)
-        .or_else(|| {
-            std::env::var_os("CARGO_MANIFEST_DIR").map(|d| PathBuf::from(d).join("../shared"))
-        })
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+        .unwrap_or_else(|| grasp_detector::files::in_repository("../shared"));
     let data = CornellDataset::open(&shared.join("data/cornell")).expect("the Cornell frames");
     let frame = data.load(0).expect("the first Cornell frame").frame;
     let mode = std::env::var("GRASP_BENCH_PROPOSALS").unwrap_or_else(|_| "center".into());

@@ -1,10 +1,22 @@
 //! Writing files atomically: a temporary file beside the target, renamed over it once complete, so a
-//! crash or a full disk never leaves a half-written file behind.
+//! crash or a full disk never leaves a half-written file behind; and finding the repository's own
+//! files.
 
 use image::codecs::png::PngEncoder;
 use image::{EncodableLayout, ImageBuffer, PixelWithColorType};
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
+
+/// `relative` inside this repository: in the one `cargo run` / `cargo test` / `cargo bench` runs
+/// in (its `CARGO_MANIFEST_DIR` at run time) where it exists there, else in the one this binary
+/// was built from. Clones share one target folder, and cargo finds a binary built in another
+/// (since deleted) clone fresh, so the compile-time path alone can name a folder that is gone.
+pub fn in_repository(relative: &str) -> std::path::PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(|d| Path::new(&d).join(relative))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(relative))
+}
 
 /// Writes `path` atomically with whatever `write` puts into the buffered writer.
 pub fn write_atomic(

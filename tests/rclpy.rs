@@ -5,12 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// The repository (`cargo test` sets `CARGO_MANIFEST_DIR` at run time; the compile-time path may
-/// name another clone sharing the target folder).
 fn repo() -> PathBuf {
-    std::env::var_os("CARGO_MANIFEST_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+    grasp_detector::files::in_repository("")
 }
 
 fn venv() -> PathBuf {

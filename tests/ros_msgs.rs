@@ -5,7 +5,6 @@
 use grasp_detector::ros::msgs::{CameraInfo, GraspDetections, Image, PoseStamped};
 use serde_reflection::{ContainerFormat, Format, Registry, Samples, Tracer, TracerConfig};
 use std::collections::BTreeMap;
-use std::path::Path;
 
 /// Standard messages (fields as in their ROS 2 `.msg` definitions, comments and constants
 /// dropped).
@@ -107,9 +106,7 @@ fn fields(registry: &Registry, name: &str) -> Vec<(String, Format)> {
 #[test]
 fn grasp_msgs_structs_mirror_the_msg_files() {
     let registry = traced();
-    // The repository `cargo test` runs in (the compile-time path may name another clone).
-    let repo = std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or(env!("CARGO_MANIFEST_DIR").into());
-    let dir = Path::new(&repo).join("msg/msg");
+    let dir = grasp_detector::files::in_repository("msg/msg");
     let mut seen = BTreeMap::new();
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();

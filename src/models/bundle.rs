@@ -67,23 +67,13 @@ pub const DEFAULT_MODEL: ModelKind = ModelKind::ResnetGrid;
 pub const WEIGHTS_DIR_ENV: &str = "GRASP_WEIGHTS_DIR";
 
 /// Where the shipped bundle of `kind` lives: `$GRASP_WEIGHTS_DIR/<kind>.bpk`, or the repository's
-/// `weights/` folder when the variable is unset: the repository `cargo run` / `cargo test` runs
-/// in (its `CARGO_MANIFEST_DIR` at run time), else the one this binary was built from. Clones
-/// share one target folder, and a binary cargo finds fresh may have been built from another
-/// (since deleted) clone.
+/// `weights/` folder when the variable is unset (see [`crate::files::in_repository`]).
 pub fn shipped_bundle_path(kind: ModelKind) -> std::path::PathBuf {
     let file = format!("{}.bpk", kind.name());
-    if let Some(dir) = std::env::var_os(WEIGHTS_DIR_ENV) {
-        return std::path::PathBuf::from(dir).join(file);
+    match std::env::var_os(WEIGHTS_DIR_ENV) {
+        Some(dir) => std::path::PathBuf::from(dir).join(file),
+        None => crate::files::in_repository(&format!("weights/{file}")),
     }
-    std::env::var_os("CARGO_MANIFEST_DIR")
-        .map(|d| Path::new(&d).join("weights").join(&file))
-        .filter(|p| p.is_file())
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("weights")
-                .join(file)
-        })
 }
 
 /// A network with the statistics its inputs are standardised with.

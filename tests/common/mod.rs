@@ -3,19 +3,11 @@
 
 use std::path::{Path, PathBuf};
 
-/// The repository these tests run in: `cargo test` sets `CARGO_MANIFEST_DIR` at run time too,
-/// and clones share one target folder, so the compile-time path may name another clone.
-pub fn repo_dir() -> PathBuf {
-    std::env::var_os("CARGO_MANIFEST_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
-}
-
 /// The real Cornell frames shipped beside the repository in `../shared/data/cornell`.
 pub fn real_cornell_dir() -> PathBuf {
     std::env::var_os("GRASP_SHARED_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| repo_dir().join("../shared"))
+        .unwrap_or_else(|| grasp_detector::files::in_repository("../shared"))
         .join("data/cornell")
 }
 
