@@ -265,13 +265,14 @@ impl<'de> Visitor<'de> for DepthMessageVisitor {
         let encoding: String = field(&mut seq, 3)?;
         let is_bigendian: u8 = field(&mut seq, 4)?;
         let step: u32 = field(&mut seq, 5)?;
-        let pixels = DepthPixels {
+        let pixels = DepthPixels(ImageView {
             width,
             height,
             encoding: &encoding,
             is_bigendian,
             step,
-        };
+            data: &[],
+        });
         let started = Instant::now();
         let depth = seq
             .next_element_seed(pixels)?
@@ -284,25 +285,13 @@ impl<'de> Visitor<'de> for DepthMessageVisitor {
     }
 }
 
-/// The `data` field of a depth image, given the fields before it: converted where it is read.
-struct DepthPixels<'a> {
-    width: u32,
-    height: u32,
-    encoding: &'a str,
-    is_bigendian: u8,
-    step: u32,
-}
+/// The `data` field of a depth image, given the fields before it (the view's `data` is filled
+/// in once read): converted where it is read.
+struct DepthPixels<'a>(ImageView<'a>);
 
 impl DepthPixels<'_> {
     fn convert(&self, data: &[u8]) -> Result<DepthImage, InputError> {
-        depth_from_view(&ImageView {
-            width: self.width,
-            height: self.height,
-            encoding: self.encoding,
-            is_bigendian: self.is_bigendian,
-            step: self.step,
-            data,
-        })
+        depth_from_view(&ImageView { data, ..self.0 })
     }
 }
 
