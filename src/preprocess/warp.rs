@@ -157,11 +157,7 @@ impl AxisTaps {
 
 impl Bilinear {
     fn at(w: usize, h: usize, x: f64, y: f64) -> Self {
-        Self::of(w, AxisTaps::at(w, x), AxisTaps::at(h, y))
-    }
-
-    /// From the taps along x and along y of an image `w` wide.
-    fn of(w: usize, x: AxisTaps, y: AxisTaps) -> Self {
+        let (x, y) = (AxisTaps::at(w, x), AxisTaps::at(h, y));
         Self {
             i00: y.lo * w + x.lo,
             i10: y.lo * w + x.hi,
