@@ -341,6 +341,15 @@ fn tap_major(
     out
 }
 
+/// Runs `unit` on `0..units`, spread over rayon's threads when `parallel`.
+fn for_each_unit(units: usize, parallel: bool, unit: impl Fn(usize) + Sync + Send) {
+    if parallel {
+        (0..units).into_par_iter().for_each(unit);
+    } else {
+        (0..units).for_each(unit);
+    }
+}
+
 /// A tile of a strided convolution: `count` output pixels of image `b` from (`oy`, `ox`),
 /// along the row or, for `down`, down the column, all in row segment `si`.
 #[derive(Clone, Copy)]
@@ -841,8 +850,7 @@ impl Conv {
         let pw = target.weights;
         let first = inputs[0].maps;
         let (batch, ih, iw) = (first.batch, first.height, first.width);
-        let (cin, n, kk) = (self.in_channels, self.out_channels, self.kernel);
-        let k = kk * kk * cin;
+        let (cin, n, kk, k) = (self.in_channels, self.out_channels, self.kernel, target.k);
         let (s, p, d) = (self.stride, self.padding, self.dilation);
         let panels = pw.panels();
         // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
@@ -1032,12 +1040,7 @@ impl Conv {
                 }
             });
         };
-        let units = chunks * groups;
-        if parallel {
-            (0..units).into_par_iter().for_each(unit);
-        } else {
-            (0..units).for_each(unit);
-        }
+        for_each_unit(chunks * groups, parallel, unit);
     }
 
     /// [`Conv::run_micro`] for at most 24 output pixels: one tile, its patches gathered
@@ -1072,12 +1075,7 @@ impl Conv {
             // SAFETY: the tile describes `patches`, one panel and its own output columns.
             unsafe { packed::packed_tile(m, &tile) };
         };
-        let panels = target.weights.panels();
-        if parallel {
-            (0..panels).into_par_iter().for_each(unit);
-        } else {
-            (0..panels).for_each(unit);
-        }
+        for_each_unit(target.weights.panels(), parallel, unit);
     }
 
     /// Rows `r0..r0 + count` of the patch matrix: per output pixel, for each tap, the input
