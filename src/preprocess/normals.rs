@@ -35,35 +35,47 @@ pub(super) fn surface_normals_into(d: &[f32], w: usize, h: usize, k: &Intrinsics
         // Rows above and below; one-sided at the top and bottom.
         let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
         let (above, row, below) = (&d[yu * w..][..w], &d[y * w..][..w], &d[yd * w..][..w]);
-        let (ay_up, ay_row, ay_down) = (ay[yu], ay[y], ay[yd]);
+        let ays = [ay[yu], ay[y], ay[yd]];
         let (ox, oy, oz) = (
             &mut nx[y * w..][..w],
             &mut ny[y * w..][..w],
             &mut nz[y * w..][..w],
         );
-        // Pixel `x` from its left/right neighbours `l`, `r` in this row.
-        let normal = |x: usize, l: usize, r: usize| {
-            let (zl, zr) = (f64::from(row[l]), f64::from(row[r]));
-            let (zu, zd) = (f64::from(above[x]), f64::from(below[x]));
-            let du = [ax[r] * zr - ax[l] * zl, ay_row * (zr - zl), zr - zl];
-            let dv = [ax[x] * (zd - zu), ay_down * zd - ay_up * zu, zd - zu];
-            facing_normal(du, dv)
+        // The borders, pixel `x` from its left/right neighbours `l`, `r` in this row.
+        let border = |x: usize, l: usize, r: usize| {
+            pixel_normal(
+                [row[l], row[r], above[x], below[x]],
+                [ax[l], ax[r], ax[x]],
+                ays,
+            )
         };
-        [ox[0], oy[0], oz[0]] = normal(0, 0, 1);
-        [ox[w - 1], oy[w - 1], oz[w - 1]] = normal(w - 1, w - 2, w - 1);
+        [ox[0], oy[0], oz[0]] = border(0, 0, 1);
+        [ox[w - 1], oy[w - 1], oz[w - 1]] = border(w - 1, w - 2, w - 1);
         // In between, slices of one length, so the loop runs without bounds checks.
         let m = w - 2;
         let (zl, zr, zu, zd) = (&row[..m], &row[2..], &above[1..][..m], &below[1..][..m]);
         let (axl, axr, axc) = (&ax[..m], &ax[2..], &ax[1..][..m]);
         let (ox, oy, oz) = (&mut ox[1..][..m], &mut oy[1..][..m], &mut oz[1..][..m]);
         for i in 0..m {
-            let (l, r) = (f64::from(zl[i]), f64::from(zr[i]));
-            let (u, dn) = (f64::from(zu[i]), f64::from(zd[i]));
-            let du = [axr[i] * r - axl[i] * l, ay_row * (r - l), r - l];
-            let dv = [axc[i] * (dn - u), ay_down * dn - ay_up * u, dn - u];
-            [ox[i], oy[i], oz[i]] = facing_normal(du, dv);
+            [ox[i], oy[i], oz[i]] =
+                pixel_normal([zl[i], zr[i], zu[i], zd[i]], [axl[i], axr[i], axc[i]], ays);
         }
     }
+}
+
+/// A pixel's normal from the depths of its left, right, upper and lower neighbours, the
+/// back-projection factors of its left, right and own columns, and of the rows above, its own
+/// and below: the tangents are the differences of the neighbours' back-projected points.
+#[inline(always)]
+fn pixel_normal(
+    [l, r, up, down]: [f32; 4],
+    [ax_l, ax_r, ax_c]: [f64; 3],
+    [ay_up, ay_row, ay_down]: [f64; 3],
+) -> [f32; 3] {
+    let (l, r, up, down) = (f64::from(l), f64::from(r), f64::from(up), f64::from(down));
+    let du = [ax_r * r - ax_l * l, ay_row * (r - l), r - l];
+    let dv = [ax_c * (down - up), ay_down * down - ay_up * up, down - up];
+    facing_normal(du, dv)
 }
 
 /// The unit normal of tangents `du`, `dv` turned to face the camera (Nz <= 0); straight at the
