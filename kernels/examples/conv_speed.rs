@@ -1,8 +1,9 @@
 //! Throughput of one convolution shape (its fastest run), one thread by default:
 //! `cargo run --release -p grasp_kernels --example conv_speed -- SIDE IN OUT KERNEL STRIDE PAD DIL`
 //! (no arguments: a few of the shipped networks' hot shapes). `GRASP_NO_AVX512=1` times the
-//! fallback (im2col + the gemm crate) instead of the micro-kernels.
-use grasp_kernels::{Conv, Maps};
+//! fallback (im2col + the gemm crate) instead of the micro-kernels; `PLANAR=1` times the layer as
+//! a network's first, from a planar input (pixel-lane kernels where they fit).
+use grasp_kernels::{Conv, Maps, PlanarInput};
 use std::time::Instant;
 
 fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usize) {
@@ -27,14 +28,31 @@ fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usiz
         .map(|i| (i % 5) as f32 * 0.01)
         .collect();
     let conv = Conv::from_oihw(&w, vec![0.0; n], [n, cin, k], s, p, d);
-    let out = conv.forward(&views, true);
+    let planar: Vec<f32> = (0..side * side * cin)
+        .map(|i| (i % 7) as f32 * 0.1)
+        .collect();
+    let planes: Vec<usize> = (0..cin).collect();
+    let input = PlanarInput {
+        data: &planar,
+        batch: 1,
+        side,
+        planes: &planes,
+    };
+    let forward = || {
+        if std::env::var_os("PLANAR").is_some() {
+            conv.forward_planar(input, true)
+        } else {
+            conv.forward(&views, true)
+        }
+    };
+    let out = forward();
     // The fastest run in a second of runs: the least disturbed by whatever else shares the cores
     // (the median too, for how it runs under that load).
     let started = Instant::now();
     let mut runs = Vec::new();
     while started.elapsed().as_secs_f64() < 1.0 {
         let t = Instant::now();
-        std::hint::black_box(conv.forward(&views, true));
+        std::hint::black_box(forward());
         runs.push(t.elapsed().as_secs_f64());
     }
     runs.sort_by(f64::total_cmp);

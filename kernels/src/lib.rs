@@ -4,6 +4,7 @@
 //! transposed convolutions of GraspNet's decoder.
 
 pub mod packed;
+mod planar;
 mod recycle;
 pub mod resample;
 
@@ -11,6 +12,7 @@ use gemm::Parallelism;
 use packed::{
     Block, PackedWeights, Tile, MAX_FOUR_PANEL_ROWS, MAX_ONE_PANEL_ROWS, MAX_TWO_PANEL_ROWS,
 };
+pub use planar::PlanarInput;
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::ops::Range;

@@ -23,6 +23,11 @@ fn skipped_taps_match_the_definition() {
 }
 
 #[test]
+fn planar_inputs_match_the_definition() {
+    common::planar_inputs_match_the_definition();
+}
+
+#[test]
 fn transposed_convolutions_match_the_definition() {
     common::transposed_convolutions_match_the_definition();
 }

@@ -3,7 +3,7 @@
 //! one block per kernel row or per tap (dilation, channel slices), wide (strided tiles) and
 //! narrow (gathered tiles) outputs, partial panels, residuals, batches.
 //! Shared by `conv.rs` (the kernels this CPU picks) and `fallback.rs` (im2col + gemm).
-use grasp_kernels::{Conv, Maps, Target, View};
+use grasp_kernels::{Conv, Maps, PlanarInput, Target, View};
 
 /// Deterministic values in [-1, 1).
 fn values(n: usize, seed: u64) -> Vec<f32> {
@@ -260,6 +260,87 @@ pub fn skipped_taps_match_the_definition() {
     c.relu = false;
     check(&c, 23);
     check(&case(19, 100, 20, 3, 2, 1), 24); // stride 2, 900-row reduction
+}
+
+/// A network's first layer from selected planes of a planar input (the pixel-lane kernels for
+/// 8 and 24 outputs where AVX-512 is present, else interleaved first): both strides, output
+/// rows that end in part of a 16-pixel tile, batches, planes picked out of order.
+pub fn planar_inputs_match_the_definition() {
+    struct Planar {
+        batch: usize,
+        side: usize,
+        /// Planes of the input, and those the layer reads.
+        total: usize,
+        planes: &'static [usize],
+        out: usize,
+        /// Kernel, stride, padding.
+        shape: [usize; 3],
+        relu: bool,
+    }
+    let case = |batch, side, total, planes, out, shape, relu| Planar {
+        batch,
+        side,
+        total,
+        planes,
+        out,
+        shape,
+        relu,
+    };
+    let cases = [
+        case(1, 40, 7, &[0, 1, 2, 3, 4, 5, 6], 24, [7, 2, 3], true), // the grid network's stem
+        case(2, 37, 7, &[6, 2, 0], 24, [7, 2, 3], false),
+        case(1, 21, 4, &[3], 8, [5, 2, 2], true),
+        case(2, 19, 3, &[1, 0], 8, [3, 1, 1], true),
+        case(1, 35, 3, &[0, 1, 2], 16, [7, 2, 3], true), // whole panels: interleaved first
+        case(1, 3, 2, &[0, 1], 24, [7, 2, 3], true),     // smaller than the kernel
+    ];
+    for (seed, c) in cases.iter().enumerate() {
+        let (batch, side, total, planes, n, relu) =
+            (c.batch, c.side, c.total, c.planes, c.out, c.relu);
+        let [k, s, p] = c.shape;
+        let data = values(batch * total * side * side, seed as u64 + 40);
+        let cin = planes.len();
+        let mut interleaved = Maps::zeros(batch, side, side, cin);
+        for b in 0..batch {
+            for px in 0..side * side {
+                for (c, &plane) in planes.iter().enumerate() {
+                    interleaved.data[(b * side * side + px) * cin + c] =
+                        data[(b * total + plane) * side * side + px];
+                }
+            }
+        }
+        let weight = values(n * cin * k * k, seed as u64 + 140);
+        let bias = values(n, seed as u64 + 240);
+        let conv = Conv::from_oihw(&weight, bias.clone(), [n, cin, k], s, p, 1);
+        let expected = reference(
+            &[interleaved.view()],
+            &weight,
+            &bias,
+            [n, cin, k],
+            (s, p, 1),
+            None,
+            relu,
+        );
+        let got = conv.forward_planar(
+            PlanarInput {
+                data: &data,
+                batch,
+                side,
+                planes,
+            },
+            relu,
+        );
+        assert_eq!(
+            (got.batch, got.height, got.width, got.channels),
+            (batch, expected.height, expected.width, n)
+        );
+        let worst = worst_difference(&got, &expected);
+        let tolerance = 1e-5 * (cin * k * k) as f32;
+        assert!(
+            worst <= tolerance,
+            "planar case {seed}: worst difference {worst} (tolerance {tolerance})"
+        );
+    }
 }
 
 /// The transposed convolution by its definition: every input pixel scatters its kernel.

@@ -17,7 +17,9 @@ use crate::preprocess::channel;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::nn::{BatchNorm, Linear, PaddingConfig2d};
 use burn::prelude::*;
-use grasp_kernels::{max_pool, mean_pool, Affine, Conv, Deconv, Dense, Maps, Target, View};
+use grasp_kernels::{
+    max_pool, mean_pool, Affine, Conv, Deconv, Dense, Maps, PlanarInput, Target, View,
+};
 
 /// A layer's bias as numbers, zeros when it has none.
 fn bias(b: &Option<burn::module::Param<Tensor<1>>>, n: usize) -> Vec<f32> {
@@ -119,8 +121,9 @@ impl Stem {
         }
     }
 
-    fn forward(&self, x: &Maps) -> Maps {
-        let h = self.conv.forward(&[x.view()], true);
+    /// From the planes of the network input that the stem reads.
+    fn forward(&self, x: PlanarInput) -> Maps {
+        let h = self.conv.forward_planar(x, true);
         max_pool(&h, self.pool[0], self.pool[1], self.pool[2])
     }
 }
@@ -177,7 +180,7 @@ impl ResnetBackbone {
         self
     }
 
-    fn forward(&self, x: &Maps) -> Vec<f32> {
+    fn forward(&self, x: PlanarInput) -> Vec<f32> {
         let mut h = self.stem.forward(x);
         for b in &self.blocks {
             h = b.forward(h);
@@ -268,7 +271,7 @@ impl FusedGrid {
         }
     }
 
-    fn forward(&self, x: &Maps) -> ModelOutput {
+    fn forward(&self, x: PlanarInput) -> ModelOutput {
         let mut h = self.stem.forward(x);
         for b in &self.blocks {
             h = b.forward(h);
@@ -311,8 +314,12 @@ impl FusedUnimodal {
     }
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
-        let x = Maps::from_planar(input, batch, side, &self.planes);
-        let f = self.backbone.forward(&x);
+        let f = self.backbone.forward(PlanarInput {
+            data: input,
+            batch,
+            side,
+            planes: &self.planes,
+        });
         let h = self.fc1.forward(&f, batch, true);
         ModelOutput::Regression {
             batch,
@@ -356,13 +363,20 @@ impl FusedMultimodal {
         // waits at the end of every small layer for the other.
         let (mut a, mut b) = rayon::join(
             || {
-                let rgb = [channel::R, channel::G, channel::B];
-                self.rgb
-                    .forward(&Maps::from_planar(input, batch, side, &rgb))
+                self.rgb.forward(PlanarInput {
+                    data: input,
+                    batch,
+                    side,
+                    planes: &[channel::R, channel::G, channel::B],
+                })
             },
             || {
-                let depth = Maps::from_planar(input, batch, side, &[channel::DEPTH]);
-                self.depth.forward(&depth)
+                self.depth.forward(PlanarInput {
+                    data: input,
+                    batch,
+                    side,
+                    planes: &[channel::DEPTH],
+                })
             },
         );
         standardise_rows(&mut a, batch);
@@ -486,10 +500,13 @@ impl FusedGraspNet {
     }
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
-        let planes = [channel::R, channel::G, channel::B, channel::DEPTH];
-        let x = Maps::from_planar(input, batch, side, &planes);
         let pool = |m: &Maps| max_pool(m, self.pool2[0], self.pool2[1], self.pool2[2]);
-        let h = self.stem.forward(&x);
+        let h = self.stem.forward(PlanarInput {
+            data: input,
+            batch,
+            side,
+            planes: &[channel::R, channel::G, channel::B, channel::DEPTH],
+        });
         let d1 = self.ddf[0].forward(&h);
         let d2 = self.ddf[1].forward(&pool(&d1));
         let d3 = self.ddf[2].forward(&pool(&d2));
@@ -551,7 +568,12 @@ impl FusedModel {
         rayon::scope(|_| match self {
             Self::ResnetGrid(m) => {
                 let planes: Vec<usize> = (0..INPUT_CHANNELS).collect();
-                m.forward(&Maps::from_planar(input, batch, side, &planes))
+                m.forward(PlanarInput {
+                    data: input,
+                    batch,
+                    side,
+                    planes: &planes,
+                })
             }
             Self::ResnetUnimodal(m) => m.forward(input, batch, side),
             Self::ResnetMultimodal(m) => m.forward(input, batch, side),

@@ -1,0 +1,302 @@
+//! A network's first convolution read straight from its planar (plane-major) input, with 16
+//! neighbouring output pixels in the vector lanes and one accumulator per output channel.
+//!
+//! Why: the channel-lane micro-kernels compute whole panels of 16 output channels, so the small
+//! grid network's 24-channel stem (more than half of that network's arithmetic) multiplied a
+//! third of its lanes by zero padding; here every lane is an output. The input is first split
+//! into its stride phases (every `stride`-th column, zero outside the image), so that each tap
+//! of 16 output pixels is one contiguous load; the interleaving of the planes into channels-last
+//! maps that the other path needs first is not done at all. Each tile's accumulators are
+//! gathered into channels-last pixels once, at the store.
+
+use crate::{for_each_unit, packed, recycle, report, Conv, Maps, PARALLEL_MACS};
+
+/// Output pixels of one tile: one AVX-512 register of `f32`.
+const LANES: usize = 16;
+
+/// Selected planes of a planar `[batch, planes, side, side]` input.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanarInput<'a> {
+    pub data: &'a [f32],
+    pub batch: usize,
+    pub side: usize,
+    /// The planes the convolution reads, in its input channels' order.
+    pub planes: &'a [usize],
+}
+
+impl PlanarInput<'_> {
+    /// Row `y` of plane `plane` of image `b`.
+    fn row(&self, b: usize, plane: usize, y: usize) -> &[f32] {
+        let area = self.side * self.side;
+        let total = self.data.len() / (self.batch * area).max(1);
+        let start = (b * total + plane) * area + y * self.side;
+        &self.data[start..start + self.side]
+    }
+}
+
+/// Sizes of the phase planes and of the convolution reading them.
+#[derive(Debug, Clone, Copy)]
+struct Phases {
+    channels: usize,
+    stride: usize,
+    padding: usize,
+    kernel: usize,
+    /// Input rows (the image's; rows outside it are skipped taps, not stored).
+    rows: usize,
+    /// Floats per phase row: every tile's 16 lanes of every tap inside it.
+    width: usize,
+}
+
+impl Phases {
+    /// Start of row `y` of phase `q` of input channel `c` of image `b`.
+    fn row_start(&self, b: usize, c: usize, q: usize, y: usize) -> usize {
+        (((b * self.channels + c) * self.stride + q) * self.rows + y) * self.width
+    }
+
+    /// Floats between the same row of consecutive input channels.
+    fn channel_stride(&self) -> usize {
+        self.stride * self.rows * self.width
+    }
+}
+
+impl Conv {
+    /// Whether [`Conv::forward_planar`] runs on the pixel-lane kernels: AVX-512, no dilation,
+    /// and an output channel count that leaves a 16-channel panel part empty (8 or 24; whole
+    /// panels are as fast on the channel-lane kernels, which need no phase split).
+    pub fn pixel_lanes_fit(&self) -> bool {
+        packed::available()
+            && self.dilation == 1
+            && self.stride <= 2
+            && self.padding < self.kernel
+            && matches!(self.out_channels, 8 | 24)
+    }
+
+    /// `relu?(conv(x) + bias)` of selected planes of a planar input, channels-last out.
+    pub fn forward_planar(&self, x: PlanarInput, relu: bool) -> Maps {
+        assert_eq!(x.planes.len(), self.in_channels, "planar input channels");
+        assert_eq!(
+            x.data.len() % (x.batch * x.side * x.side).max(1),
+            0,
+            "planar input size"
+        );
+        if !self.pixel_lanes_fit() {
+            let maps = Maps::from_planar(x.data, x.batch, x.side, x.planes);
+            return self.forward(&[maps.view()], relu);
+        }
+        let started = crate::profiling().then(std::time::Instant::now);
+        let side = self.output_side(x.side);
+        let mut out = Maps::to_overwrite(x.batch, side, side, self.out_channels);
+        if out.data.is_empty() {
+            return out;
+        }
+        let phases = Phases {
+            channels: self.in_channels,
+            stride: self.stride,
+            padding: self.padding,
+            kernel: self.kernel,
+            rows: x.side,
+            width: side.div_ceil(LANES) * LANES + (self.kernel - 1) / self.stride,
+        };
+        let k = self.kernel * self.kernel * self.in_channels;
+        let macs = out.data.len() * k;
+        let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
+        let split = split_phases(&x, &phases, parallel);
+        let data = crate::SyncMut(out.data.as_mut_ptr());
+        let n = self.out_channels;
+        for_each_unit(x.batch * side, parallel, |unit| {
+            let (b, oy) = (unit / side, unit % side);
+            let row = RowTarget {
+                phases: &phases,
+                split: &split,
+                b,
+                oy,
+            };
+            for x0 in (0..side).step_by(LANES) {
+                // SAFETY: AVX-512F checked by `pixel_lanes_fit`; the tile writes pixels
+                // `x0..x0 + valid` of output row `(b, oy)` (this unit's alone) and reads phase
+                // rows inside `split` (`Phases::width` covers every lane of every tap).
+                unsafe {
+                    let dst = data.get().add(((b * side + oy) * side + x0) * n);
+                    let valid = (side - x0).min(LANES);
+                    pixel_tile(n, &row, x0, &self.weights, &self.bias, relu, dst, valid);
+                }
+            }
+        });
+        recycle::give(split);
+        report(started, |dt| {
+            format!(
+                "conv {}x{}/{} planar: {} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
+                self.kernel,
+                self.kernel,
+                self.stride,
+                out.data.len() / n,
+                dt * 1e3,
+                macs as f64 / dt / 1e9
+            )
+        });
+        out
+    }
+}
+
+/// The input's phase planes: phase `q` of a row holds its columns `stride * j + q - padding`,
+/// zero outside the image.
+fn split_phases(x: &PlanarInput, p: &Phases, parallel: bool) -> Vec<f32> {
+    let rows = x.batch * p.channels * p.stride * p.rows;
+    let mut split = recycle::take(rows * p.width);
+    let data = crate::SyncMut(split.as_mut_ptr());
+    for_each_unit(rows, parallel, |r| {
+        let (y, q) = (r % p.rows, (r / p.rows) % p.stride);
+        let (c, b) = (
+            (r / (p.rows * p.stride)) % p.channels,
+            r / (p.rows * p.stride * p.channels),
+        );
+        let src = x.row(b, x.planes[c], y);
+        // SAFETY: row `r` of `split` is this unit's alone.
+        let dst = unsafe { std::slice::from_raw_parts_mut(data.get().add(r * p.width), p.width) };
+        phase_row(src, dst, p.stride, q, p.padding);
+    });
+    split
+}
+
+/// `dst[j] = src[stride * j + q - padding]`, zero where that is outside `src`.
+fn phase_row(src: &[f32], dst: &mut [f32], stride: usize, q: usize, padding: usize) {
+    // The columns inside: j from `first` while `stride * j + q - padding < src.len()`.
+    let first = padding.saturating_sub(q).div_ceil(stride);
+    let end = (src.len() + padding - q).div_ceil(stride).min(dst.len());
+    let (head, rest) = dst.split_at_mut(first.min(dst.len()));
+    head.fill(0.0);
+    if first >= end {
+        rest.fill(0.0);
+        return;
+    }
+    let (inside, tail) = rest.split_at_mut(end - first);
+    tail.fill(0.0);
+    let src = &src[stride * first + q - padding..];
+    match stride {
+        1 => inside.copy_from_slice(&src[..inside.len()]),
+        // SAFETY: the pixel-lane path runs only where AVX-512F is present.
+        2 => unsafe { even_lanes(src, inside) },
+        _ => unreachable!("pixel lanes: stride 1 or 2"),
+    }
+}
+
+/// `dst[i] = src[2 * i]`, 16 at a time from two loads and one permute.
+#[target_feature(enable = "avx512f")]
+unsafe fn even_lanes(src: &[f32], dst: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let mut i = 0;
+    while i + LANES <= dst.len() && 2 * i + 2 * LANES <= src.len() {
+        let a = _mm512_loadu_ps(src.as_ptr().add(2 * i));
+        let b = _mm512_loadu_ps(src.as_ptr().add(2 * i + LANES));
+        _mm512_storeu_ps(dst.as_mut_ptr().add(i), _mm512_permutex2var_ps(a, even, b));
+        i += LANES;
+    }
+    for (j, d) in dst.iter_mut().enumerate().skip(i) {
+        *d = src[2 * j];
+    }
+}
+
+/// One output row's place in the phase planes.
+struct RowTarget<'a> {
+    phases: &'a Phases,
+    split: &'a [f32],
+    b: usize,
+    oy: usize,
+}
+
+/// Dispatches a tile to its channel count's kernel.
+///
+/// # Safety
+/// As [`tile`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn pixel_tile(
+    n: usize,
+    row: &RowTarget,
+    x0: usize,
+    weights: &[f32],
+    bias: &[f32],
+    relu: bool,
+    dst: *mut f32,
+    valid: usize,
+) {
+    match n {
+        8 => tile::<8>(row, x0, weights, bias, relu, dst, valid),
+        24 => tile::<24>(row, x0, weights, bias, relu, dst, valid),
+        _ => unreachable!("pixel lanes: 8 or 24 output channels"),
+    }
+}
+
+/// Output pixels `x0..x0 + 16` of one row, all `N` channels: every tap inside the image
+/// multiplies 16 phase-plane values by each channel's weight, then bias and ReLU, and the
+/// `valid` first pixels are stored channels-last at `dst`.
+///
+/// # Safety
+/// AVX-512F present; `dst` valid for `valid * N` floats.
+#[target_feature(enable = "avx512f")]
+unsafe fn tile<const N: usize>(
+    row: &RowTarget,
+    x0: usize,
+    weights: &[f32],
+    bias: &[f32],
+    relu: bool,
+    dst: *mut f32,
+    valid: usize,
+) {
+    use std::arch::x86_64::*;
+    let p = row.phases;
+    let (k, s, cin) = (p.kernel, p.stride, p.channels);
+    let top = s * row.oy;
+    // Kernel rows over image rows: `top + ky - padding` in `0..rows`.
+    let ky_first = p.padding.saturating_sub(top);
+    let ky_end = (p.rows + p.padding).saturating_sub(top).min(k);
+    let channel_stride = p.channel_stride();
+    assert!(weights.len() >= k * k * cin * N && bias.len() >= N);
+    let mut acc = [_mm512_setzero_ps(); N];
+    for ky in ky_first..ky_end {
+        let y = top + ky - p.padding;
+        for kx in 0..k {
+            let start = p.row_start(row.b, 0, kx % s, y) + x0 + kx / s;
+            // The last channel's 16 lanes are inside the buffer.
+            assert!(start + (cin - 1) * channel_stride + LANES <= row.split.len());
+            let a = row.split.as_ptr().add(start);
+            let w = weights.as_ptr().add((ky * k + kx) * cin * N);
+            for c in 0..cin {
+                let v = _mm512_loadu_ps(a.add(c * channel_stride));
+                let w = w.add(c * N);
+                for (o, acc) in acc.iter_mut().enumerate() {
+                    *acc = _mm512_fmadd_ps(v, _mm512_set1_ps(*w.add(o)), *acc);
+                }
+            }
+        }
+    }
+    // Bias and ReLU, then the channels of each pixel gathered from the accumulators.
+    #[repr(C, align(64))]
+    struct Lanes<const N: usize>([[f32; LANES]; N]);
+    let mut lanes = Lanes::<N>([[0.0; LANES]; N]);
+    let zero = _mm512_setzero_ps();
+    for (o, acc) in acc.iter().enumerate() {
+        let mut y = _mm512_add_ps(*acc, _mm512_set1_ps(bias[o]));
+        if relu {
+            y = _mm512_max_ps(y, zero);
+        }
+        _mm512_store_ps(lanes.0[o].as_mut_ptr(), y);
+    }
+    let channel = _mm512_setr_epi32(
+        0, 16, 32, 48, 64, 80, 96, 112, 128, 144, 160, 176, 192, 208, 224, 240,
+    );
+    let base = lanes.0.as_ptr().cast::<f32>();
+    for i in 0..valid {
+        let index = _mm512_add_epi32(channel, _mm512_set1_epi32(i as i32));
+        for c0 in (0..N).step_by(LANES) {
+            let count = (N - c0).min(LANES);
+            let mask = if count == LANES {
+                0xffff
+            } else {
+                (1u16 << count) - 1
+            };
+            let v = _mm512_mask_i32gather_ps::<4>(zero, mask, index, base.add(c0 * LANES));
+            _mm512_mask_storeu_ps(dst.add(i * N + c0), mask, v);
+        }
+    }
+}
