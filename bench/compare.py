@@ -446,9 +446,13 @@ def summarise(samples_ms):
     }
 
 
-def time_samples(fn, warmup, runs, max_seconds):
-    for _ in range(warmup):
+def time_samples(fn, warmup, runs, max_seconds, warmup_seconds=0.0):
+    """`runs` timed calls of `fn` after `warmup` untimed ones that go on for `warmup_seconds`
+    at least (as `grasp bench --warmup-seconds` does on our side)."""
+    warming, done = time.perf_counter(), 0
+    while done < warmup or time.perf_counter() - warming < warmup_seconds:
         fn()
+        done += 1
     samples = []
     start = time.perf_counter()
     for _ in range(max(runs, 1)):
@@ -535,10 +539,12 @@ class PythonSide:
         return self.sess.run(None, {self.name: self.xn})
 
 
-def run_grasp(grasp, kind, preset, threads, warmup, runs, max_seconds, backend):
+def run_grasp(grasp, kind, preset, threads, warmup, runs, max_seconds, backend,
+              warmup_seconds=0.0):
     cmd = [
         grasp, "bench", "--model", kind, "--preset", preset, "--backend", backend,
         "--threads", str(threads), "--warmup", str(warmup), "--runs", str(runs),
+        "--warmup-seconds", str(warmup_seconds),
         "--max-seconds", str(max_seconds), "--json",
     ]
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads), RUST_LOG="warn")
@@ -556,15 +562,16 @@ def measure(a, kind, preset, onnx_dir):
     ours = py = None
     for _ in range(a.rounds):
         ours = run_grasp(a.grasp, kind, preset, a.threads, a.warmup, per_round, budget,
-                         a.ours_backend)
+                         a.ours_backend, a.warmup_seconds)
         ours_samples += ours["samples_ms"]
         if py is None:
             py = PythonSide(ours["config"], a.threads, a.seed, onnx_dir)
         time.sleep(SETTLE_S)
-        torch_samples += time_samples(py.run_torch, a.warmup, per_round, budget)
+        torch_samples += time_samples(py.run_torch, a.warmup, per_round, budget,
+                                      a.warmup_seconds)
         time.sleep(SETTLE_S)
         py.open_ort()
-        ort_samples += time_samples(py.run_ort, a.warmup, per_round, budget)
+        ort_samples += time_samples(py.run_ort, a.warmup, per_round, budget, a.warmup_seconds)
         py.close_ort()
         time.sleep(SETTLE_S)
     return ours, py, summarise(ours_samples), summarise(torch_samples), summarise(ort_samples)
@@ -683,6 +690,9 @@ def main(argv=None):
     ap.add_argument("--presets", default="small,full")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--warmup-seconds", type=float, default=0.5,
+                    help="every side's untimed runs go on this long at least, each round (a "
+                         "fresh process runs its first ~0.1 s up to 2x slower on this machine)")
     ap.add_argument("--runs", type=int, default=21, help="timed runs per side and network")
     ap.add_argument("--rounds", type=int, default=3,
                     help="interleave the sides in this many rounds (runs split between them)")

@@ -38,7 +38,30 @@ fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usiz
         side,
         planes: &planes,
     };
+    // EXPERIMENT: COLD=n rotates through n copies of the weights (cold caches).
+    let cold: usize = std::env::var("COLD").map_or(0, |v| v.parse().unwrap());
+    let copies: Vec<Conv> = (0..cold)
+        .map(|c| {
+            Conv::from_oihw(
+                &w.iter().map(|x| x + c as f32 * 1e-3).collect::<Vec<_>>(),
+                vec![0.0; n],
+                [n, cin, k],
+                s,
+                p,
+                d,
+            )
+        })
+        .collect();
+    for c in &copies {
+        std::hint::black_box(c.forward(&views, true));
+    }
+    let turn = std::cell::Cell::new(0usize);
     let forward = || {
+        if cold > 0 {
+            let i = turn.get();
+            turn.set(i + 1);
+            return copies[i % cold].forward(&views, true);
+        }
         if std::env::var_os("PLANAR").is_some() {
             conv.forward_planar(input, true)
         } else {

@@ -34,6 +34,11 @@ pub struct BenchArgs {
     /// Untimed runs before measuring.
     #[arg(long, default_value_t = 3)]
     pub warmup: usize,
+    /// Untimed runs go on until at least this many seconds have passed: a fresh process runs
+    /// its first tenth of a second up to twice as slow (seen on this 2-vCPU machine at one and
+    /// two threads), and a node runs for hours.
+    #[arg(long, default_value_t = 0.5)]
+    pub warmup_seconds: f64,
     /// Timed runs.
     #[arg(long, default_value_t = 20)]
     pub runs: usize,
@@ -68,6 +73,7 @@ pub struct BenchRow {
     /// Parameter count of the folded network that is timed.
     pub parameters_folded: usize,
     pub warmup: usize,
+    pub warmup_seconds: f64,
     pub runs: usize,
     pub median_ms: f64,
     pub p10_ms: f64,
@@ -111,17 +117,33 @@ pub fn summarise(samples_ms: &[f64]) -> Summary {
     }
 }
 
+/// How many runs warm up and how many are timed.
+#[derive(Debug, Clone, Copy)]
+pub struct Timing {
+    /// Untimed runs at least.
+    pub warmup: usize,
+    /// Untimed runs go on for at least this long.
+    pub warmup_seconds: f64,
+    pub runs: usize,
+    /// Timed runs stop after this long (at least 3 are kept); 0: never.
+    pub max_seconds: f64,
+}
+
 /// Builds the preset with random weights, folds it and times one frame's forward pass (through
 /// the fused kernels compiled from it, or burn's `GraspModel::forward`).
 pub fn measure(
     kind: ModelKind,
     preset: Preset,
     backend: BackendKind,
-    warmup: usize,
-    runs: usize,
-    max_seconds: f64,
+    timing: &Timing,
     seed: u64,
 ) -> BenchRow {
+    let Timing {
+        warmup,
+        warmup_seconds,
+        runs,
+        max_seconds,
+    } = *timing;
     let device = backend.device();
     device.seed(seed);
     let config = ModelConfig::preset(kind, preset);
@@ -138,8 +160,11 @@ pub fn measure(
         Some(f) => f.forward(&input, 1, side),
         None => model.forward(&input, 1, side, &device),
     };
-    for _ in 0..warmup {
+    let warming = Instant::now();
+    let mut warm_runs = 0;
+    while warm_runs < warmup || warming.elapsed().as_secs_f64() < warmup_seconds {
         std::hint::black_box(forward());
+        warm_runs += 1;
     }
     let budget = (max_seconds > 0.0).then(|| Duration::from_secs_f64(max_seconds));
     let start = Instant::now();
@@ -162,7 +187,8 @@ pub fn measure(
         input_shape: [1, INPUT_CHANNELS, side, side],
         parameters,
         parameters_folded,
-        warmup,
+        warmup: warm_runs,
+        warmup_seconds,
         runs: samples.len(),
         median_ms: s.median,
         p10_ms: s.p10,
@@ -193,17 +219,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
             None => bail!("give --model KIND or --all"),
         }
     };
+    let timing = Timing {
+        warmup: args.warmup,
+        warmup_seconds: args.warmup_seconds,
+        runs: args.runs,
+        max_seconds: args.max_seconds,
+    };
     let mut rows = Vec::new();
     for (kind, preset) in jobs {
-        let row = measure(
-            kind,
-            preset,
-            args.backend,
-            args.warmup,
-            args.runs,
-            args.max_seconds,
-            args.seed,
-        );
+        let row = measure(kind, preset, args.backend, &timing, args.seed);
         if !args.json {
             println!(
                 "{:<18} {:<6} {:<7} {} threads  input {:>3}  median {:>8.2} ms  p10 {:>8.2}  p90 {:>8.2}  ({} runs, {} parameters)",
@@ -254,12 +278,15 @@ mod tests {
             ModelKind::Graspnet,
             Preset::Tiny,
             BackendKind::Flex,
-            1,
-            3,
-            0.0,
+            &Timing {
+                warmup: 1,
+                warmup_seconds: 0.0,
+                runs: 3,
+                max_seconds: 0.0,
+            },
             0,
         );
-        assert_eq!(row.runs, 3);
+        assert_eq!((row.runs, row.warmup), (3, 1));
         assert_eq!(row.input_shape, [1, 7, 64, 64]);
         assert!(row.p10_ms <= row.median_ms && row.median_ms <= row.p90_ms);
         assert_eq!(
