@@ -1,7 +1,8 @@
 //! One real 640x480 Cornell frame (`../shared/data/cornell`, or `GRASP_SHARED_DIR`) through the
 //! stages the node runs on every frame, with the shipped `resnet_grid` bundle on the fused path:
 //! preparing the frame (depth holes filled), proposals, the crop warp with normals and
-//! standardisation, the whole detection, and the node's conversion of the frame's depth message
+//! standardisation (of a frame prepared once, and of a new frame each time, as in the node),
+//! the whole detection, and the node's conversion of the frame's depth message
 //! (32FC1 as the rclpy benchmark sends it, and 16UC1 millimetres as depth cameras do). `GRASP_BENCH_PROPOSALS=depth_segment` (or `full`)
 //! picks the proposal mode (default: the node's `center`).
 
@@ -54,6 +55,15 @@ fn frame_stages(c: &mut Criterion) {
     group.bench_function("warp_standardise", |b| {
         b.iter(|| {
             let mut input = prepared.warp(&warp);
+            stats.standardise(&mut input);
+            input
+        })
+    });
+    // What the node does per frame: a new frame each time, so a crop with a hole pays for the
+    // whole frame's hole filling.
+    group.bench_function("prepare_warp_standardise", |b| {
+        b.iter(|| {
+            let mut input = PreparedFrame::new(&frame).warp(&warp);
             stats.standardise(&mut input);
             input
         })
