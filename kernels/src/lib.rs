@@ -557,6 +557,283 @@ fn layer_tiles(
     tiles
 }
 
+/// One run of a strided convolution, worked out before its work units run: the tiles of its
+/// output, the taps inside per row and segment, its input views and how its reduction and
+/// channels are cut.
+struct StridedLayer<'a> {
+    target: &'a TileTarget<'a>,
+    /// Input and output geometry (a 1x1 stride-1 layer as one long row of the whole batch).
+    ih: usize,
+    iw: usize,
+    oh: usize,
+    ow: usize,
+    cin: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    dilation: usize,
+    segments: Vec<Segment>,
+    row_taps: Vec<Range<usize>>,
+    /// Per view: its first channel, pixel stride, channels and first row of the reduction.
+    views: Vec<(SyncPtr, usize, usize, usize)>,
+    /// A kernel row's taps are one contiguous run of one whole view.
+    whole_rows: bool,
+    tiles: Vec<LayerTile>,
+    /// Panels per tile, reduction rows per part and the part count.
+    group_panels: usize,
+    kc_max: usize,
+    parts: usize,
+    groups: usize,
+    chunks: usize,
+    /// Consecutive units share a channel group (its weights stay in cache), not a chunk of
+    /// tiles (whose input does).
+    weights_major: bool,
+}
+
+impl<'a> StridedLayer<'a> {
+    fn new(
+        conv: &Conv,
+        inputs: &[View],
+        target: &'a TileTarget<'a>,
+        (oh, ow): (usize, usize),
+    ) -> Self {
+        let pw = target.weights;
+        let first = inputs[0].maps;
+        let (batch, ih, iw) = (first.batch, first.height, first.width);
+        let (cin, n, kk, k) = (conv.in_channels, conv.out_channels, conv.kernel, target.k);
+        let (s, p, d) = (conv.stride, conv.padding, conv.dilation);
+        let panels = pw.panels();
+        // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
+        // whole batch: one long row of output pixels.
+        let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
+            let pixels = batch * oh * ow;
+            (1, 1, pixels, 1, pixels)
+        } else {
+            (batch, ih, iw, oh, ow)
+        };
+        let segments = row_segments(ow, iw, kk, s, p, d);
+        let row_taps: Vec<Range<usize>> =
+            (0..oh).map(|oy| taps_inside(oy, ih, kk, s, p, d)).collect();
+        let mut views = Vec::with_capacity(inputs.len());
+        let mut row0 = 0;
+        for v in inputs {
+            views.push((
+                SyncPtr(v.maps.data[v.offset..].as_ptr()),
+                v.maps.channels,
+                v.channels,
+                row0,
+            ));
+            row0 += v.channels;
+        }
+        // A kernel row's taps are one contiguous run of one whole view when they are one
+        // pixel apart; else every tap of every view is a block.
+        let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
+        // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
+        // Four panels per tile load four weight vectors and broadcast six inputs per step,
+        // the fewest loads and address computations for 24 multiply-adds.
+        // Two panels of outputs over short blocks (a stem's few input channels), or of a
+        // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
+        // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
+        // 56x56x24 3x3: 0.37 -> 0.30 ms; not 28 wide, nor 1x1 layers).
+        let block = if whole_rows { kk * cin } else { cin };
+        let longest = segments
+            .iter()
+            .map(|sg| sg.end - sg.start)
+            .max()
+            .unwrap_or(0);
+        let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
+        let (group_panels, max_rows) = match panels {
+            1 => (1, MAX_ONE_PANEL_ROWS),
+            2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
+            2 => (2, MAX_TWO_PANEL_ROWS),
+            3 => (3, MAX_FOUR_PANEL_ROWS),
+            _ => (4, MAX_FOUR_PANEL_ROWS),
+        };
+        // The reduction in parts whose weights stay in L1 while every tile of a unit
+        // uses them.
+        let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
+        let tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
+        // Units of a few consecutive tiles (so that a part's weights serve them all while
+        // in L1) by one channel group; a long 1x1 row is cut like any other.
+        let chunks = tiles.len().div_ceil(TILES_PER_UNIT);
+        Self {
+            target,
+            ih,
+            iw,
+            oh,
+            ow,
+            cin,
+            kernel: kk,
+            stride: s,
+            padding: p,
+            dilation: d,
+            segments,
+            row_taps,
+            views,
+            whole_rows,
+            tiles,
+            group_panels,
+            kc_max,
+            parts: k.div_ceil(kc_max),
+            groups: panels.div_ceil(group_panels),
+            chunks,
+            // Consecutive units (one thread's share) keep the larger of the weights and the
+            // input in cache: the units of one channel group in turn when its weights are
+            // larger, else all groups of one chunk of tiles.
+            weights_major: k * n > batch * ih * iw * cin,
+        }
+    }
+
+    /// A tile's blocks, whole and in reduction order: per kernel row and column inside the
+    /// image, per view.
+    fn tile_blocks(&self, t: &LayerTile, out: &mut Vec<Block>) {
+        let (kk, s, p, d) = (self.kernel, self.stride, self.padding, self.dilation);
+        let (ih, iw) = (self.ih, self.iw);
+        let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &self.segments[t.si]);
+        // Input pixels between the tile's rows.
+        let lda = if t.down { s * iw } else { s };
+        for ky in self.row_taps[oy].clone() {
+            let iy = oy * s + ky * d - p;
+            let taps = if self.whole_rows {
+                sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
+            } else {
+                sg.taps.clone()
+            };
+            for kx in taps {
+                let ix = ox0 * s + kx * d - p;
+                for (base, pixel, channels, row0) in &self.views {
+                    // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
+                    // (`row_taps`, `sg.taps`).
+                    let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
+                    let kc = if self.whole_rows {
+                        sg.taps.len() * channels
+                    } else {
+                        *channels
+                    };
+                    out.push(Block {
+                        a,
+                        lda: lda * pixel,
+                        kc,
+                        w_row: (ky * kk + kx) * self.cin + row0,
+                    });
+                }
+            }
+        }
+    }
+
+    /// A tile's first output pixel and the output pixels from one of its rows to the next.
+    fn placement(&self, t: &LayerTile) -> (usize, usize) {
+        let rows_apart = if t.down { self.ow } else { 1 };
+        ((t.b * self.oh + t.oy) * self.ow + t.ox, rows_apart)
+    }
+
+    /// Work unit `u`: one chunk of tiles by one channel group.
+    fn run_unit(&self, u: usize) {
+        let (chunk, g) = if self.weights_major {
+            (u % self.chunks, u / self.chunks)
+        } else {
+            (u / self.groups, u % self.groups)
+        };
+        let end = ((chunk + 1) * TILES_PER_UNIT).min(self.tiles.len());
+        let tiles = &self.tiles[chunk * TILES_PER_UNIT..end];
+        let n = self.target.weights.n;
+        let col = self.group_panels * g * packed::LANES;
+        let width = (n - col).min(self.group_panels * packed::LANES);
+        UNIT_SCRATCH.with_borrow_mut(|scratch| {
+            if self.parts == 1 {
+                self.run_whole(tiles, scratch, col, width);
+            } else {
+                self.run_in_parts(tiles, scratch, col, width);
+            }
+        });
+    }
+
+    /// One part: each tile's blocks are built and run at once.
+    fn run_whole(&self, tiles: &[LayerTile], scratch: &mut UnitScratch, col: usize, width: usize) {
+        let nv = width.div_ceil(packed::LANES);
+        for (i, tile) in tiles.iter().enumerate() {
+            scratch.blocks.clear();
+            self.tile_blocks(tile, &mut scratch.blocks);
+            let (output, rows_apart) = self.placement(tile);
+            let mut t = self
+                .target
+                .tile(&scratch.blocks, output, rows_apart, col, width);
+            t.prefetch = i == 0;
+            // SAFETY: as in `run_in_parts`.
+            unsafe { packed::strided_tile(tile.count, nv, &t) };
+        }
+    }
+
+    /// The reduction part by part, every tile of the unit through each part while its
+    /// weights are in L1.
+    fn run_in_parts(
+        &self,
+        unit_tiles: &[LayerTile],
+        scratch: &mut UnitScratch,
+        col: usize,
+        width: usize,
+    ) {
+        let nv = width.div_ceil(packed::LANES);
+        let (k, kc_max) = (self.target.k, self.kc_max);
+        let UnitScratch {
+            tiles,
+            all,
+            cursors,
+            blocks,
+        } = scratch;
+        // Every tile of the unit (output index, pixels) with its blocks, whole and in
+        // reduction order, worked out once for all parts.
+        tiles.clear();
+        all.clear();
+        for tile in unit_tiles {
+            let start = all.len();
+            self.tile_blocks(tile, all);
+            let (output, rows_apart) = self.placement(tile);
+            tiles.push((output, tile.count, rows_apart, start..all.len()));
+        }
+        // Per tile, its first block not yet finished by the parts before.
+        cursors.clear();
+        cursors.extend(tiles.iter().map(|t| t.3.start));
+        for part in 0..self.parts {
+            let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
+            let last = part + 1 == self.parts;
+            let mut first = true;
+            for ((output, count, rows_apart, range), cursor) in tiles.iter().zip(cursors.iter_mut())
+            {
+                blocks.clear();
+                while *cursor < range.end && all[*cursor].w_row < part_rows.end {
+                    let blk = all[*cursor];
+                    let lo = blk.w_row.max(part_rows.start);
+                    let hi = (blk.w_row + blk.kc).min(part_rows.end);
+                    // SAFETY: `lo - w_row < kc`, inside the block's run.
+                    let a = unsafe { blk.a.add(lo - blk.w_row) };
+                    blocks.push(Block {
+                        a,
+                        kc: hi - lo,
+                        w_row: lo,
+                        ..blk
+                    });
+                    if blk.w_row + blk.kc > part_rows.end {
+                        break;
+                    }
+                    *cursor += 1;
+                }
+                if blocks.is_empty() && !last {
+                    continue;
+                }
+                let mut t = self.target.tile(blocks, *output, *rows_apart, col, width);
+                // Whether an earlier part of the reduction wrote this tile.
+                t.accumulate = !range.is_empty() && all[range.start].w_row < part_rows.start;
+                t.last = last;
+                t.prefetch = first;
+                first = false;
+                // SAFETY: the blocks are inside the inputs, the tile's outputs this unit's own.
+                unsafe { packed::strided_tile(*count, nv, &t) };
+            }
+        }
+    }
+}
+
 impl Conv {
     /// From burn's `[out, in, k, k]` weights and a bias per output channel.
     pub fn from_oihw(
@@ -849,200 +1126,8 @@ impl Conv {
         (oh, ow): (usize, usize),
         parallel: bool,
     ) {
-        let pw = target.weights;
-        let first = inputs[0].maps;
-        let (batch, ih, iw) = (first.batch, first.height, first.width);
-        let (cin, n, kk, k) = (self.in_channels, self.out_channels, self.kernel, target.k);
-        let (s, p, d) = (self.stride, self.padding, self.dilation);
-        let panels = pw.panels();
-        // A 1x1, stride-1 convolution without padding steps one pixel at a time over the
-        // whole batch: one long row of output pixels.
-        let (batch, ih, iw, oh, ow) = if kk == 1 && s == 1 && p == 0 {
-            let pixels = batch * oh * ow;
-            (1, 1, pixels, 1, pixels)
-        } else {
-            (batch, ih, iw, oh, ow)
-        };
-        let segments = row_segments(ow, iw, kk, s, p, d);
-        let row_taps: Vec<Range<usize>> =
-            (0..oh).map(|oy| taps_inside(oy, ih, kk, s, p, d)).collect();
-        // Per view: its first channel, pixel stride and first row of the reduction.
-        let mut views = Vec::with_capacity(inputs.len());
-        let mut row0 = 0;
-        for v in inputs {
-            views.push((
-                SyncPtr(v.maps.data[v.offset..].as_ptr()),
-                v.maps.channels,
-                v.channels,
-                row0,
-            ));
-            row0 += v.channels;
-        }
-        // A kernel row's taps are one contiguous run of one whole view when they are one
-        // pixel apart; else every tap of every view is a block.
-        let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
-        // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
-        // Four panels per tile load four weight vectors and broadcast six inputs per step,
-        // the fewest loads and address computations for 24 multiply-adds.
-        // Two panels of outputs over short blocks (a stem's few input channels), or of a
-        // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
-        // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
-        // 56x56x24 3x3: 0.37 -> 0.30 ms; not 28 wide, nor 1x1 layers).
-        let block = if whole_rows { kk * cin } else { cin };
-        let longest = segments
-            .iter()
-            .map(|sg| sg.end - sg.start)
-            .max()
-            .unwrap_or(0);
-        let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
-        let (group_panels, max_rows) = match panels {
-            1 => (1, MAX_ONE_PANEL_ROWS),
-            2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
-            2 => (2, MAX_TWO_PANEL_ROWS),
-            3 => (3, MAX_FOUR_PANEL_ROWS),
-            _ => (4, MAX_FOUR_PANEL_ROWS),
-        };
-        // The reduction in parts whose weights stay in L1 while every tile of a unit
-        // uses them.
-        let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
-        let parts = k.div_ceil(kc_max);
-        let groups = panels.div_ceil(group_panels);
-        let layer_tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
-        // Units of a few consecutive tiles (so that a part's weights serve them all while
-        // in L1) by one channel group; a long 1x1 row is cut like any other.
-        let chunks = layer_tiles.len().div_ceil(TILES_PER_UNIT);
-        // Consecutive units (one thread's share) keep the larger of the weights and the
-        // input in cache: the units of one channel group in turn when its weights are
-        // larger, else all groups of one chunk of tiles.
-        let weights_major = k * n > batch * ih * iw * cin;
-        // A tile's blocks, whole and in reduction order: per kernel row and column inside
-        // the image, per view.
-        let tile_blocks = |t: &LayerTile, out: &mut Vec<Block>| {
-            let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &segments[t.si]);
-            // Input pixels between the tile's rows.
-            let lda = if t.down { s * iw } else { s };
-            for ky in row_taps[oy].clone() {
-                let iy = oy * s + ky * d - p;
-                let taps = if whole_rows {
-                    sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
-                } else {
-                    sg.taps.clone()
-                };
-                for kx in taps {
-                    let ix = ox0 * s + kx * d - p;
-                    for (base, pixel, channels, row0) in &views {
-                        // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
-                        // (`row_taps`, `sg.taps`).
-                        let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
-                        let kc = if whole_rows {
-                            sg.taps.len() * channels
-                        } else {
-                            *channels
-                        };
-                        out.push(Block {
-                            a,
-                            lda: lda * pixel,
-                            kc,
-                            w_row: (ky * kk + kx) * cin + row0,
-                        });
-                    }
-                }
-            }
-        };
-        // A tile's first output pixel and the output pixels from one of its rows to the next.
-        let placement = |t: &LayerTile| {
-            let rows_apart = if t.down { ow } else { 1 };
-            ((t.b * oh + t.oy) * ow + t.ox, rows_apart)
-        };
-        let unit = |u: usize| {
-            let (chunk, g) = if weights_major {
-                (u % chunks, u / chunks)
-            } else {
-                (u / groups, u % groups)
-            };
-            let unit_tiles = &layer_tiles
-                [chunk * TILES_PER_UNIT..((chunk + 1) * TILES_PER_UNIT).min(layer_tiles.len())];
-            let col = group_panels * g * packed::LANES;
-            let width = (n - col).min(group_panels * packed::LANES);
-            let nv = width.div_ceil(packed::LANES);
-            if parts == 1 {
-                // One part: each tile's blocks are built and run at once.
-                UNIT_SCRATCH.with_borrow_mut(|scratch| {
-                    for (i, tile) in unit_tiles.iter().enumerate() {
-                        scratch.blocks.clear();
-                        tile_blocks(tile, &mut scratch.blocks);
-                        let (output, rows_apart) = placement(tile);
-                        let mut t = target.tile(&scratch.blocks, output, rows_apart, col, width);
-                        t.prefetch = i == 0;
-                        // SAFETY: as below.
-                        unsafe { packed::strided_tile(tile.count, nv, &t) };
-                    }
-                });
-                return;
-            }
-            // Every tile of the unit (output index, pixels) with its blocks, whole and in
-            // reduction order, worked out once for all parts.
-            UNIT_SCRATCH.with_borrow_mut(|scratch| {
-                let UnitScratch {
-                    tiles,
-                    all,
-                    cursors,
-                    blocks,
-                } = scratch;
-                tiles.clear();
-                all.clear();
-                for tile in unit_tiles {
-                    let start = all.len();
-                    tile_blocks(tile, all);
-                    let (output, rows_apart) = placement(tile);
-                    tiles.push((output, tile.count, rows_apart, start..all.len()));
-                }
-                // Per tile, its first block not yet finished by the parts before.
-                cursors.clear();
-                cursors.extend(tiles.iter().map(|t| t.3.start));
-                for part in 0..parts {
-                    let part_rows = part * kc_max..((part + 1) * kc_max).min(k);
-                    let last = part + 1 == parts;
-                    let mut first = true;
-                    for ((output, count, rows_apart, range), cursor) in
-                        tiles.iter().zip(cursors.iter_mut())
-                    {
-                        blocks.clear();
-                        while *cursor < range.end && all[*cursor].w_row < part_rows.end {
-                            let blk = all[*cursor];
-                            let lo = blk.w_row.max(part_rows.start);
-                            let hi = (blk.w_row + blk.kc).min(part_rows.end);
-                            // SAFETY: `lo - w_row < kc`, inside the block's run.
-                            let a = unsafe { blk.a.add(lo - blk.w_row) };
-                            blocks.push(Block {
-                                a,
-                                kc: hi - lo,
-                                w_row: lo,
-                                ..blk
-                            });
-                            if blk.w_row + blk.kc > part_rows.end {
-                                break;
-                            }
-                            *cursor += 1;
-                        }
-                        if blocks.is_empty() && !last {
-                            continue;
-                        }
-                        let mut t = target.tile(blocks, *output, *rows_apart, col, width);
-                        // Whether an earlier part of the reduction wrote this tile.
-                        t.accumulate =
-                            !range.is_empty() && all[range.start].w_row < part_rows.start;
-                        t.last = last;
-                        t.prefetch = first;
-                        first = false;
-                        // SAFETY: the blocks are inside the inputs, the tile's outputs this
-                        // unit's own.
-                        unsafe { packed::strided_tile(*count, nv, &t) };
-                    }
-                }
-            });
-        };
-        for_each_unit(chunks * groups, parallel, unit);
+        let layer = StridedLayer::new(self, inputs, target, (oh, ow));
+        for_each_unit(layer.chunks * layer.groups, parallel, |u| layer.run_unit(u));
     }
 
     /// [`Conv::run_micro`] for at most 24 output pixels: one tile, its patches gathered
