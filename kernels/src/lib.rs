@@ -365,12 +365,17 @@ struct LayerTile {
 }
 
 /// Tiles per work unit of a strided convolution: enough that the weights of a part, brought
-/// into L1 by the first, serve several.
+/// into cache by the first, serve several.
 const TILES_PER_UNIT: usize = 8;
 
-/// Weights of one part of a strided convolution's reduction, in floats: 32 KB, so that they
-/// stay in L1 while every tile of a unit uses them.
-const PART_FLOATS: usize = 8 * 1024;
+/// Weights of one part of a strided convolution's reduction, in floats: 256 KB, which stay in
+/// L2 while every tile of a unit uses them. Parts of 32 KB (in L1) made each tile store and
+/// reload its accumulators four to eight times as often, which cost more: ResNet-152's sum of
+/// per-layer fastest times 62.2 -> 58.5 ms with these, its 14 x 14 layers 4-11 % faster, the
+/// multi-modal ResNet-50 pair 3-5 %, the rest level (two threads, interleaved).
+const PART_FLOATS: usize = 64 * 1024;
+/// Most reduction rows of one part (a part of one panel would otherwise be 4096 rows long).
+const PART_ROWS: usize = 1024;
 
 /// The kernel taps `t` whose input position `o * stride + t * dilation - padding` along one
 /// side lies inside `0..n`: always one run.
@@ -649,12 +654,12 @@ impl<'a> StridedLayer<'a> {
             3 => (3, MAX_FOUR_PANEL_ROWS),
             _ => (4, MAX_FOUR_PANEL_ROWS),
         };
-        // The reduction in parts whose weights stay in L1 while every tile of a unit
+        // The reduction in parts whose weights stay in cache while every tile of a unit
         // uses them.
-        let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(256);
+        let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(PART_ROWS);
         let tiles = layer_tiles(batch, oh, &segments, &row_taps, kk, max_rows);
         // Units of a few consecutive tiles (so that a part's weights serve them all while
-        // in L1) by one channel group; a long 1x1 row is cut like any other.
+        // in cache) by one channel group; a long 1x1 row is cut like any other.
         let chunks = tiles.len().div_ceil(TILES_PER_UNIT);
         Self {
             target,
@@ -765,7 +770,7 @@ impl<'a> StridedLayer<'a> {
     }
 
     /// The reduction part by part, every tile of the unit through each part while its
-    /// weights are in L1.
+    /// weights are in cache.
     fn run_in_parts(
         &self,
         unit_tiles: &[LayerTile],
@@ -1085,7 +1090,7 @@ impl Conv {
     /// cut where a tap enters or leaves the image (border pixels in tiles down their column),
     /// so that no tile reads padding and taps outside are skipped, not multiplied by zeros
     /// (most of a dilated layer on a small map); the reduction runs in parts whose weights stay
-    /// in L1 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
+    /// in L2 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
     /// weights is the cost) gather their patches into one tile, so each weight is read once.
     fn run_micro(
         &self,

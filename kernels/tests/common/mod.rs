@@ -260,6 +260,10 @@ pub fn skipped_taps_match_the_definition() {
     c.relu = false;
     check(&c, 23);
     check(&case(19, 100, 20, 3, 2, 1), 24); // stride 2, 900-row reduction
+    check(&case(9, 300, 16, 3, 1, 1), 27); // 2700 rows: three parts of one panel
+    let mut c = case(8, 260, 64, 3, 1, 1); // four panels, three parts, a residual
+    c.residual = true;
+    check(&c, 28);
 }
 
 /// A network's first layer from selected planes of a planar input (the pixel-lane kernels for
