@@ -24,7 +24,16 @@ pub struct PlanarInput<'a> {
     pub planes: &'a [usize],
 }
 
-impl PlanarInput<'_> {
+impl<'a> PlanarInput<'a> {
+    pub fn new(data: &'a [f32], batch: usize, side: usize, planes: &'a [usize]) -> Self {
+        Self {
+            data,
+            batch,
+            side,
+            planes,
+        }
+    }
+
     /// Row `y` of plane `plane` of image `b`.
     fn row(&self, b: usize, plane: usize, y: usize) -> &[f32] {
         let area = self.side * self.side;

@@ -314,12 +314,9 @@ impl FusedUnimodal {
     }
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
-        let f = self.backbone.forward(PlanarInput {
-            data: input,
-            batch,
-            side,
-            planes: &self.planes,
-        });
+        let f = self
+            .backbone
+            .forward(PlanarInput::new(input, batch, side, &self.planes));
         let h = self.fc1.forward(&f, batch, true);
         ModelOutput::Regression {
             batch,
@@ -363,20 +360,16 @@ impl FusedMultimodal {
         // waits at the end of every small layer for the other.
         let (mut a, mut b) = rayon::join(
             || {
-                self.rgb.forward(PlanarInput {
-                    data: input,
+                self.rgb.forward(PlanarInput::new(
+                    input,
                     batch,
                     side,
-                    planes: &[channel::R, channel::G, channel::B],
-                })
+                    &[channel::R, channel::G, channel::B],
+                ))
             },
             || {
-                self.depth.forward(PlanarInput {
-                    data: input,
-                    batch,
-                    side,
-                    planes: &[channel::DEPTH],
-                })
+                self.depth
+                    .forward(PlanarInput::new(input, batch, side, &[channel::DEPTH]))
             },
         );
         standardise_rows(&mut a, batch);
@@ -501,12 +494,12 @@ impl FusedGraspNet {
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
         let pool = |m: &Maps| max_pool(m, self.pool2[0], self.pool2[1], self.pool2[2]);
-        let h = self.stem.forward(PlanarInput {
-            data: input,
+        let h = self.stem.forward(PlanarInput::new(
+            input,
             batch,
             side,
-            planes: &[channel::R, channel::G, channel::B, channel::DEPTH],
-        });
+            &[channel::R, channel::G, channel::B, channel::DEPTH],
+        ));
         let d1 = self.ddf[0].forward(&h);
         let d2 = self.ddf[1].forward(&pool(&d1));
         let d3 = self.ddf[2].forward(&pool(&d2));
@@ -568,12 +561,7 @@ impl FusedModel {
         rayon::scope(|_| match self {
             Self::ResnetGrid(m) => {
                 let planes: Vec<usize> = (0..INPUT_CHANNELS).collect();
-                m.forward(PlanarInput {
-                    data: input,
-                    batch,
-                    side,
-                    planes: &planes,
-                })
+                m.forward(PlanarInput::new(input, batch, side, &planes))
             }
             Self::ResnetUnimodal(m) => m.forward(input, batch, side),
             Self::ResnetMultimodal(m) => m.forward(input, batch, side),
