@@ -1026,7 +1026,7 @@ impl Conv {
                 SCRATCH.with(|s| {
                     let mut s = s.borrow_mut();
                     s.resize(count * k, 0.0);
-                    self.im2col(inputs, r0, count, &mut s[..count * k], (oh, ow));
+                    self.im2col(inputs, (r0, count, k), &mut s[..count * k], (oh, ow));
                     gemm_at(s.as_ptr(), k);
                 });
             }
@@ -1135,8 +1135,8 @@ impl Conv {
         for_each_unit(layer.chunks * layer.groups, parallel, |u| layer.run_unit(u));
     }
 
-    /// [`Conv::run_micro`] for at most 24 output pixels: one tile, its patches gathered
-    /// reduction-major (`[k][pixels]`), so that each weight is read once.
+    /// [`Conv::run_micro`] for at most 24 output pixels: one tile per panel over every
+    /// pixel's patch (im2col rows read as a strided matrix), so that each weight is read once.
     fn run_gathered(
         &self,
         inputs: &[View],
@@ -1146,37 +1146,39 @@ impl Conv {
     ) {
         let (n, k) = (self.out_channels, target.k);
         let m = inputs[0].maps.batch * oh * ow;
-        let mut rows = vec![0.0; m * k];
-        self.im2col(inputs, 0, m, &mut rows, (oh, ow));
-        let mut patches = vec![0.0; m * k];
-        for (i, row) in rows.chunks_exact(k).enumerate() {
-            for (j, &v) in row.iter().enumerate() {
-                patches[j * m + i] = v;
-            }
-        }
+        // Rows a multiple of 4 KB apart would all fall in one L1 set (every step reads one
+        // value of each): those are moved a cache line apart.
+        let lda = if k % 1024 == 0 { k + 16 } else { k };
+        // Every element a tile reads is written by im2col (padding as zeros): a recycled
+        // buffer, not zeroed.
+        let mut patches = recycle::take(m * lda);
+        self.im2col(inputs, (0, m, lda), &mut patches, (oh, ow));
         let unit = |panel: usize| {
             let col = panel * packed::LANES;
             let width = (n - col).min(packed::LANES);
             let block = Block {
                 a: patches.as_ptr(),
-                lda: 0,
+                lda,
                 kc: k,
                 w_row: 0,
             };
-            let tile = target.tile(std::slice::from_ref(&block), 0, 1, col, width);
-            // SAFETY: the tile describes `patches`, one panel and its own output columns.
-            unsafe { packed::packed_tile(m, &tile) };
+            let mut tile = target.tile(std::slice::from_ref(&block), 0, 1, col, width);
+            // Each panel's weights are read by this tile alone: stream them.
+            tile.prefetch = true;
+            // SAFETY: the tile's `m <= 24` rows are `patches`' rows, one panel, its own
+            // output columns.
+            unsafe { packed::strided_tile(m, 1, &tile) };
         };
         for_each_unit(target.weights.panels(), parallel, unit);
+        recycle::give(patches);
     }
 
-    /// Rows `r0..r0 + count` of the patch matrix: per output pixel, for each tap, the input
-    /// channels of every view in turn (zeros outside the image).
+    /// Rows `r0..r0 + count` of the patch matrix, `stride` floats apart in `out`: per output
+    /// pixel, for each tap, the input channels of every view in turn (zeros outside the image).
     fn im2col(
         &self,
         inputs: &[View],
-        r0: usize,
-        count: usize,
+        (r0, count, stride): (usize, usize, usize),
         out: &mut [f32],
         (oh, ow): (usize, usize),
     ) {
@@ -1195,7 +1197,8 @@ impl Conv {
         let whole = inputs.len() == 1 && first.channels == cin && d == 1;
         // Output pixel of the first row, then stepped along without divisions.
         let (mut b, mut oy, mut ox) = (r0 / (oh * ow), (r0 / ow) % oh, r0 % ow);
-        for row in out.chunks_exact_mut(taps * span).take(count) {
+        for row in out.chunks_exact_mut(stride).take(count) {
+            let row = &mut row[..taps * span];
             let ix0 = (ox as isize) * s - p;
             let iy0 = (oy as isize) * s - p;
             for ky in 0..taps {

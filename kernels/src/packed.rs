@@ -95,9 +95,8 @@ pub struct Block {
 
 /// One tile of output pixels (rows) by one to four panels of output channels.
 ///
-/// Strided input: the reduction is the `block_count` blocks at `blocks`, in turn (those it
-/// leaves out are zeros: taps outside the image). Packed input: one block whose element `j`
-/// of row `i` is `a[j * rows + i]`.
+/// The reduction is the `block_count` blocks at `blocks`, in turn (those it leaves out are
+/// zeros: taps outside the image).
 pub struct Tile {
     pub blocks: *const Block,
     pub block_count: usize,
@@ -232,25 +231,6 @@ mod avx512 {
         finish(t, &acc);
     }
 
-    #[target_feature(enable = "avx512f")]
-    unsafe fn packed<const R: usize>(t: &Tile) {
-        let mut acc = start::<R, 1>(t);
-        let Block { a, kc, w_row, .. } = *t.blocks;
-        let (mut a, mut b) = (a, t.b.add(w_row * LANES));
-        for _ in 0..kc {
-            // The weights stream from memory once per tile: fetch a few pages ahead, across
-            // the page boundaries where the hardware prefetcher stops.
-            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PREFETCH_FLOATS) as *const i8);
-            let w = _mm512_loadu_ps(b);
-            for (i, row) in acc.iter_mut().enumerate() {
-                row[0] = _mm512_fmadd_ps(_mm512_set1_ps(*a.add(i)), w, row[0]);
-            }
-            a = a.add(R);
-            b = b.add(LANES);
-        }
-        finish(t, &acc);
-    }
-
     macro_rules! dispatch {
         ($rows:expr, [$($r:literal),*], |$n:ident| $call:expr) => {
             match $rows {
@@ -294,26 +274,13 @@ mod avx512 {
             (_, true) => dispatch!(rows, [1, 2, 3, 4, 5, 6], |R| strided::<R, 4, true>(t)),
         }
     }
-
-    /// # Safety
-    /// As [`run_strided`], `1 <= rows <= MAX_ONE_PANEL_ROWS`, one panel.
-    pub unsafe fn run_packed(rows: usize, t: &Tile) {
-        dispatch!(
-            rows,
-            [
-                1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23,
-                24
-            ],
-            |R| packed::<R>(t)
-        )
-    }
 }
 
 /// Most rows of a tile of three or four panels (6 x 4 registers of accumulators).
 pub const MAX_FOUR_PANEL_ROWS: usize = 6;
 /// Most rows of a tile of two panels (12 x 2 registers of accumulators).
 pub const MAX_TWO_PANEL_ROWS: usize = 12;
-/// Most rows of a tile of one panel, strided or packed (24 accumulators: each weight is loaded
+/// Most rows of a tile of one panel (24 accumulators: each weight is loaded
 /// once per 24 output pixels).
 pub const MAX_ONE_PANEL_ROWS: usize = 24;
 
@@ -326,17 +293,6 @@ pub unsafe fn strided_tile(rows: usize, nv: usize, t: &Tile) {
     avx512::run_strided(rows, nv, t);
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (rows, nv, t);
-}
-
-/// Runs one packed tile of `rows` rows and one panel.
-///
-/// # Safety
-/// As [`strided_tile`].
-pub unsafe fn packed_tile(rows: usize, t: &Tile) {
-    #[cfg(target_arch = "x86_64")]
-    avx512::run_packed(rows, t);
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (rows, t);
 }
 
 /// `count` items split into the fewest tiles of at most `max`, sizes differing by at most one.

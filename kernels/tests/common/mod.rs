@@ -219,6 +219,7 @@ pub fn narrow_outputs_match_the_definition() {
     check(&case(9, 12, 18, 3, 2, 1), 7);
     check(&case(7, 30, 16, 1, 1, 0), 8);
     check(&case(1, 8, 5, 3, 1, 1), 9);
+    check(&case(3, 1024, 20, 1, 1, 0), 14); // patch rows 4 KB apart: moved a line apart
 }
 
 pub fn slices_dilation_residual_and_batches_match_the_definition() {
