@@ -70,8 +70,9 @@ impl Phases {
 
 impl Conv {
     /// Whether [`Conv::forward_planar`] runs on the pixel-lane kernels: AVX-512, no dilation,
-    /// and an output channel count that leaves a 16-channel panel part empty (8 or 24; whole
-    /// panels are as fast on the channel-lane kernels, which need no phase split).
+    /// and an output channel count that leaves a 16-channel panel part empty (8 or 24). Whole
+    /// panels run faster on the channel-lane kernels: a 3 -> 16 stem took 0.55-0.67 ms here
+    /// against 0.48 there (one thread, 224 px), 16 multiply-adds per load being too few.
     pub fn pixel_lanes_fit(&self) -> bool {
         packed::available()
             && self.dilation == 1
