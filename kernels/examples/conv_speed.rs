@@ -2,7 +2,8 @@
 //! `cargo run --release -p grasp_kernels --example conv_speed -- SIDE IN OUT KERNEL STRIDE PAD DIL`
 //! (no arguments: a few of the shipped networks' hot shapes). `GRASP_NO_AVX512=1` times the
 //! fallback (im2col + the gemm crate) instead of the micro-kernels; `PLANAR=1` times the layer as
-//! a network's first, from a planar input (pixel-lane kernels where they fit).
+//! a network's first, from a planar input (pixel-lane kernels where they fit); `COLD=n` runs n
+//! copies of the layer in turn, so that its weights come from memory, as in a large network.
 use grasp_kernels::{Conv, Maps, PlanarInput};
 use std::time::Instant;
 
@@ -38,8 +39,8 @@ fn time(side: usize, cin: usize, n: usize, k: usize, s: usize, p: usize, d: usiz
         side,
         planes: &planes,
     };
-    // EXPERIMENT: COLD=n rotates through n copies of the weights (cold caches).
-    let cold: usize = std::env::var("COLD").map_or(0, |v| v.parse().unwrap());
+    // `COLD=n`: n copies of the layer (weights a little apart) run in turn.
+    let cold: usize = std::env::var("COLD").map_or(0, |v| v.parse().expect("COLD"));
     let copies: Vec<Conv> = (0..cold)
         .map(|c| {
             Conv::from_oihw(
