@@ -9,9 +9,12 @@
 //! maps that the other path needs first is not done at all. Each tile's accumulators are
 //! gathered into channels-last pixels once, at the store.
 
-use crate::{for_each_unit, packed, recycle, report, Conv, Maps, PARALLEL_MACS};
+#[cfg(target_arch = "x86_64")]
+use crate::{for_each_unit, recycle, PARALLEL_MACS};
+use crate::{packed, Conv, Maps};
 
 /// Output pixels of one tile: one AVX-512 register of `f32`.
+#[cfg(target_arch = "x86_64")]
 const LANES: usize = 16;
 
 /// Selected planes of a planar `[batch, planes, side, side]` input.
@@ -35,6 +38,7 @@ impl<'a> PlanarInput<'a> {
     }
 
     /// Row `y` of plane `plane` of image `b`.
+    #[cfg(target_arch = "x86_64")]
     fn row(&self, b: usize, plane: usize, y: usize) -> &[f32] {
         let area = self.side * self.side;
         let total = self.data.len() / (self.batch * area).max(1);
@@ -44,6 +48,7 @@ impl<'a> PlanarInput<'a> {
 }
 
 /// Sizes of the phase planes and of the convolution reading them.
+#[cfg(target_arch = "x86_64")]
 #[derive(Debug, Clone, Copy)]
 struct Phases {
     channels: usize,
@@ -56,6 +61,7 @@ struct Phases {
     width: usize,
 }
 
+#[cfg(target_arch = "x86_64")]
 impl Phases {
     /// Start of row `y` of phase `q` of input channel `c` of image `b`.
     fn row_start(&self, b: usize, c: usize, q: usize, y: usize) -> usize {
@@ -89,13 +95,22 @@ impl Conv {
             0,
             "planar input size"
         );
-        if !self.pixel_lanes_fit() {
-            let maps = Maps::from_planar(x.data, x.batch, x.side, x.planes);
-            return self.forward(&[maps.view()], relu);
+        #[cfg(target_arch = "x86_64")]
+        if self.pixel_lanes_fit() {
+            return self.forward_pixel_lanes(x, relu);
         }
+        let maps = Maps::from_planar(x.data, x.batch, x.side, x.planes);
+        self.forward(&[maps.view()], relu)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Conv {
+    /// [`Conv::forward_planar`] on the pixel-lane kernels ([`Conv::pixel_lanes_fit`]).
+    fn forward_pixel_lanes(&self, x: PlanarInput, relu: bool) -> Maps {
         let started = crate::profiling().then(std::time::Instant::now);
-        let side = self.output_side(x.side);
-        let mut out = Maps::to_overwrite(x.batch, side, side, self.out_channels);
+        let (n, side) = (self.out_channels, self.output_side(x.side));
+        let mut out = Maps::to_overwrite(x.batch, side, side, n);
         if out.data.is_empty() {
             return out;
         }
@@ -108,48 +123,47 @@ impl Conv {
             width: side.div_ceil(LANES) * LANES + (self.kernel - 1) / self.stride,
         };
         let k = self.kernel * self.kernel * self.in_channels;
-        let macs = out.data.len() * k;
-        let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
+        let parallel = out.data.len() * k >= PARALLEL_MACS && rayon::current_num_threads() > 1;
         let split = split_phases(&x, &phases, parallel);
+        let layer = PixelLayer {
+            phases: &phases,
+            split: &split,
+            weights: &self.weights,
+            bias: &self.bias,
+            relu,
+        };
+        // The kernel for this channel count and stride, picked once: the stride known to the
+        // compiler (its division and remainder per tap were 8-9 % of the stem: 0.67 -> 0.61 ms
+        // at 112 px, 1.40 -> 1.29 ms at 224 on two threads).
+        let tile: Tile = match (n, self.stride) {
+            (8, 1) => tile::<8, 1>,
+            (8, _) => tile::<8, 2>,
+            (24, 1) => tile::<24, 1>,
+            (24, _) => tile::<24, 2>,
+            _ => unreachable!("pixel lanes: 8 or 24 output channels"),
+        };
         let data = crate::SyncMut(out.data.as_mut_ptr());
-        let n = self.out_channels;
         for_each_unit(x.batch * side, parallel, |unit| {
             let (b, oy) = (unit / side, unit % side);
-            let row = RowTarget {
-                phases: &phases,
-                split: &split,
-                b,
-                oy,
-            };
             for x0 in (0..side).step_by(LANES) {
                 // SAFETY: AVX-512F checked by `pixel_lanes_fit`; the tile writes pixels
                 // `x0..x0 + valid` of output row `(b, oy)` (this unit's alone) and reads phase
                 // rows inside `split` (`Phases::width` covers every lane of every tap).
                 unsafe {
                     let dst = data.get().add(((b * side + oy) * side + x0) * n);
-                    let valid = (side - x0).min(LANES);
-                    pixel_tile(n, &row, x0, &self.weights, &self.bias, relu, dst, valid);
+                    tile(&layer, (b, oy), x0, dst, (side - x0).min(LANES));
                 }
             }
         });
         recycle::give(split);
-        report(started, |dt| {
-            format!(
-                "conv {}x{}/{} planar: {} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
-                self.kernel,
-                self.kernel,
-                self.stride,
-                out.data.len() / n,
-                dt * 1e3,
-                macs as f64 / dt / 1e9
-            )
-        });
+        self.report(started, out.data.len() / n, n, k);
         out
     }
 }
 
 /// The input's phase planes: phase `q` of a row holds its columns `stride * j + q - padding`,
 /// zero outside the image.
+#[cfg(target_arch = "x86_64")]
 fn split_phases(x: &PlanarInput, p: &Phases, parallel: bool) -> Vec<f32> {
     let rows = x.batch * p.channels * p.stride * p.rows;
     let mut split = recycle::take(rows * p.width);
@@ -169,6 +183,7 @@ fn split_phases(x: &PlanarInput, p: &Phases, parallel: bool) -> Vec<f32> {
 }
 
 /// `dst[j] = src[stride * j + q - padding]`, zero where that is outside `src`.
+#[cfg(target_arch = "x86_64")]
 fn phase_row(src: &[f32], dst: &mut [f32], stride: usize, q: usize, padding: usize) {
     // The columns inside: j from `first` while `stride * j + q - padding < src.len()`.
     let first = padding.saturating_sub(q).div_ceil(stride);
@@ -191,6 +206,7 @@ fn phase_row(src: &[f32], dst: &mut [f32], stride: usize, q: usize, padding: usi
 }
 
 /// `dst[i] = src[2 * i]`, 16 at a time from two loads and one permute.
+#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn even_lanes(src: &[f32], dst: &mut [f32]) {
     use std::arch::x86_64::*;
@@ -207,60 +223,46 @@ unsafe fn even_lanes(src: &[f32], dst: &mut [f32]) {
     }
 }
 
-/// One output row's place in the phase planes.
-struct RowTarget<'a> {
+/// What every tile of one pixel-lane convolution reads: the phase planes, the weights
+/// (tap-major rows of one value per output channel), the biases and whether ReLU follows.
+#[cfg(target_arch = "x86_64")]
+struct PixelLayer<'a> {
     phases: &'a Phases,
     split: &'a [f32],
-    b: usize,
-    oy: usize,
-}
-
-/// Dispatches a tile to the kernel of its channel count and stride.
-///
-/// # Safety
-/// As [`tile`].
-#[allow(clippy::too_many_arguments)]
-unsafe fn pixel_tile(
-    n: usize,
-    row: &RowTarget,
-    x0: usize,
-    weights: &[f32],
-    bias: &[f32],
+    weights: &'a [f32],
+    bias: &'a [f32],
     relu: bool,
-    dst: *mut f32,
-    valid: usize,
-) {
-    match n {
-        // The stride known to the compiler: its division and remainder per tap were 8-9 % of
-        // the stem (0.67 -> 0.61 ms at 112 px, 1.40 -> 1.29 ms at 224 on two threads).
-        8 if row.phases.stride == 2 => tile::<8, 2>(row, x0, weights, bias, relu, dst, valid),
-        8 => tile::<8, 1>(row, x0, weights, bias, relu, dst, valid),
-        24 if row.phases.stride == 2 => tile::<24, 2>(row, x0, weights, bias, relu, dst, valid),
-        24 => tile::<24, 1>(row, x0, weights, bias, relu, dst, valid),
-        _ => unreachable!("pixel lanes: 8 or 24 output channels"),
-    }
 }
 
-/// Output pixels `x0..x0 + 16` of one row, all `N` channels, stride `S`: every tap inside
-/// the image multiplies 16 phase-plane values by each channel's weight, then bias and ReLU, and
-/// the `valid` first pixels are stored channels-last at `dst`.
+/// A tile kernel: layer, (image, output row), first pixel, where its pixels go, how many.
+#[cfg(target_arch = "x86_64")]
+type Tile = unsafe fn(&PixelLayer, (usize, usize), usize, *mut f32, usize);
+
+/// Output pixels `x0..x0 + 16` of row `oy` of image `b`, all `N` channels, stride `S`: every
+/// tap inside the image multiplies 16 phase-plane values by each channel's weight, then bias and
+/// ReLU, and the `valid` first pixels are stored channels-last at `dst`.
 ///
 /// # Safety
 /// AVX-512F present; `dst` valid for `valid * N` floats.
+#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn tile<const N: usize, const S: usize>(
-    row: &RowTarget,
+    layer: &PixelLayer,
+    (b, oy): (usize, usize),
     x0: usize,
-    weights: &[f32],
-    bias: &[f32],
-    relu: bool,
     dst: *mut f32,
     valid: usize,
 ) {
     use std::arch::x86_64::*;
-    let p = row.phases;
+    let PixelLayer {
+        phases: p,
+        split,
+        weights,
+        bias,
+        relu,
+    } = *layer;
     let (k, s, cin) = (p.kernel, S, p.channels);
-    let top = s * row.oy;
+    let top = s * oy;
     // Kernel rows over image rows: `top + ky - padding` in `0..rows`.
     let ky_first = p.padding.saturating_sub(top);
     let ky_end = (p.rows + p.padding).saturating_sub(top).min(k);
@@ -270,10 +272,10 @@ unsafe fn tile<const N: usize, const S: usize>(
     for ky in ky_first..ky_end {
         let y = top + ky - p.padding;
         for kx in 0..k {
-            let start = p.row_start(row.b, 0, kx % s, y) + x0 + kx / s;
+            let start = p.row_start(b, 0, kx % s, y) + x0 + kx / s;
             // The last channel's 16 lanes are inside the buffer.
-            assert!(start + (cin - 1) * channel_stride + LANES <= row.split.len());
-            let a = row.split.as_ptr().add(start);
+            assert!(start + (cin - 1) * channel_stride + LANES <= split.len());
+            let a = split.as_ptr().add(start);
             let w = weights.as_ptr().add((ky * k + kx) * cin * N);
             for c in 0..cin {
                 let v = _mm512_loadu_ps(a.add(c * channel_stride));
