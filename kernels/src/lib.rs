@@ -566,17 +566,13 @@ fn layer_tiles(
 /// output, the taps inside per row and segment, its input views and how its reduction and
 /// channels are cut.
 struct StridedLayer<'a> {
+    conv: &'a Conv,
     target: &'a TileTarget<'a>,
-    /// Input and output geometry (a 1x1 stride-1 layer as one long row of the whole batch).
+    /// Input and output sides (a 1x1 stride-1 layer as one long row of the whole batch).
     ih: usize,
     iw: usize,
     oh: usize,
     ow: usize,
-    cin: usize,
-    kernel: usize,
-    stride: usize,
-    padding: usize,
-    dilation: usize,
     segments: Vec<Segment>,
     row_taps: Vec<Range<usize>>,
     /// Per view: its first channel, pixel stride, channels and first row of the reduction.
@@ -597,7 +593,7 @@ struct StridedLayer<'a> {
 
 impl<'a> StridedLayer<'a> {
     fn new(
-        conv: &Conv,
+        conv: &'a Conv,
         inputs: &[View],
         target: &'a TileTarget<'a>,
         (oh, ow): (usize, usize),
@@ -662,16 +658,12 @@ impl<'a> StridedLayer<'a> {
         // in cache) by one channel group; a long 1x1 row is cut like any other.
         let chunks = tiles.len().div_ceil(TILES_PER_UNIT);
         Self {
+            conv,
             target,
             ih,
             iw,
             oh,
             ow,
-            cin,
-            kernel: kk,
-            stride: s,
-            padding: p,
-            dilation: d,
             segments,
             row_taps,
             views,
@@ -692,7 +684,8 @@ impl<'a> StridedLayer<'a> {
     /// A tile's blocks, whole and in reduction order: per kernel row and column inside the
     /// image, per view.
     fn tile_blocks(&self, t: &LayerTile, out: &mut Vec<Block>) {
-        let (kk, s, p, d) = (self.kernel, self.stride, self.padding, self.dilation);
+        let c = self.conv;
+        let (kk, s, p, d) = (c.kernel, c.stride, c.padding, c.dilation);
         let (ih, iw) = (self.ih, self.iw);
         let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &self.segments[t.si]);
         // Input pixels between the tile's rows.
@@ -719,7 +712,7 @@ impl<'a> StridedLayer<'a> {
                         a,
                         lda: lda * pixel,
                         kc,
-                        w_row: (ky * kk + kx) * self.cin + row0,
+                        w_row: (ky * kk + kx) * c.in_channels + row0,
                     });
                 }
             }
