@@ -560,7 +560,7 @@ impl FusedModel {
         // machine, 2 us from inside); `scope` runs in place when already on the pool.
         rayon::scope(|_| match self {
             Self::ResnetGrid(m) => {
-                let planes: Vec<usize> = (0..INPUT_CHANNELS).collect();
+                let planes: [usize; INPUT_CHANNELS] = std::array::from_fn(|c| c);
                 m.forward(PlanarInput::new(input, batch, side, &planes))
             }
             Self::ResnetUnimodal(m) => m.forward(input, batch, side),
