@@ -7,6 +7,8 @@ pub mod packed;
 mod planar;
 mod recycle;
 pub mod resample;
+#[cfg(target_arch = "x86_64")]
+mod winograd;
 
 use gemm::Parallelism;
 use packed::{
@@ -265,6 +267,9 @@ pub struct Conv {
     pub bias: Vec<f32>,
     /// `weights` and `bias` in the micro-kernels' panels, made on first use.
     packed: OnceLock<PackedWeights>,
+    /// `weights` transformed for Winograd F(2x2, 3x3), made on first use by a layer it fits.
+    #[cfg(target_arch = "x86_64")]
+    winograd: OnceLock<winograd::WinogradWeights>,
 }
 
 /// Where a convolution writes: channels `offset..offset + out_channels` of `maps`.
@@ -374,6 +379,14 @@ const TILES_PER_UNIT: usize = 8;
 /// per-layer fastest times 62.2 -> 58.5 ms with these, its 14 x 14 layers 4-11 % faster, the
 /// multi-modal ResNet-50 pair 3-5 %, the rest level (two threads, interleaved).
 const PART_FLOATS: usize = 64 * 1024;
+/// Fewest 2 x 2 output blocks of a layer run as Winograd F(2x2, 3x3): with fewer, streaming
+/// its transformed weights (16/9 of the direct ones) costs more than the arithmetic saved
+/// (4 x 4 x 2048: 8.1 -> 9.9 ms; 7 x 7 x 1024, 16 blocks: 3.7 -> 2.8 ms; two threads).
+const WINOGRAD_MIN_BLOCKS: usize = 16;
+/// Fewest (input x output) channel pairs of a layer run as Winograd: below, the transforms
+/// cost as much as the products save (56 x 56 x 64 -> 64 level, 64 -> 128 1.46 -> 1.21 ms,
+/// 28 x 28 x 32 0.055 -> 0.091 ms; two threads).
+const WINOGRAD_MIN_PAIRS: usize = 64 * 128;
 /// Most reduction rows of one part (a part of one panel would otherwise be 4096 rows long).
 const PART_ROWS: usize = 1024;
 
@@ -859,12 +872,18 @@ impl Conv {
             weights,
             bias,
             packed: OnceLock::new(),
+            #[cfg(target_arch = "x86_64")]
+            winograd: OnceLock::new(),
         }
     }
 
     /// Scales every output channel and adds `shift` to its bias (folds a following batch norm).
     pub fn fold_affine(&mut self, affine: &Affine) {
         self.packed = OnceLock::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            self.winograd = OnceLock::new();
+        }
         let n = self.out_channels;
         for row in self.weights.chunks_mut(n) {
             row.iter_mut().zip(&affine.scale).for_each(|(w, s)| *w *= s);
@@ -893,6 +912,8 @@ impl Conv {
             in_channels: 1,
             weights,
             packed: OnceLock::new(),
+            #[cfg(target_arch = "x86_64")]
+            winograd: OnceLock::new(),
             ..self.clone()
         }
     }
@@ -961,8 +982,8 @@ impl Conv {
             return;
         }
         if packed::available() {
-            self.run_micro(inputs, out, target.offset, residual, relu, (oh, ow));
-            self.report(started, m, n, k);
+            let winograd = self.run_micro(inputs, out, target.offset, residual, relu, (oh, ow));
+            self.report(started, m, n, k, if winograd { " winograd" } else { "" });
             return;
         }
         // A 1x1, stride-1 convolution of one view reads its input in place.
@@ -1052,14 +1073,15 @@ impl Conv {
         } else {
             out.data.chunks_mut(tile * oc).enumerate().for_each(work);
         }
-        self.report(started, m, n, k);
+        self.report(started, m, n, k, "");
     }
 
-    /// The profile line of one run (when `GRASP_KERNEL_PROFILE` is set).
-    fn report(&self, started: Option<std::time::Instant>, m: usize, n: usize, k: usize) {
+    /// The profile line of one run (when `GRASP_KERNEL_PROFILE` is set); `how` names the
+    /// algorithm where it is not the direct one.
+    fn report(&self, started: Option<std::time::Instant>, m: usize, n: usize, k: usize, how: &str) {
         report(started, |dt| {
             format!(
-                "conv {}x{}/{} dilation {}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s",
+                "conv {}x{}/{} dilation {}{how}: {m} x {n} x {k} (pixels x out x taps*in): {:.3} ms, {:.1} GMAC/s (direct MACs)",
                 self.kernel,
                 self.kernel,
                 self.stride,
@@ -1085,6 +1107,7 @@ impl Conv {
     /// (most of a dilated layer on a small map); the reduction runs in parts whose weights stay
     /// in L2 while the tiles of a work unit use them. Up to 24 pixels (where streaming the
     /// weights is the cost) gather their patches into one tile, so each weight is read once.
+    /// 3x3 stride-1 layers that fit run as Winograd F(2x2, 3x3) instead: returns whether.
     fn run_micro(
         &self,
         inputs: &[View],
@@ -1093,7 +1116,7 @@ impl Conv {
         residual: Option<View>,
         relu: bool,
         (oh, ow): (usize, usize),
-    ) {
+    ) -> bool {
         let first = inputs[0].maps;
         let k = self.kernel * self.kernel * self.in_channels;
         let macs = first.batch * oh * ow * self.out_channels * k;
@@ -1108,11 +1131,59 @@ impl Conv {
                 .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
             relu,
         };
+        #[cfg(target_arch = "x86_64")]
+        if self.winograd_fits(inputs, first.batch, (oh, ow)) {
+            let output = winograd::Output {
+                data: SyncMut(out.data.as_mut_ptr()),
+                channels: out.channels,
+                offset,
+                residual: residual
+                    .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
+                relu,
+            };
+            let weights = self
+                .winograd
+                .get_or_init(|| winograd::WinogradWeights::new(self));
+            winograd::run(self, weights, &inputs[0], (oh, ow), &output, parallel);
+            return true;
+        }
         if first.batch * oh * ow > MAX_ONE_PANEL_ROWS {
             self.run_strided(inputs, &target, (oh, ow), parallel);
         } else {
             self.run_gathered(inputs, &target, (oh, ow), parallel);
         }
+        false
+    }
+
+    /// Whether [`Conv::run`] on `inputs` runs as Winograd F(2x2, 3x3) (see `winograd.rs`).
+    pub fn runs_as_winograd(&self, inputs: &[View]) -> bool {
+        let first = inputs[0].maps;
+        let (oh, ow) = (
+            self.output_side(first.height),
+            self.output_side(first.width),
+        );
+        #[cfg(target_arch = "x86_64")]
+        return packed::available() && self.winograd_fits(inputs, first.batch, (oh, ow));
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (oh, ow);
+            false
+        }
+    }
+
+    /// Whether [`Conv::run_micro`] runs this layer as Winograd F(2x2, 3x3) (`winograd.rs`): a
+    /// 3x3 stride-1 undilated convolution of one view, unless `GRASP_NO_WINOGRAD` is set.
+    #[cfg(target_arch = "x86_64")]
+    fn winograd_fits(&self, inputs: &[View], batch: usize, (oh, ow): (usize, usize)) -> bool {
+        static OFF: OnceLock<bool> = OnceLock::new();
+        let off = *OFF.get_or_init(|| std::env::var_os("GRASP_NO_WINOGRAD").is_some());
+        let blocks = batch * oh.div_ceil(2) * ow.div_ceil(2);
+        !off && self.kernel == 3
+            && self.stride == 1
+            && self.dilation == 1
+            && inputs.len() == 1
+            && blocks >= WINOGRAD_MIN_BLOCKS
+            && self.in_channels * self.out_channels >= WINOGRAD_MIN_PAIRS
     }
 
     /// [`Conv::run_micro`] for outputs of more than 24 pixels: strided tiles reading the input

@@ -156,7 +156,7 @@ impl Conv {
             }
         });
         recycle::give(split);
-        self.report(started, out.data.len() / n, n, k);
+        self.report(started, out.data.len() / n, n, k, " planar");
         out
     }
 }

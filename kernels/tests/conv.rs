@@ -18,6 +18,11 @@ fn slices_dilation_residual_and_batches_match_the_definition() {
 }
 
 #[test]
+fn winograd_layers_match_the_definition() {
+    common::winograd_layers_match_the_definition();
+}
+
+#[test]
 fn skipped_taps_match_the_definition() {
     common::skipped_taps_match_the_definition();
 }

@@ -16,6 +16,7 @@ fn the_fallback_path_matches_the_definition() {
     common::wide_outputs_match_the_definition();
     common::narrow_outputs_match_the_definition();
     common::slices_dilation_residual_and_batches_match_the_definition();
+    common::winograd_layers_match_the_definition();
     common::skipped_taps_match_the_definition();
     common::planar_inputs_match_the_definition();
     common::max_pooling_matches_the_definition();

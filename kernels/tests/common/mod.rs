@@ -107,6 +107,8 @@ struct Case {
     dilation: usize,
     residual: bool,
     relu: bool,
+    /// Whether the layer must run as Winograd F(2x2, 3x3) where the micro-kernels run.
+    winograd: bool,
 }
 
 fn check(case: &Case, seed: u64) {
@@ -137,6 +139,13 @@ fn check(case: &Case, seed: u64) {
         case.padding,
         case.dilation,
     );
+    if case.winograd {
+        assert_eq!(
+            conv.runs_as_winograd(&views),
+            grasp_kernels::packed::available(),
+            "Winograd where the micro-kernels run"
+        );
+    }
     let (oh, ow) = (conv.output_side(case.side), conv.output_side(case.side + 1));
     let residual = case.residual.then(|| Maps {
         batch: case.batch,
@@ -201,6 +210,7 @@ fn case(side: usize, cin: usize, out: usize, kernel: usize, stride: usize, paddi
         dilation: 1,
         residual: false,
         relu: true,
+        winograd: false,
     }
 }
 
@@ -240,6 +250,34 @@ pub fn slices_dilation_residual_and_batches_match_the_definition() {
     c.batch = 2;
     c.residual = true;
     check(&c, 13);
+}
+
+/// 3x3 stride-1 layers run as Winograd F(2x2, 3x3): whole-map steps (few blocks for their
+/// channels) and chunks of blocks (many), odd output sides (a block half outside), channel
+/// counts that end in part of a register, paddings 0 to 2, a channel slice read in place,
+/// residuals, batches.
+pub fn winograd_layers_match_the_definition() {
+    let winograd = |side, cin, out, padding| Case {
+        winograd: true,
+        ..case(side, cin, out, 3, 1, padding)
+    };
+    check(&winograd(14, 128, 128, 1), 40); // steps: 56 blocks
+    let mut c = winograd(9, 136, 100, 1); // steps, tails in and out
+    c.residual = true;
+    check(&c, 41);
+    let mut c = winograd(20, 72, 136, 1); // chunks, tails in and out
+    c.residual = true;
+    check(&c, 42);
+    let mut c = winograd(11, 64, 128, 1); // chunks over two images
+    c.batch = 2;
+    c.relu = false;
+    check(&c, 43);
+    check(&winograd(12, 96, 96, 0), 44);
+    check(&winograd(8, 128, 64, 2), 45);
+    let mut c = winograd(10, 0, 80, 1);
+    c.views = vec![(140, 6, 128)]; // a slice of wider maps
+    check(&c, 46);
+    check(&winograd(7, 512, 64, 1), 47); // 16 blocks: the fewest
 }
 
 /// Taps outside the input skipped per segment of a row and per row: dilations as large as the
