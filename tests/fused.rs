@@ -91,18 +91,18 @@ fn every_network_matches_burn_flex_tiny_and_small() {
 
 #[test]
 fn winograd_layers_match_burn_flex() {
-    // Stages of 16 x 16 x 96 and 8 x 8 x 128 at 64 px: 3x3 layers that the fused path runs as
-    // Winograd F(2x2, 3x3), in chunks of blocks and in whole-map steps.
+    // Stages of 28 x 28 x 64 and 14 x 14 x 256 at 112 px: 3x3 layers that the fused path runs
+    // as Winograd F(2x2, 3x3), in chunks of blocks and in whole-map steps.
     let mut config = ModelConfig::preset(ModelKind::ResnetUnimodal, Preset::Tiny);
     if let ModelConfig::ResnetUnimodal(c) = &mut config {
         c.backbone = BackboneConfig {
             block: BlockKind::Basic,
             layers: [1, 1, 1, 1],
-            widths: [96, 128, 16, 16],
-            stem: 96,
+            widths: [64, 256, 16, 16],
+            stem: 64,
         };
     }
-    config.set_input_size(64);
+    config.set_input_size(112);
     check(&config, "resnet_unimodal with Winograd layers");
 }
 

@@ -379,14 +379,15 @@ const TILES_PER_UNIT: usize = 8;
 /// per-layer fastest times 62.2 -> 58.5 ms with these, its 14 x 14 layers 4-11 % faster, the
 /// multi-modal ResNet-50 pair 3-5 %, the rest level (two threads, interleaved).
 const PART_FLOATS: usize = 64 * 1024;
-/// Fewest 2 x 2 output blocks of a layer run as Winograd F(2x2, 3x3): with fewer, streaming
-/// its transformed weights (16/9 of the direct ones) costs more than the arithmetic saved
-/// (4 x 4 x 2048: 8.1 -> 9.9 ms; 7 x 7 x 1024, 16 blocks: 3.7 -> 2.8 ms; two threads).
-const WINOGRAD_MIN_BLOCKS: usize = 16;
-/// Fewest (input x output) channel pairs of a layer run as Winograd: below, the transforms
-/// cost as much as the products save (56 x 56 x 64 -> 64 level, 64 -> 128 1.46 -> 1.21 ms,
-/// 28 x 28 x 32 0.055 -> 0.091 ms; two threads).
-const WINOGRAD_MIN_PAIRS: usize = 64 * 128;
+/// Fewest 2 x 2 output blocks of a layer run as Winograd F(2x2, 3x3) (a 14 x 14 map has 49):
+/// with fewer, the transforms and streaming the transformed weights (16/9 of the direct ones)
+/// cost about what the arithmetic saves (two threads: 7 x 7 x 128 0.054 -> 0.072 ms, 7 x 7 x
+/// 512 level, 4 x 4 x 2048 8.1 -> 9.9 ms).
+const WINOGRAD_MIN_BLOCKS: usize = 32;
+/// Fewest (input x output) channel pairs of a layer run as Winograd: with fewer, the
+/// transforms cost more than the products save (two threads: 28 x 28 x 32 slower by a fifth,
+/// 56 x 56 x 24 level; 14 x 14 x 64 and 56 x 56 x 64 faster by a fifth).
+const WINOGRAD_MIN_PAIRS: usize = 64 * 64;
 /// Most reduction rows of one part (a part of one panel would otherwise be 4096 rows long).
 const PART_ROWS: usize = 1024;
 

@@ -262,7 +262,8 @@ pub fn winograd_layers_match_the_definition() {
         ..case(side, cin, out, 3, 1, padding)
     };
     check(&winograd(14, 128, 128, 1), 40); // steps: 56 blocks
-    let mut c = winograd(9, 136, 100, 1); // steps, tails in and out
+    check(&winograd(13, 64, 64, 1), 48); // the fewest channels, chunks
+    let mut c = winograd(11, 136, 100, 1); // steps, tails in and out
     c.residual = true;
     check(&c, 41);
     let mut c = winograd(20, 72, 136, 1); // chunks, tails in and out
@@ -272,12 +273,12 @@ pub fn winograd_layers_match_the_definition() {
     c.batch = 2;
     c.relu = false;
     check(&c, 43);
-    check(&winograd(12, 96, 96, 0), 44);
-    check(&winograd(8, 128, 64, 2), 45);
-    let mut c = winograd(10, 0, 80, 1);
+    check(&winograd(14, 96, 96, 0), 44);
+    check(&winograd(10, 128, 64, 2), 45);
+    let mut c = winograd(11, 0, 80, 1);
     c.views = vec![(140, 6, 128)]; // a slice of wider maps
     check(&c, 46);
-    check(&winograd(7, 512, 64, 1), 47); // 16 blocks: the fewest
+    check(&winograd(11, 512, 64, 1), 47); // 36 blocks, near the fewest, a long reduction
 }
 
 /// Taps outside the input skipped per segment of a row and per row: dilations as large as the
