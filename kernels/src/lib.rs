@@ -459,16 +459,35 @@ fn row_segments(
     segments
 }
 
-/// Where a convolution's tiles write: its packed weights (`k` rows), the output (`oc` channels
-/// a pixel, this layer's from `offset`) and the residual added before the ReLU.
-struct TileTarget<'a> {
-    weights: &'a PackedWeights,
-    k: usize,
-    c_base: SyncMut,
-    oc: usize,
+/// Where a convolution writes: `relu?(sum + bias + residual)` into channels `offset..` of
+/// `data` (`channels` floats a pixel), the residual's pixels `stride` floats apart.
+struct Output {
+    data: SyncMut,
+    channels: usize,
     offset: usize,
     residual: Option<(SyncPtr, usize)>,
     relu: bool,
+}
+
+impl Output {
+    /// Channels `offset..` of `maps`, plus `residual` (whose pixels are read at its stride).
+    fn new(maps: &mut Maps, offset: usize, residual: Option<View>, relu: bool) -> Self {
+        Self {
+            data: SyncMut(maps.data.as_mut_ptr()),
+            channels: maps.channels,
+            offset,
+            residual: residual
+                .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
+            relu,
+        }
+    }
+}
+
+/// Where a convolution's tiles write, and the packed weights (`k` rows) they multiply.
+struct TileTarget<'a> {
+    weights: &'a PackedWeights,
+    k: usize,
+    out: Output,
 }
 
 impl TileTarget<'_> {
@@ -482,8 +501,9 @@ impl TileTarget<'_> {
         col: usize,
         width: usize,
     ) -> Tile {
-        let (k, oc) = (self.k, self.oc);
-        let (residual, residual_stride) = match &self.residual {
+        let (k, out) = (self.k, &self.out);
+        let oc = out.channels;
+        let (residual, residual_stride) = match &out.residual {
             // SAFETY (here and below): the callers keep `row` inside the output's pixels and
             // `col` inside its channels.
             Some((r, stride)) => (
@@ -502,17 +522,32 @@ impl TileTarget<'_> {
                     .add((col / packed::LANES) * k * packed::LANES)
             },
             panel_stride: k * packed::LANES,
-            c: unsafe { self.c_base.get().add(row * oc + self.offset + col) },
+            c: unsafe { out.data.get().add(row * oc + out.offset + col) },
             ldc: oc * rows_apart,
             bias: unsafe { self.weights.bias.as_ptr().add(col) },
             residual,
             residual_stride,
-            relu: self.relu,
+            relu: out.relu,
             width,
             accumulate: false,
             last: true,
             prefetch: false,
         }
+    }
+}
+
+/// Panels per tile and most rows of a tile, for `panels` panels of outputs: a tile's
+/// accumulators fill 24 registers (24 pixels x 1 panel, 12 x 2, 6 x 3 or 4). Four panels per
+/// tile load four weight vectors and broadcast six inputs per step, the fewest loads and
+/// address computations for 24 multiply-adds; two panels run as one-panel tiles of twice the
+/// pixels where `two_as_one` (the caller's measured cases).
+fn tile_shape(panels: usize, two_as_one: bool) -> (usize, usize) {
+    match panels {
+        1 => (1, MAX_ONE_PANEL_ROWS),
+        2 if two_as_one => (1, MAX_ONE_PANEL_ROWS),
+        2 => (2, MAX_TWO_PANEL_ROWS),
+        3 => (3, MAX_FOUR_PANEL_ROWS),
+        _ => (4, MAX_FOUR_PANEL_ROWS),
     }
 }
 
@@ -643,9 +678,6 @@ impl<'a> StridedLayer<'a> {
         // A kernel row's taps are one contiguous run of one whole view when they are one
         // pixel apart; else every tap of every view is a block.
         let whole_rows = inputs.len() == 1 && first.channels == cin && d == 1;
-        // A tile's accumulators fill 24 registers: 24 pixels x 1 panel, 12 x 2, 6 x 3 or 4.
-        // Four panels per tile load four weight vectors and broadcast six inputs per step,
-        // the fewest loads and address computations for 24 multiply-adds.
         // Two panels of outputs over short blocks (a stem's few input channels), or of a
         // spatial kernel over rows long enough for one-panel tiles of 16 pixels or more,
         // run faster as one-panel tiles of twice the pixels (7x7x7 -> 24: 2.6 -> 2.2 ms;
@@ -657,13 +689,8 @@ impl<'a> StridedLayer<'a> {
             .max()
             .unwrap_or(0);
         let one_panel_tile = longest / longest.div_ceil(MAX_ONE_PANEL_ROWS).max(1);
-        let (group_panels, max_rows) = match panels {
-            1 => (1, MAX_ONE_PANEL_ROWS),
-            2 if block < 64 || (kk > 1 && one_panel_tile >= 16) => (1, MAX_ONE_PANEL_ROWS),
-            2 => (2, MAX_TWO_PANEL_ROWS),
-            3 => (3, MAX_FOUR_PANEL_ROWS),
-            _ => (4, MAX_FOUR_PANEL_ROWS),
-        };
+        let (group_panels, max_rows) =
+            tile_shape(panels, block < 64 || (kk > 1 && one_panel_tile >= 16));
         // The reduction in parts whose weights stay in cache while every tile of a unit
         // uses them.
         let kc_max = (PART_FLOATS / (group_panels * packed::LANES)).min(PART_ROWS);
@@ -1122,32 +1149,21 @@ impl Conv {
         let k = self.kernel * self.kernel * self.in_channels;
         let macs = first.batch * oh * ow * self.out_channels * k;
         let parallel = macs >= PARALLEL_MACS && rayon::current_num_threads() > 1;
-        let target = TileTarget {
-            weights: self.packed_weights(),
-            k,
-            c_base: SyncMut(out.data.as_mut_ptr()),
-            oc: out.channels,
-            offset,
-            residual: residual
-                .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
-            relu,
-        };
+        let output = Output::new(out, offset, residual, relu);
+        // Before the direct panels are made: a Winograd layer never needs them.
         #[cfg(target_arch = "x86_64")]
         if self.winograd_fits(inputs, first.batch, (oh, ow)) {
-            let output = winograd::Output {
-                data: SyncMut(out.data.as_mut_ptr()),
-                channels: out.channels,
-                offset,
-                residual: residual
-                    .map(|r| (SyncPtr(r.maps.data[r.offset..].as_ptr()), r.maps.channels)),
-                relu,
-            };
             let weights = self
                 .winograd
                 .get_or_init(|| winograd::WinogradWeights::new(self));
             winograd::run(self, weights, &inputs[0], (oh, ow), &output, parallel);
             return true;
         }
+        let target = TileTarget {
+            weights: self.packed_weights(),
+            k,
+            out: output,
+        };
         if first.batch * oh * ow > MAX_ONE_PANEL_ROWS {
             self.run_strided(inputs, &target, (oh, ow), parallel);
         } else {

@@ -11,10 +11,11 @@
 //! residual and applies the ReLU before the one store. The transforms' entries are 0, ±1 and
 //! ±1/2, so the result differs from the direct sum only by float rounding.
 
-use crate::packed::{
-    self, Block, PackedWeights, MAX_FOUR_PANEL_ROWS, MAX_ONE_PANEL_ROWS, MAX_TWO_PANEL_ROWS,
+use crate::packed::{self, Block, PackedWeights};
+use crate::{
+    for_each_unit, recycle, tile_shape, Conv, Output, SyncMut, SyncPtr, TileTarget, View,
+    TILES_PER_UNIT,
 };
-use crate::{for_each_unit, recycle, Conv, SyncMut, SyncPtr, TileTarget, View, TILES_PER_UNIT};
 use std::arch::x86_64::*;
 use std::ops::Range;
 
@@ -83,16 +84,6 @@ fn lane_mask(c0: usize, channels: usize) -> u16 {
     }
 }
 
-/// The layer's output: `relu?(conv(input) + bias + residual)` into channels
-/// `offset..offset + out` of `data` (`channels` a pixel), as [`Conv::run`].
-pub(crate) struct Output {
-    pub(crate) data: SyncMut,
-    pub(crate) channels: usize,
-    pub(crate) offset: usize,
-    pub(crate) residual: Option<(SyncPtr, usize)>,
-    pub(crate) relu: bool,
-}
-
 /// Transformed inputs or products of a run of consecutive blocks, point-major: block `i`'s
 /// row of point `p` at `(p * rows + i - first) * width` floats from `base`.
 #[derive(Clone, Copy)]
@@ -124,8 +115,8 @@ struct Layer<'a> {
     oh: usize,
     ow: usize,
     /// Blocks of 2 x 2 output pixels per image: rows and columns of them.
-    rows: usize,
-    columns: usize,
+    block_rows: usize,
+    block_columns: usize,
     output: &'a Output,
     /// Panels per product tile and its most rows.
     group_panels: usize,
@@ -135,9 +126,10 @@ struct Layer<'a> {
 /// Runs `conv` (3x3, stride 1, no dilation) on `input` through its transformed `weights`.
 ///
 /// Maps of many blocks for their channels (more transformed values than weights, and weights
-/// that fit in L2) run in chunks of blocks, each chunk's three steps one after another on one thread, so that its
-/// transformed inputs and products stay in L2 (56 x 56 x 64 -> 128: the point-major buffers of
-/// the whole map are 9.6 MB); the others run each step over the whole map in turn, every
+/// that fit in L2) run in chunks of blocks, each chunk's three steps one after another on one
+/// thread, so that its transformed inputs and products stay in L2 (56 x 56 x 64 -> 128: the
+/// point-major buffers of the whole map are 9.6 MB); the others run each step over the whole
+/// map in turn, every
 /// thread computing some points' products, so that each reads only its share of the weights.
 pub(crate) fn run(
     conv: &Conv,
@@ -148,15 +140,8 @@ pub(crate) fn run(
     parallel: bool,
 ) {
     let (cin, n) = (conv.in_channels, conv.out_channels);
-    let panels = n.div_ceil(LANES);
     // Tile shapes as for a 1x1 convolution (see `StridedLayer::new`).
-    let (group_panels, max_rows) = match panels {
-        1 => (1, MAX_ONE_PANEL_ROWS),
-        2 if cin < 64 => (1, MAX_ONE_PANEL_ROWS),
-        2 => (2, MAX_TWO_PANEL_ROWS),
-        3 => (3, MAX_FOUR_PANEL_ROWS),
-        _ => (4, MAX_FOUR_PANEL_ROWS),
-    };
+    let (group_panels, max_rows) = tile_shape(n.div_ceil(LANES), cin < 64);
     let layer = Layer {
         conv,
         weights,
@@ -166,13 +151,13 @@ pub(crate) fn run(
         pixel: input.maps.channels,
         oh,
         ow,
-        rows: oh.div_ceil(2),
-        columns: ow.div_ceil(2),
+        block_rows: oh.div_ceil(2),
+        block_columns: ow.div_ceil(2),
         output,
         group_panels,
         max_rows,
     };
-    let count = input.maps.batch * layer.rows * layer.columns;
+    let count = input.maps.batch * layer.block_rows * layer.block_columns;
     if count * (cin + n) > cin * n && POINTS * cin * n <= CHUNK_WEIGHT_FLOATS {
         layer.run_in_chunks(count, parallel);
     } else {
@@ -200,10 +185,10 @@ impl Layer<'_> {
             ..v
         };
         let (v, m) = (SyncRows(v), SyncRows(m));
-        let block_rows = count / self.columns;
+        let block_rows = count / self.block_columns;
         let groups = |c: usize| c.div_ceil(UNIT_CHANNELS);
         let channels = |g: usize, c: usize| g * UNIT_CHANNELS..((g + 1) * UNIT_CHANNELS).min(c);
-        let row_blocks = |r: usize| r * self.columns..(r + 1) * self.columns;
+        let row_blocks = |r: usize| r * self.block_columns..(r + 1) * self.block_columns;
         for_each_unit(block_rows * groups(cin), parallel, |u| {
             let (r, g) = (u / groups(cin), u % groups(cin));
             // SAFETY: AVX-512F is present (the caller's `packed::available`); the unit reads
@@ -271,9 +256,9 @@ impl Layer<'_> {
 
     /// Image, block row and block column of block `block` (image-major).
     fn place(&self, block: usize) -> (usize, usize, usize) {
-        let per_image = self.rows * self.columns;
+        let per_image = self.block_rows * self.block_columns;
         let (b, rest) = (block / per_image, block % per_image);
-        (b, rest / self.columns, rest % self.columns)
+        (b, rest / self.block_columns, rest % self.block_columns)
     }
 
     /// `Bᵀ d B` of the 4 x 4 input patch of each of `blocks`, for `channels`, into `v`.
@@ -344,11 +329,13 @@ impl Layer<'_> {
         let target = TileTarget {
             weights: &self.weights.points[point],
             k: cin,
-            c_base: SyncMut(m.at(point, m.first)),
-            oc: n,
-            offset: 0,
-            residual: None,
-            relu: false,
+            out: Output {
+                data: SyncMut(m.at(point, m.first)),
+                channels: n,
+                offset: 0,
+                residual: None,
+                relu: false,
+            },
         };
         for (i, &(first, rows)) in tiles.iter().enumerate() {
             let block = Block {
