@@ -12,10 +12,7 @@
 //! ±1/2, so the result differs from the direct sum only by float rounding.
 
 use crate::packed::{self, Block, PackedWeights};
-use crate::{
-    for_each_unit, recycle, tile_shape, Conv, Output, SyncMut, SyncPtr, TileTarget, View,
-    TILES_PER_UNIT,
-};
+use crate::{for_each_unit, recycle, tile_shape, Conv, Output, SyncMut, SyncPtr, TileTarget, View};
 use std::arch::x86_64::*;
 use std::ops::Range;
 
@@ -74,6 +71,26 @@ impl WinogradWeights {
     }
 }
 
+/// `Bᵀ x` for `Bᵀ = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]`.
+#[inline(always)]
+unsafe fn bt(x: [__m512; 4]) -> [__m512; 4] {
+    [
+        _mm512_sub_ps(x[0], x[2]),
+        _mm512_add_ps(x[1], x[2]),
+        _mm512_sub_ps(x[2], x[1]),
+        _mm512_sub_ps(x[1], x[3]),
+    ]
+}
+
+/// `Aᵀ x` for `Aᵀ = [1 1 1 0; 0 1 -1 -1]`.
+#[inline(always)]
+unsafe fn at(x: [__m512; 4]) -> [__m512; 2] {
+    [
+        _mm512_add_ps(_mm512_add_ps(x[0], x[1]), x[2]),
+        _mm512_sub_ps(_mm512_sub_ps(x[1], x[2]), x[3]),
+    ]
+}
+
 /// Mask of the lanes of channels `c0..c0 + 16` below `channels`.
 fn lane_mask(c0: usize, channels: usize) -> u16 {
     let left = channels - c0;
@@ -82,6 +99,14 @@ fn lane_mask(c0: usize, channels: usize) -> u16 {
     } else {
         (1u16 << left) - 1
     }
+}
+
+/// The first cache-line boundary in `buffer` (which has 16 floats to spare): every row of
+/// the point-major buffers starts on one, so that no 64-byte load or store spans two lines.
+fn line_aligned(buffer: &mut [f32]) -> *mut f32 {
+    let skip = buffer.as_ptr().align_offset(64);
+    assert!(skip < LANES, "f32 buffers are 4-byte aligned");
+    buffer[skip..].as_mut_ptr()
 }
 
 /// Transformed inputs or products of a run of consecutive blocks, point-major: block `i`'s
@@ -171,16 +196,16 @@ impl Layer<'_> {
     fn run_in_steps(&self, count: usize, parallel: bool) {
         let (cin, n) = (self.conv.in_channels, self.conv.out_channels);
         // Every value the products read is written first: recycled buffers, not zeroed.
-        let mut transformed = recycle::take(POINTS * count * cin);
-        let mut products = recycle::take(POINTS * count * n);
+        let mut transformed = recycle::take(POINTS * count * cin + LANES);
+        let mut products = recycle::take(POINTS * count * n + LANES);
         let v = PointRows {
-            base: transformed.as_mut_ptr(),
+            base: line_aligned(&mut transformed),
             first: 0,
             rows: count,
             width: cin,
         };
         let m = PointRows {
-            base: products.as_mut_ptr(),
+            base: line_aligned(&mut products),
             width: n,
             ..v
         };
@@ -195,16 +220,15 @@ impl Layer<'_> {
             // the input inside its maps and writes only its own blocks' channels.
             unsafe { self.transform_inputs(row_blocks(r), channels(g, cin), v.get()) };
         });
+        // One unit per point and channel group, over every tile: the weights (the larger
+        // operand here) come from L3 once, for the first tile, and from L2 for the others
+        // (units of eight tiles read them twice for 49 blocks, the second time for one tile).
         let tiles: Vec<(usize, usize)> = packed::balanced_tiles(count, self.max_rows).collect();
-        let chunks = tiles.len().div_ceil(TILES_PER_UNIT);
         let product_groups = n.div_ceil(self.group_panels * LANES);
-        for_each_unit(POINTS * product_groups * chunks, parallel, |u| {
-            let (point, rest) = (u / (product_groups * chunks), u % (product_groups * chunks));
-            let (group, chunk) = (rest / chunks, rest % chunks);
-            let end = ((chunk + 1) * TILES_PER_UNIT).min(tiles.len());
-            let tiles = &tiles[chunk * TILES_PER_UNIT..end];
+        for_each_unit(POINTS * product_groups, parallel, |u| {
+            let (point, group) = (u / product_groups, u % product_groups);
             // SAFETY: the unit writes its own rows and columns of this point's products.
-            unsafe { self.products(point, group, tiles, v.get(), m.get()) };
+            unsafe { self.products(point, group, &tiles, v.get(), m.get()) };
         });
         for_each_unit(block_rows * groups(n), parallel, |u| {
             let (r, g) = (u / groups(n), u % groups(n));
@@ -222,16 +246,16 @@ impl Layer<'_> {
         for_each_unit(count.div_ceil(chunk), parallel, |u| {
             let blocks = u * chunk..((u + 1) * chunk).min(count);
             let rows = blocks.len();
-            let mut transformed = recycle::take(POINTS * rows * cin);
-            let mut products = recycle::take(POINTS * rows * n);
+            let mut transformed = recycle::take(POINTS * rows * cin + LANES);
+            let mut products = recycle::take(POINTS * rows * n + LANES);
             let v = PointRows {
-                base: transformed.as_mut_ptr(),
+                base: line_aligned(&mut transformed),
                 first: blocks.start,
                 rows,
                 width: cin,
             };
             let m = PointRows {
-                base: products.as_mut_ptr(),
+                base: line_aligned(&mut products),
                 width: n,
                 ..v
             };
@@ -266,15 +290,7 @@ impl Layer<'_> {
     unsafe fn transform_inputs(&self, blocks: Range<usize>, channels: Range<usize>, v: PointRows) {
         let (ih, iw, pixel, padding) = (self.ih, self.iw, self.pixel, self.conv.padding);
         let zero = _mm512_setzero_ps();
-        // Bᵀ = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1], along each row, then down each column.
-        let bt = |x: [__m512; 4]| {
-            [
-                _mm512_sub_ps(x[0], x[2]),
-                _mm512_add_ps(x[1], x[2]),
-                _mm512_sub_ps(x[2], x[1]),
-                _mm512_sub_ps(x[1], x[3]),
-            ]
-        };
+        // Bᵀ along each row of the patch, then down each column.
         for block in blocks {
             let (b, by, bx) = self.place(block);
             // The patch's input rows and columns (none where outside the image: zeros).
@@ -288,19 +304,27 @@ impl Layer<'_> {
                 std::array::from_fn(|j| (2 * bx + j).checked_sub(padding).filter(|&x| x < iw));
             for c0 in channels.clone().step_by(LANES) {
                 let mask = lane_mask(c0, channels.end);
-                let d: [[__m512; 4]; 4] = std::array::from_fn(|i| {
-                    std::array::from_fn(|j| match (rows[i], columns[j]) {
-                        (Some(y), Some(x)) => _mm512_maskz_loadu_ps(
-                            mask,
-                            self.source.get().add((y * iw + x) * pixel + c0),
-                        ),
-                        _ => zero,
-                    })
-                });
-                let e = d.map(bt);
+                // Each row of the patch (zeros outside the image) through Bᵀ as it is loaded.
+                let row = |y: Option<usize>| match y {
+                    Some(y) => {
+                        let line = self.source.get().add(y * iw * pixel + c0);
+                        let value = |x: Option<usize>| match x {
+                            Some(x) => _mm512_maskz_loadu_ps(mask, line.add(x * pixel)),
+                            None => zero,
+                        };
+                        bt([
+                            value(columns[0]),
+                            value(columns[1]),
+                            value(columns[2]),
+                            value(columns[3]),
+                        ])
+                    }
+                    None => [zero; 4],
+                };
+                let e = [row(rows[0]), row(rows[1]), row(rows[2]), row(rows[3])];
                 // Down column `j` of the row transforms: transform point (i, j).
-                let transformed: [[__m512; 4]; 4] =
-                    std::array::from_fn(|j| bt([e[0][j], e[1][j], e[2][j], e[3][j]]));
+                let column = |j: usize| bt([e[0][j], e[1][j], e[2][j], e[3][j]]);
+                let transformed = [column(0), column(1), column(2), column(3)];
                 for (j, column) in transformed.into_iter().enumerate() {
                     for (i, value) in column.into_iter().enumerate() {
                         _mm512_mask_storeu_ps(v.at(i * 4 + j, block).add(c0), mask, value);
@@ -358,27 +382,20 @@ impl Layer<'_> {
         let (oh, ow, output) = (self.oh, self.ow, self.output);
         let bias = &self.conv.bias;
         let zero = _mm512_setzero_ps();
-        // Aᵀ = [1 1 1 0; 0 1 -1 -1].
-        let at = |x: [__m512; 4]| {
-            [
-                _mm512_add_ps(_mm512_add_ps(x[0], x[1]), x[2]),
-                _mm512_sub_ps(_mm512_sub_ps(x[1], x[2]), x[3]),
-            ]
-        };
         for block in blocks {
             let (b, by, bx) = self.place(block);
             for c0 in channels.clone().step_by(LANES) {
                 let mask = lane_mask(c0, channels.end);
-                let p: [[__m512; 4]; 4] = std::array::from_fn(|i| {
-                    std::array::from_fn(|j| {
-                        _mm512_maskz_loadu_ps(mask, m.at(i * 4 + j, block).add(c0))
-                    })
-                });
+                let load = |i: usize| {
+                    let point =
+                        |j: usize| _mm512_maskz_loadu_ps(mask, m.at(i * 4 + j, block).add(c0));
+                    at([point(0), point(1), point(2), point(3)])
+                };
                 // Along each row of the patch, then down the two columns left: `y[c][r]` is
                 // output pixel (r, c) of the block.
-                let rows = p.map(at);
-                let y: [[__m512; 2]; 2] =
-                    std::array::from_fn(|c| at([rows[0][c], rows[1][c], rows[2][c], rows[3][c]]));
+                let rows = [load(0), load(1), load(2), load(3)];
+                let column = |c: usize| at([rows[0][c], rows[1][c], rows[2][c], rows[3][c]]);
+                let y = [column(0), column(1)];
                 let bias = _mm512_maskz_loadu_ps(mask, bias.as_ptr().add(c0));
                 for r in (0..2).take_while(|r| 2 * by + r < oh) {
                     for (c, column) in y.iter().enumerate().take_while(|(c, _)| 2 * bx + c < ow) {
