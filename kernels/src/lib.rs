@@ -1392,6 +1392,28 @@ unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]
     let rows = shape.window(oy, x.height);
     for ox in 0..shape.ow {
         let cols = shape.window(ox, x.width);
+        // A whole 3 x 3 window (the ResNets' 3x3/2 pool, all but its borders): nine loads at
+        // fixed offsets, not nested loops of unknown length.
+        if shape.kernel == 3 && rows.len() == 3 && cols.len() == 3 {
+            let (row, pixel) = (x.width * c, c);
+            let corner = ((b * x.height + rows.start) * x.width + cols.start) * c;
+            for c0 in (0..c).step_by(16) {
+                let mask = (u32::MAX >> (32 - (c - c0).min(16))) as u16;
+                // SAFETY: the window's nine pixels are inside the input, `width` channels
+                // from `c0` inside each pixel.
+                let p = x.data.as_ptr().add(corner + c0);
+                let mut acc = _mm512_set1_ps(f32::NEG_INFINITY);
+                for dy in 0..3 {
+                    for dx in 0..3 {
+                        let v = _mm512_maskz_loadu_ps(mask, p.add(dy * row + dx * pixel));
+                        // As below: NaN never wins.
+                        acc = _mm512_max_ps(v, acc);
+                    }
+                }
+                _mm512_mask_storeu_ps(dst.as_mut_ptr().add(ox * c + c0), mask, acc);
+            }
+            continue;
+        }
         for c0 in (0..c).step_by(16) {
             let width = (c - c0).min(16);
             let mask = (u32::MAX >> (32 - width)) as u16;
