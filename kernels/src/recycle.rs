@@ -70,9 +70,16 @@ mod tests {
     /// Fills this thread's list with NaN buffers of `len` floats (the size of the maps the
     /// layer under test makes).
     fn poison(len: usize) {
+        poison_sizes(&[len]);
+    }
+
+    /// Fills this thread's list with NaN buffers of each of `lens` floats, as many of each.
+    fn poison_sizes(lens: &[usize]) {
         FREE.with_borrow_mut(|free| {
             free.clear();
-            free.extend((0..KEPT).map(|_| vec![f32::NAN; len]));
+            for &len in lens {
+                free.extend((0..KEPT / lens.len()).map(|_| vec![f32::NAN; len]));
+            }
         });
     }
 
@@ -134,6 +141,35 @@ mod tests {
                     .zip(&clean)
                     .all(|(a, b)| a.to_bits() == b.to_bits()),
                 "conv {side} {cin}->{cout} {k}x{k}/{s}"
+            );
+        }
+        // Winograd layers (where the micro-kernels run): their transformed inputs and products
+        // are recycled too, of the sizes they take (whole-map steps: 16 points x 49 blocks x
+        // 128 channels, plus a line; chunks of 32 and 17 blocks x 64 channels).
+        for (cin, scratch) in [(128, 16 * 49 * 128 + 16), (64, 16 * 32 * 64 + 16)] {
+            let x = maps(1, 14, 14, cin);
+            let conv = Conv::from_oihw(
+                &values(cin * cin * 9, 1),
+                values(cin, 2),
+                [cin, cin, 3],
+                1,
+                1,
+                1,
+            );
+            assert_eq!(
+                conv.runs_as_winograd(&[x.view()]),
+                crate::packed::available()
+            );
+            let clean = conv.forward(&[x.view()], true).data.clone();
+            poison_sizes(&[clean.len(), scratch]);
+            let reused = conv.forward(&[x.view()], true);
+            assert!(
+                reused
+                    .data
+                    .iter()
+                    .zip(&clean)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "Winograd 14 x 14 x {cin}"
             );
         }
         let x = maps(2, 9, 7, 5);
