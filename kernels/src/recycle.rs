@@ -21,16 +21,19 @@ pub(crate) fn take(len: usize) -> Vec<f32> {
             // else the shortest one at most twice as long, cut to `len`. Never one that would
             // have to grow: a cut buffer does not know its old length, so growing it means
             // zero-filling, and a reused wrong size pushes the right one out of its place.
-            let exact = || free.iter().position(|b| b.len() == len);
+            // Of those, the one given back last (the list is in the order they came back):
+            // it is the likeliest still in cache.
+            let exact = || free.iter().rposition(|b| b.len() == len);
             let longer = || {
                 let longer = free
                     .iter()
                     .enumerate()
+                    .rev()
                     .filter(|(_, b)| b.len() > len && b.len() <= 2 * len);
                 longer.min_by_key(|(_, b)| b.len()).map(|(i, _)| i)
             };
             let i = exact().or_else(longer)?;
-            Some(free.swap_remove(i))
+            Some(free.remove(i))
         })
         .ok()
         .flatten();
