@@ -379,6 +379,8 @@ const TILES_PER_UNIT: usize = 8;
 /// per-layer fastest times 62.2 -> 58.5 ms with these, its 14 x 14 layers 4-11 % faster, the
 /// multi-modal ResNet-50 pair 3-5 %, the rest level (two threads, interleaved).
 const PART_FLOATS: usize = 64 * 1024;
+/// Most reduction rows of one part (a part of one panel would otherwise be 4096 rows long).
+const PART_ROWS: usize = 1024;
 /// Fewest 2 x 2 output blocks of a layer run as Winograd F(2x2, 3x3) (a 14 x 14 map has 49):
 /// with fewer, the transforms and streaming the transformed weights (16/9 of the direct ones)
 /// cost about what the arithmetic saves (two threads: 7 x 7 x 128 0.054 -> 0.072 ms, 7 x 7 x
@@ -388,8 +390,6 @@ const WINOGRAD_MIN_BLOCKS: usize = 32;
 /// transforms cost more than the products save (two threads: 28 x 28 x 32 slower by a fifth,
 /// 56 x 56 x 24 level; 14 x 14 x 64 and 56 x 56 x 64 faster by a fifth).
 const WINOGRAD_MIN_PAIRS: usize = 64 * 64;
-/// Most reduction rows of one part (a part of one panel would otherwise be 4096 rows long).
-const PART_ROWS: usize = 1024;
 
 /// The kernel taps `t` whose input position `o * stride + t * dilation - padding` along one
 /// side lies inside `0..n`: always one run.
@@ -731,28 +731,48 @@ impl<'a> StridedLayer<'a> {
         let (b, oy, ox0, sg) = (t.b, t.oy, t.ox, &self.segments[t.si]);
         // Input pixels between the tile's rows.
         let lda = if t.down { s * iw } else { s };
+        if self.whole_rows {
+            // One block per kernel row inside, one kernel row of input (`d` rows) apart: stepped,
+            // not worked out again per row (this was 4-5 % of a small network's time).
+            let (base, pixel, channels, _) = &self.views[0];
+            let rows = self.row_taps[oy].clone();
+            if rows.is_empty() || sg.taps.is_empty() {
+                return; // no tap inside: the bias alone
+            }
+            let (kx, kc) = (sg.taps.start, sg.taps.len() * channels);
+            let ix = ox0 * s + kx - p;
+            let first = rows.start;
+            // SAFETY: tap (first, kx) of pixel (oy, ox0) is inside the input (`row_taps`,
+            // `sg.taps`), and so are the rows below it up to `rows.end`.
+            let mut a = unsafe {
+                base.get()
+                    .add(((b * ih + oy * s + first - p) * iw + ix) * pixel)
+            };
+            let mut w_row = (first * kk + kx) * c.in_channels;
+            for _ in rows {
+                out.push(Block {
+                    a,
+                    lda: lda * pixel,
+                    kc,
+                    w_row,
+                });
+                a = a.wrapping_add(iw * pixel);
+                w_row += kk * c.in_channels;
+            }
+            return;
+        }
         for ky in self.row_taps[oy].clone() {
             let iy = oy * s + ky * d - p;
-            let taps = if self.whole_rows {
-                sg.taps.start..(sg.taps.start + 1).min(sg.taps.end)
-            } else {
-                sg.taps.clone()
-            };
-            for kx in taps {
+            for kx in sg.taps.clone() {
                 let ix = ox0 * s + kx * d - p;
                 for (base, pixel, channels, row0) in &self.views {
                     // SAFETY: tap (ky, kx) of pixel (oy, ox0) is inside the input
                     // (`row_taps`, `sg.taps`).
                     let a = unsafe { base.get().add(((b * ih + iy) * iw + ix) * pixel) };
-                    let kc = if self.whole_rows {
-                        sg.taps.len() * channels
-                    } else {
-                        *channels
-                    };
                     out.push(Block {
                         a,
                         lda: lda * pixel,
-                        kc,
+                        kc: *channels,
                         w_row: (ky * kk + kx) * c.in_channels + row0,
                     });
                 }
