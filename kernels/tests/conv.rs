@@ -28,6 +28,11 @@ fn skipped_taps_match_the_definition() {
 }
 
 #[test]
+fn planar_interleave_matches_the_definition() {
+    common::planar_interleave_matches_the_definition();
+}
+
+#[test]
 fn planar_inputs_match_the_definition() {
     common::planar_inputs_match_the_definition();
 }

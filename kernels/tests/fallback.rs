@@ -18,6 +18,7 @@ fn the_fallback_path_matches_the_definition() {
     common::slices_dilation_residual_and_batches_match_the_definition();
     common::winograd_layers_match_the_definition();
     common::skipped_taps_match_the_definition();
+    common::planar_interleave_matches_the_definition();
     common::planar_inputs_match_the_definition();
     common::max_pooling_matches_the_definition();
 }

@@ -306,6 +306,39 @@ pub fn skipped_taps_match_the_definition() {
     check(&c, 28);
 }
 
+/// Selected planes of a planar input interleaved into channels-last maps: 3 planes (16 pixels
+/// a step where AVX-512 is present, and the tail), 1, 4, 7 and 2 (the generic loop), batches,
+/// planes out of order, maps of more than one parallel block.
+pub fn planar_interleave_matches_the_definition() {
+    for (batch, side, total, planes) in [
+        (1, 70, 7, vec![0, 1, 2]),
+        (2, 9, 4, vec![3, 0, 2]),
+        (1, 5, 7, vec![6]),
+        (2, 13, 7, vec![1, 2, 4, 6]),
+        (1, 11, 7, vec![0, 1, 2, 3, 4, 5, 6]),
+        (1, 7, 3, vec![2, 0]),
+    ] {
+        let area = side * side;
+        let input = values(batch * total * area, side as u64);
+        let maps = Maps::from_planar(&input, batch, side, &planes);
+        assert_eq!(
+            (maps.batch, maps.height, maps.width, maps.channels),
+            (batch, side, side, planes.len())
+        );
+        for b in 0..batch {
+            for p in 0..area {
+                for (c, &plane) in planes.iter().enumerate() {
+                    assert_eq!(
+                        maps.data[(b * area + p) * planes.len() + c],
+                        input[(b * total + plane) * area + p],
+                        "{side} px, planes {planes:?}: image {b} pixel {p} channel {c}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 /// A network's first layer from selected planes of a planar input (the pixel-lane kernels for
 /// 8 and 24 outputs where AVX-512 is present, else interleaved first): both strides, output
 /// rows that end in part of a 16-pixel tile, batches, planes picked out of order.
