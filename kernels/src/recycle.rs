@@ -148,8 +148,9 @@ mod tests {
         }
         // Winograd layers (where the micro-kernels run): their transformed inputs and products
         // are recycled too, of the sizes they take (whole-map steps: 16 points x 49 blocks x
-        // 128 channels, plus a line; chunks of 32 and 17 blocks x 64 channels).
-        for (cin, scratch) in [(128, 16 * 49 * 128 + 16), (64, 16 * 32 * 64 + 16)] {
+        // 128 channels, plus a line; chunks of 49 blocks x 64 channels, cut by thread count).
+        let chunks = [49, 25, 17, 13, 12, 10].map(|blocks| 16 * blocks * 64 + 16);
+        for (cin, scratch) in [(128, &[16 * 49 * 128 + 16][..]), (64, &chunks[..])] {
             let x = maps(1, 14, 14, cin);
             let conv = Conv::from_oihw(
                 &values(cin * cin * 9, 1),
@@ -164,7 +165,7 @@ mod tests {
                 crate::packed::available()
             );
             let clean = conv.forward(&[x.view()], true).data.clone();
-            poison_sizes(&[clean.len(), scratch]);
+            poison_sizes(&[&[clean.len()][..], scratch].concat());
             let reused = conv.forward(&[x.view()], true);
             assert!(
                 reused

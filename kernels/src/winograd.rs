@@ -242,10 +242,21 @@ impl Layer<'_> {
     /// All three steps per chunk of blocks, on one thread, in buffers of that thread.
     fn run_in_chunks(&self, count: usize, parallel: bool) {
         let (cin, n) = (self.conv.in_channels, self.conv.out_channels);
-        let chunk = (CHUNK_FLOATS / (POINTS * (cin + n))).max(1);
-        for_each_unit(count.div_ceil(chunk), parallel, |u| {
-            let blocks = u * chunk..((u + 1) * chunk).min(count);
-            let rows = blocks.len();
+        // Chunks of at most `most` blocks, at least two per thread where they run in parallel,
+        // of sizes differing by one at most (49 blocks were 32 + 17: one thread did twice the
+        // other's work).
+        let most = (CHUNK_FLOATS / (POINTS * (cin + n))).max(1);
+        let least_chunks = if parallel {
+            2 * rayon::current_num_threads()
+        } else {
+            1
+        };
+        let chunks = count.div_ceil(most).max(least_chunks).min(count);
+        let sizes: Vec<(usize, usize)> =
+            packed::balanced_tiles(count, count.div_ceil(chunks)).collect();
+        for_each_unit(sizes.len(), parallel, |u| {
+            let (first, rows) = sizes[u];
+            let blocks = first..first + rows;
             let mut transformed = recycle::take(POINTS * rows * cin + LANES);
             let mut products = recycle::take(POINTS * rows * n + LANES);
             let v = PointRows {
