@@ -22,6 +22,12 @@ use std::sync::OnceLock;
 
 /// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
 const PARALLEL_MACS: usize = 200_000;
+/// Below this many values a pass that only moves or scales them (the input's interleave, an
+/// affine) runs on one thread. Lower than for layers: a serial pass leaves the other threads
+/// idle long enough to sleep, and the next layer then starts alone (the small grid network's
+/// 56 x 56 x 24 pre-activation affines in parallel: 3.68-4.00 -> 3.47-3.85 ms over five
+/// interleaved rounds at two threads; the others level).
+const PARALLEL_VALUES: usize = 32 * 1024;
 /// im2col scratch per tile of the fallback path, in floats (256 KB, so a tile stays in L2).
 const TILE_FLOATS: usize = 64 * 1024;
 
@@ -143,7 +149,7 @@ impl Maps {
                     }
                 }
             };
-            if pixels.len() >= PARALLEL_MACS {
+            if pixels.len() >= PARALLEL_VALUES {
                 pixels
                     .par_chunks_mut(BLOCK * np)
                     .enumerate()
@@ -241,7 +247,7 @@ impl Affine {
                 *d = if relu { positive(y) } else { y };
             }
         };
-        if out.data.len() >= PARALLEL_MACS {
+        if out.data.len() >= PARALLEL_VALUES {
             out.data
                 .par_chunks_mut(c * 64)
                 .zip(x.data.par_chunks(c * 64))
