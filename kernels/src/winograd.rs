@@ -101,6 +101,52 @@ fn lane_mask(c0: usize, channels: usize) -> u16 {
     }
 }
 
+/// One run's (or chunk's) transformed inputs and products, point-major, in recycled buffers
+/// (not zeroed: every value the products and the output transform read is written first),
+/// given back when dropped.
+struct Scratch {
+    transformed: Vec<f32>,
+    products: Vec<f32>,
+    cin: usize,
+    n: usize,
+}
+
+impl Scratch {
+    /// Room for the rows of `rows` blocks, `cin` and `n` floats a row, each buffer with a
+    /// cache line to spare for alignment.
+    fn new(rows: usize, (cin, n): (usize, usize)) -> Self {
+        Self {
+            transformed: recycle::take(POINTS * rows * cin + LANES),
+            products: recycle::take(POINTS * rows * n + LANES),
+            cin,
+            n,
+        }
+    }
+
+    /// The rows of blocks `first..first + rows` in the two buffers.
+    fn rows(&mut self, first: usize, rows: usize) -> (PointRows, PointRows) {
+        let v = PointRows {
+            base: line_aligned(&mut self.transformed),
+            first,
+            rows,
+            width: self.cin,
+        };
+        let m = PointRows {
+            base: line_aligned(&mut self.products),
+            width: self.n,
+            ..v
+        };
+        (v, m)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        recycle::give(std::mem::take(&mut self.transformed));
+        recycle::give(std::mem::take(&mut self.products));
+    }
+}
+
 /// The first cache-line boundary in `buffer` (which has 16 floats to spare): every row of
 /// the point-major buffers starts on one, so that no 64-byte load or store spans two lines.
 fn line_aligned(buffer: &mut [f32]) -> *mut f32 {
@@ -154,8 +200,8 @@ struct Layer<'a> {
 /// that fit in L2) run in chunks of blocks, each chunk's three steps one after another on one
 /// thread, so that its transformed inputs and products stay in L2 (56 x 56 x 64 -> 128: the
 /// point-major buffers of the whole map are 9.6 MB); the others run each step over the whole
-/// map in turn, every
-/// thread computing some points' products, so that each reads only its share of the weights.
+/// map in turn, every thread computing some points' products, so that each reads only its
+/// share of the weights.
 pub(crate) fn run(
     conv: &Conv,
     weights: &WinogradWeights,
@@ -192,23 +238,11 @@ pub(crate) fn run(
 
 impl Layer<'_> {
     /// Each step over the whole map: the input transform per block row and channel group, the
-    /// products per point, channel group and chunk of tiles, the output transform.
+    /// products per point and channel group, the output transform.
     fn run_in_steps(&self, count: usize, parallel: bool) {
         let (cin, n) = (self.conv.in_channels, self.conv.out_channels);
-        // Every value the products read is written first: recycled buffers, not zeroed.
-        let mut transformed = recycle::take(POINTS * count * cin + LANES);
-        let mut products = recycle::take(POINTS * count * n + LANES);
-        let v = PointRows {
-            base: line_aligned(&mut transformed),
-            first: 0,
-            rows: count,
-            width: cin,
-        };
-        let m = PointRows {
-            base: line_aligned(&mut products),
-            width: n,
-            ..v
-        };
+        let mut scratch = Scratch::new(count, (cin, n));
+        let (v, m) = scratch.rows(0, count);
         let (v, m) = (SyncRows(v), SyncRows(m));
         let block_rows = count / self.block_columns;
         let groups = |c: usize| c.div_ceil(UNIT_CHANNELS);
@@ -235,8 +269,6 @@ impl Layer<'_> {
             // SAFETY: as above; each unit writes only its blocks' pixels and channels.
             unsafe { self.transform_outputs(row_blocks(r), channels(g, n), m.get()) };
         });
-        recycle::give(transformed);
-        recycle::give(products);
     }
 
     /// All three steps per chunk of blocks, on one thread, in buffers of that thread.
@@ -257,19 +289,8 @@ impl Layer<'_> {
         for_each_unit(sizes.len(), parallel, |u| {
             let (first, rows) = sizes[u];
             let blocks = first..first + rows;
-            let mut transformed = recycle::take(POINTS * rows * cin + LANES);
-            let mut products = recycle::take(POINTS * rows * n + LANES);
-            let v = PointRows {
-                base: line_aligned(&mut transformed),
-                first: blocks.start,
-                rows,
-                width: cin,
-            };
-            let m = PointRows {
-                base: line_aligned(&mut products),
-                width: n,
-                ..v
-            };
+            let mut scratch = Scratch::new(rows, (cin, n));
+            let (v, m) = scratch.rows(first, rows);
             let tiles: Vec<(usize, usize)> = packed::balanced_tiles(rows, self.max_rows)
                 .map(|(r0, count)| (blocks.start + r0, count))
                 .collect();
@@ -284,8 +305,6 @@ impl Layer<'_> {
                 }
                 self.transform_outputs(blocks, 0..n, m);
             }
-            recycle::give(transformed);
-            recycle::give(products);
         });
     }
 
