@@ -738,7 +738,7 @@ impl<'a> StridedLayer<'a> {
         // Input pixels between the tile's rows.
         let lda = if t.down { s * iw } else { s };
         if self.whole_rows {
-            // One block per kernel row inside, one kernel row of input (`d` rows) apart: stepped,
+            // One block per kernel row inside, one input row apart (no dilation here): stepped,
             // not worked out again per row (this was 4-5 % of a small network's time).
             let (base, pixel, channels, _) = &self.views[0];
             let rows = self.row_taps[oy].clone();
