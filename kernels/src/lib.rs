@@ -7,6 +7,7 @@ pub mod packed;
 mod planar;
 mod recycle;
 pub mod resample;
+mod team;
 #[cfg(target_arch = "x86_64")]
 mod winograd;
 
@@ -19,6 +20,7 @@ use rayon::prelude::*;
 use std::cell::RefCell;
 use std::ops::Range;
 use std::sync::OnceLock;
+pub use team::with_team;
 
 /// Below this many multiply-accumulates a layer runs on one thread: waking workers costs more.
 const PARALLEL_MACS: usize = 200_000;
@@ -149,14 +151,8 @@ impl Maps {
                     }
                 }
             };
-            if pixels.len() >= PARALLEL_VALUES {
-                pixels
-                    .par_chunks_mut(BLOCK * np)
-                    .enumerate()
-                    .for_each(block);
-            } else {
-                pixels.chunks_mut(BLOCK * np).enumerate().for_each(block);
-            }
+            let parallel = pixels.len() >= PARALLEL_VALUES;
+            for_each_chunk_mut(pixels, BLOCK * np, parallel, |i, dst| block((i, dst)));
         }
         out
     }
@@ -247,14 +243,11 @@ impl Affine {
                 *d = if relu { positive(y) } else { y };
             }
         };
-        if out.data.len() >= PARALLEL_VALUES {
-            out.data
-                .par_chunks_mut(c * 64)
-                .zip(x.data.par_chunks(c * 64))
-                .for_each(|(d, s)| d.chunks_mut(c).zip(s.chunks(c)).for_each(run));
-        } else {
-            out.data.chunks_mut(c).zip(x.data.chunks(c)).for_each(run);
-        }
+        let parallel = out.data.len() >= PARALLEL_VALUES;
+        for_each_chunk_mut(&mut out.data, c * 64, parallel, |i, d| {
+            let s = &x.data[i * c * 64..][..d.len()];
+            d.chunks_mut(c).zip(s.chunks(c)).for_each(run);
+        });
         out
     }
 }
@@ -354,13 +347,34 @@ fn tap_major(
     out
 }
 
-/// Runs `unit` on `0..units`, spread over rayon's threads when `parallel`.
+/// Runs `unit` on `0..units`, spread over the pass's team ([`with_team`]) or else rayon's
+/// threads when `parallel`.
 fn for_each_unit(units: usize, parallel: bool, unit: impl Fn(usize) + Sync + Send) {
-    if parallel {
-        (0..units).into_par_iter().for_each(unit);
-    } else {
+    if !parallel {
         (0..units).for_each(unit);
+    } else if !team::run_units(units, &unit) {
+        (0..units).into_par_iter().for_each(unit);
     }
+}
+
+/// Runs `run` on each `chunk`-float piece of `data` (the last may be shorter) with its index,
+/// as [`for_each_unit`] does.
+fn for_each_chunk_mut(
+    data: &mut [f32],
+    chunk: usize,
+    parallel: bool,
+    run: impl Fn(usize, &mut [f32]) + Sync + Send,
+) {
+    let (len, base) = (data.len(), SyncMut(data.as_mut_ptr()));
+    for_each_unit(len.div_ceil(chunk.max(1)), parallel, |i| {
+        let start = i * chunk;
+        // SAFETY: the pieces `start..start + chunk` of distinct units are disjoint and inside
+        // `data`, which the caller lends for the whole loop.
+        let piece = unsafe {
+            std::slice::from_raw_parts_mut(base.get().add(start), chunk.min(len - start))
+        };
+        run(i, piece);
+    });
 }
 
 /// A tile of a strided convolution: `count` output pixels of image `b` from (`oy`, `ox`),
@@ -1503,11 +1517,8 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
         }
         pool_row(x, &window, r, dst);
     };
-    if out.data.len() * kernel * kernel >= PARALLEL_MACS {
-        out.data.par_chunks_mut(ow * c).enumerate().for_each(row);
-    } else {
-        out.data.chunks_mut(ow * c).enumerate().for_each(row);
-    }
+    let parallel = out.data.len() * kernel * kernel >= PARALLEL_MACS;
+    for_each_chunk_mut(&mut out.data, ow * c, parallel, |r, dst| row((r, dst)));
     report(started, |dt| {
         format!(
             "max pool {kernel}x{kernel}/{stride}: {:?} -> {:?}: {:.3} ms",
@@ -1675,11 +1686,8 @@ impl Deconv {
                 self.output_row::<0>(x, b, sources, dst);
             }
         };
-        if out.data.len() * ci_n * k * k / (s * s) >= PARALLEL_MACS {
-            out.data.par_chunks_mut(ow * co_n).enumerate().for_each(row);
-        } else {
-            out.data.chunks_mut(ow * co_n).enumerate().for_each(row);
-        }
+        let parallel = out.data.len() * ci_n * k * k / (s * s) >= PARALLEL_MACS;
+        for_each_chunk_mut(&mut out.data, ow * co_n, parallel, |r, dst| row((r, dst)));
         report(started, |dt| {
             let k = self.kernel;
             format!(

@@ -18,7 +18,7 @@ use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::nn::{BatchNorm, Linear, PaddingConfig2d};
 use burn::prelude::*;
 use grasp_kernels::{
-    max_pool, mean_pool, Affine, Conv, Deconv, Dense, Maps, PlanarInput, Target, View,
+    max_pool, mean_pool, with_team, Affine, Conv, Deconv, Dense, Maps, PlanarInput, Target, View,
 };
 
 /// A layer's bias as numbers, zeros when it has none.
@@ -559,13 +559,13 @@ impl FusedModel {
         // from outside the pool waits on a lock for its end (about 9 us a layer on this
         // machine, 2 us from inside); `scope` runs in place when already on the pool.
         rayon::scope(|_| match self {
-            Self::ResnetGrid(m) => {
+            Self::ResnetGrid(m) => with_team(|| {
                 let planes: [usize; INPUT_CHANNELS] = std::array::from_fn(|c| c);
                 m.forward(PlanarInput::new(input, batch, side, &planes))
-            }
-            Self::ResnetUnimodal(m) => m.forward(input, batch, side),
+            }),
+            Self::ResnetUnimodal(m) => with_team(|| m.forward(input, batch, side)),
             Self::ResnetMultimodal(m) => m.forward(input, batch, side),
-            Self::Graspnet(m) => m.forward(input, batch, side),
+            Self::Graspnet(m) => with_team(|| m.forward(input, batch, side)),
         })
     }
 }
