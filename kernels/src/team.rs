@@ -15,7 +15,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicUsize, Ordering::SeqCst};
 use std::sync::{Condvar, Mutex};
 
-/// One parallel loop: `units` calls of `run`, claimed one at a time.
+/// One parallel loop: `units` calls of `run`, claimed in runs of consecutive units.
 struct Job<'a> {
     run: &'a (dyn Fn(usize) + Sync),
     units: usize,
