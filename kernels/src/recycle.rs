@@ -86,6 +86,22 @@ mod tests {
         });
     }
 
+    /// `run` makes the same maps, bit for bit, when every buffer it is given holds NaN: one of
+    /// its output's size and of each of `scratch` (the sizes of its own buffers).
+    fn writes_all_it_reads(what: &str, scratch: &[usize], run: impl Fn() -> Maps) {
+        let clean = run().data.clone();
+        poison_sizes(&[&[clean.len()][..], scratch].concat());
+        let reused = run();
+        assert!(
+            reused
+                .data
+                .iter()
+                .zip(&clean)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{what}"
+        );
+    }
+
     fn values(n: usize, seed: u32) -> Vec<f32> {
         (0..n)
             .map(|i| {
@@ -134,17 +150,8 @@ mod tests {
                 p,
                 d,
             );
-            let clean = conv.forward(&[x.view()], true).data.clone();
-            poison(clean.len());
-            let reused = conv.forward(&[x.view()], true);
-            assert!(
-                reused
-                    .data
-                    .iter()
-                    .zip(&clean)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "conv {side} {cin}->{cout} {k}x{k}/{s}"
-            );
+            let what = format!("conv {side} {cin}->{cout} {k}x{k}/{s}");
+            writes_all_it_reads(&what, &[], || conv.forward(&[x.view()], true));
         }
         // Winograd layers (where the micro-kernels run): their transformed inputs and products
         // are recycled too, of the sizes they take (whole-map steps: 16 points x 49 blocks x
@@ -164,17 +171,8 @@ mod tests {
                 conv.runs_as_winograd(&[x.view()]),
                 crate::packed::available()
             );
-            let clean = conv.forward(&[x.view()], true).data.clone();
-            poison_sizes(&[&[clean.len()][..], scratch].concat());
-            let reused = conv.forward(&[x.view()], true);
-            assert!(
-                reused
-                    .data
-                    .iter()
-                    .zip(&clean)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "Winograd 14 x 14 x {cin}"
-            );
+            let what = format!("Winograd 14 x 14 x {cin}");
+            writes_all_it_reads(&what, scratch, || conv.forward(&[x.view()], true));
         }
         let x = maps(2, 9, 7, 5);
         let checks: [(&str, &dyn Fn() -> Maps); 3] = [
@@ -191,14 +189,12 @@ mod tests {
             }),
         ];
         for (name, run) in checks {
-            let clean = run().data.clone();
-            poison(clean.len());
-            assert_eq!(run().data, clean, "{name}");
+            writes_all_it_reads(name, &[], run);
         }
         let planar = values(2 * 7 * 6 * 6, 8);
-        let clean = Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data.clone();
-        poison(clean.len());
-        assert_eq!(Maps::from_planar(&planar, 2, 6, &[0, 3, 4]).data, clean);
+        writes_all_it_reads("planar interleave", &[], || {
+            Maps::from_planar(&planar, 2, 6, &[0, 3, 4])
+        });
     }
 
     #[test]
