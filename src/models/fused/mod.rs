@@ -557,7 +557,9 @@ impl FusedModel {
         );
         // The whole forward runs on one of the pool's threads: a layer's parallel loop started
         // from outside the pool waits on a lock for its end (about 9 us a layer on this
-        // machine, 2 us from inside); `scope` runs in place when already on the pool.
+        // machine, 2 us from inside); `scope` runs in place when already on the pool. The
+        // other threads wait for each next layer in a spin loop (`with_team`), except in the
+        // multi-modal network, whose two backbones run side by side, one per thread.
         rayon::scope(|_| match self {
             Self::ResnetGrid(m) => with_team(|| {
                 let planes: [usize; INPUT_CHANNELS] = std::array::from_fn(|c| c);
