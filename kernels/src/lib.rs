@@ -1133,14 +1133,9 @@ impl Conv {
                 }
             }
         };
-        if parallel_tiles {
-            out.data
-                .par_chunks_mut(tile * oc)
-                .enumerate()
-                .for_each(work);
-        } else {
-            out.data.chunks_mut(tile * oc).enumerate().for_each(work);
-        }
+        for_each_chunk_mut(&mut out.data, tile * oc, parallel_tiles, |t, rows| {
+            work((t, rows))
+        });
         self.report(started, m, n, k, "");
     }
 
@@ -1561,37 +1556,51 @@ impl Dense {
         let n = self.outputs;
         let mut out: Vec<f32> = (0..batch).flat_map(|_| self.bias.iter().copied()).collect();
         let macs = batch * self.inputs * n;
-        let threads = if macs >= 4 * PARALLEL_MACS {
-            Parallelism::Rayon(rayon::current_num_threads())
+        // Large layers in column blocks, one per unit of the pass's team or rayon's threads
+        // (the gemm crate's own threads would be rayon's, woken from outside the team).
+        let parallel = macs >= 4 * PARALLEL_MACS && rayon::current_num_threads() > 1;
+        let columns = if parallel {
+            n.div_ceil(4 * rayon::current_num_threads())
+                .next_multiple_of(16)
         } else {
-            Parallelism::None
+            n.max(1)
         };
+        let (dst, x, w) = (
+            SyncMut(out.as_mut_ptr()),
+            SyncPtr(x.as_ptr()),
+            SyncPtr(self.weights.as_ptr()),
+        );
+        let inputs = self.inputs;
         if batch > 0 {
-            // SAFETY: x is `batch x inputs`, weights `inputs x outputs`, out `batch x outputs`,
-            // all row-major and contiguous.
-            unsafe {
-                gemm::gemm(
-                    batch,
-                    n,
-                    self.inputs,
-                    out.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    true,
-                    x.as_ptr(),
-                    1,
-                    self.inputs as isize,
-                    self.weights.as_ptr(),
-                    1,
-                    n as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    threads,
-                )
-            };
+            for_each_unit(n.div_ceil(columns), parallel, |u| {
+                let (c0, width) = (u * columns, columns.min(n - u * columns));
+                // SAFETY: x is `batch x inputs`, weights `inputs x outputs`, out `batch x
+                // outputs`, all row-major and contiguous; this unit writes columns
+                // `c0..c0 + width` of `out` alone.
+                unsafe {
+                    gemm::gemm(
+                        batch,
+                        width,
+                        inputs,
+                        dst.get().add(c0),
+                        1,
+                        n as isize,
+                        true,
+                        x.get(),
+                        1,
+                        inputs as isize,
+                        w.get().add(c0),
+                        1,
+                        n as isize,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        Parallelism::None,
+                    )
+                };
+            });
         }
         if relu {
             out.iter_mut().for_each(|v| *v = positive(*v));

@@ -1,5 +1,6 @@
 //! A network's first convolution read straight from its planar (plane-major) input, with 16
-//! neighbouring output pixels in the vector lanes and one accumulator per output channel.
+//! neighbouring output pixels in the vector lanes and, per output channel, one to three
+//! accumulators (16 to 48 pixels).
 //!
 //! Why: the channel-lane micro-kernels compute whole panels of 16 output channels, so the small
 //! grid network's 24-channel stem (more than half of that network's arithmetic) multiplied a
@@ -13,9 +14,12 @@
 use crate::{for_each_unit, recycle, PARALLEL_MACS};
 use crate::{packed, Conv, Maps};
 
-/// Output pixels of one tile: one AVX-512 register of `f32`.
+/// Output pixels of one register: one AVX-512 register of `f32`.
 #[cfg(target_arch = "x86_64")]
 const LANES: usize = 16;
+/// Most registers of pixels per tile (with eight channels a group: 24 accumulators).
+#[cfg(target_arch = "x86_64")]
+const MAX_TILE_REGISTERS: usize = 3;
 
 /// Selected planes of a planar `[batch, planes, side, side]` input.
 #[derive(Debug, Clone, Copy)]
@@ -76,15 +80,15 @@ impl Phases {
 
 impl Conv {
     /// Whether [`Conv::forward_planar`] runs on the pixel-lane kernels: AVX-512, no dilation,
-    /// and an output channel count that leaves a 16-channel panel part empty (8 or 24). Whole
-    /// panels run faster on the channel-lane kernels: a 3 -> 16 stem took 0.55-0.67 ms here
-    /// against 0.48 there (one thread, 224 px), 16 multiply-adds per load being too few.
+    /// and 8, 16 or 24 output channels (less than two whole panels, whose channel-lane tiles
+    /// take a broadcast per multiply-add; the 3 -> 16 stem of the small uni-modal network here:
+    /// its network 1.32-1.36 -> 1.27-1.31 ms, mostly from not interleaving its input first).
     pub fn pixel_lanes_fit(&self) -> bool {
         packed::available()
             && self.dilation == 1
             && self.stride <= 2
             && self.padding < self.kernel
-            && matches!(self.out_channels, 8 | 24)
+            && matches!(self.out_channels, 8 | 16 | 24)
     }
 
     /// `relu?(conv(x) + bias)` of selected planes of a planar input, channels-last out.
@@ -132,26 +136,41 @@ impl Conv {
             bias: &self.bias,
             relu,
         };
-        // The kernel for this channel count and stride, picked once: the stride known to the
-        // compiler (its division and remainder per tap were 8-9 % of the stem: 0.67 -> 0.61 ms
-        // at 112 px, 1.40 -> 1.29 ms at 224 on two threads).
-        let tile: Tile = match (n, self.stride) {
-            (8, 1) => tile::<8, 1>,
-            (8, _) => tile::<8, 2>,
-            (24, 1) => tile::<24, 1>,
-            (24, _) => tile::<24, 2>,
-            _ => unreachable!("pixel lanes: 8 or 24 output channels"),
+        // The kernels for this channel count and stride (one per tile width of one to three
+        // registers of pixels), picked once: the stride known to the compiler (its division
+        // and remainder per tap were 8-9 % of the stem: 0.67 -> 0.61 ms at 112 px, 1.40 ->
+        // 1.29 ms at 224 on two threads).
+        macro_rules! widths {
+            ($n:literal, $s:literal, $g:literal) => {
+                [
+                    tile::<$n, $s, $g, 1>,
+                    tile::<$n, $s, $g, 2>,
+                    tile::<$n, $s, $g, 3>,
+                ]
+            };
+        }
+        let (tiles, max_registers): ([Tile; MAX_TILE_REGISTERS], usize) = match (n, self.stride) {
+            (8, 1) => (widths!(8, 1, 8), MAX_TILE_REGISTERS),
+            (8, _) => (widths!(8, 2, 8), MAX_TILE_REGISTERS),
+            (16, 1) => (widths!(16, 1, 8), MAX_TILE_REGISTERS),
+            (16, _) => (widths!(16, 2, 8), MAX_TILE_REGISTERS),
+            (24, 1) => ([tile::<24, 1, 24, 1>; MAX_TILE_REGISTERS], 1),
+            (24, _) => ([tile::<24, 2, 24, 1>; MAX_TILE_REGISTERS], 1),
+            _ => unreachable!("pixel lanes: 8, 16 or 24 output channels"),
         };
         let data = crate::SyncMut(out.data.as_mut_ptr());
+        let registers = side.div_ceil(LANES);
         for_each_unit(x.batch * side, parallel, |unit| {
             let (b, oy) = (unit / side, unit % side);
-            for x0 in (0..side).step_by(LANES) {
+            for (first, count) in packed::balanced_tiles(registers, max_registers) {
+                let x0 = first * LANES;
                 // SAFETY: AVX-512F checked by `pixel_lanes_fit`; the tile writes pixels
                 // `x0..x0 + valid` of output row `(b, oy)` (this unit's alone) and reads phase
-                // rows inside `split` (`Phases::width` covers every lane of every tap).
+                // rows inside `split` (`Phases::width` covers every lane of every register of
+                // pixels up to `registers`, and so every tap of every tile).
                 unsafe {
                     let dst = data.get().add(((b * side + oy) * side + x0) * n);
-                    tile(&layer, (b, oy), x0, dst, (side - x0).min(LANES));
+                    tiles[count - 1](&layer, (b, oy), x0, dst, (side - x0).min(count * LANES));
                 }
             }
         });
@@ -238,15 +257,23 @@ struct PixelLayer<'a> {
 #[cfg(target_arch = "x86_64")]
 type Tile = unsafe fn(&PixelLayer, (usize, usize), usize, *mut f32, usize);
 
-/// Output pixels `x0..x0 + 16` of row `oy` of image `b`, all `N` channels, stride `S`: every
-/// tap inside the image multiplies 16 phase-plane values by each channel's weight, then bias and
-/// ReLU, and the `valid` first pixels are stored channels-last at `dst`.
+/// Output pixels `x0..x0 + 16 * P` of row `oy` of image `b`, all `N` channels, stride `S`,
+/// `G` channels at a time: every tap inside the image multiplies `16 * P` phase-plane values
+/// by each channel's weight, then bias and ReLU, and the `valid` first pixels are stored
+/// channels-last at `dst`.
+///
+/// Eight channels by three registers of pixels (24 accumulators) take three input loads and
+/// eight weight broadcasts per tap and input channel for 24 multiply-adds; 16 channels of one
+/// register took a broadcast per multiply-add (a 3 -> 16 stem, 224 px, two threads in the
+/// network: level, 0.49 ms at the median, but its input is not interleaved first). 24 channels
+/// by one register ran 6 % faster than three groups of eight by three (the grid network's
+/// stem, 1.40 against 1.49 ms).
 ///
 /// # Safety
 /// AVX-512F present; `dst` valid for `valid * N` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn tile<const N: usize, const S: usize>(
+unsafe fn tile<const N: usize, const S: usize, const G: usize, const P: usize>(
     layer: &PixelLayer,
     (b, oy): (usize, usize),
     x0: usize,
@@ -268,40 +295,55 @@ unsafe fn tile<const N: usize, const S: usize>(
     let ky_end = (p.rows + p.padding).saturating_sub(top).min(k);
     let channel_stride = p.channel_stride();
     assert!(weights.len() >= k * k * cin * N && bias.len() >= N);
-    let mut acc = [_mm512_setzero_ps(); N];
-    for ky in ky_first..ky_end {
-        let y = top + ky - p.padding;
-        for kx in 0..k {
-            let start = p.row_start(b, 0, kx % s, y) + x0 + kx / s;
-            // The last channel's 16 lanes are inside the buffer.
-            assert!(start + (cin - 1) * channel_stride + LANES <= split.len());
-            let a = split.as_ptr().add(start);
-            let w = weights.as_ptr().add((ky * k + kx) * cin * N);
-            for c in 0..cin {
-                let v = _mm512_loadu_ps(a.add(c * channel_stride));
-                let w = w.add(c * N);
-                for (o, acc) in acc.iter_mut().enumerate() {
-                    *acc = _mm512_fmadd_ps(v, _mm512_set1_ps(*w.add(o)), *acc);
+    // The channels of the tile's pixels, one row of `16 * P` lanes per channel.
+    #[repr(C, align(64))]
+    struct Lanes<const N: usize, const P: usize>([[[f32; LANES]; P]; N]);
+    // Every lane is written below before the gather reads it: not cleared first (that was
+    // 48 stores a tile).
+    let mut lanes = std::mem::MaybeUninit::<Lanes<N, P>>::uninit();
+    let lane_rows = lanes.as_mut_ptr().cast::<f32>();
+    let zero = _mm512_setzero_ps();
+    for g in (0..N).step_by(G) {
+        let mut acc = [[zero; P]; G];
+        for ky in ky_first..ky_end {
+            let y = top + ky - p.padding;
+            for kx in 0..k {
+                let start = p.row_start(b, 0, kx % s, y) + x0 + kx / s;
+                // The last channel's lanes are inside the buffer.
+                assert!(start + (cin - 1) * channel_stride + P * LANES <= split.len());
+                let a = split.as_ptr().add(start);
+                let w = weights.as_ptr().add((ky * k + kx) * cin * N + g);
+                for c in 0..cin {
+                    let a = a.add(c * channel_stride);
+                    let v: [__m512; P] = std::array::from_fn(|i| _mm512_loadu_ps(a.add(i * LANES)));
+                    let w = w.add(c * N);
+                    for (o, acc) in acc.iter_mut().enumerate() {
+                        let wo = _mm512_set1_ps(*w.add(o));
+                        for (acc, v) in acc.iter_mut().zip(&v) {
+                            *acc = _mm512_fmadd_ps(*v, wo, *acc);
+                        }
+                    }
                 }
             }
         }
-    }
-    // Bias and ReLU, then the channels of each pixel gathered from the accumulators.
-    #[repr(C, align(64))]
-    struct Lanes<const N: usize>([[f32; LANES]; N]);
-    let mut lanes = Lanes::<N>([[0.0; LANES]; N]);
-    let zero = _mm512_setzero_ps();
-    for (o, acc) in acc.iter().enumerate() {
-        let mut y = _mm512_add_ps(*acc, _mm512_set1_ps(bias[o]));
-        if relu {
-            y = _mm512_max_ps(y, zero);
+        // Bias and ReLU into the channels' lanes.
+        for (o, acc) in acc.iter().enumerate() {
+            let bias = _mm512_set1_ps(bias[g + o]);
+            for (i, acc) in acc.iter().enumerate() {
+                let mut y = _mm512_add_ps(*acc, bias);
+                if relu {
+                    y = _mm512_max_ps(y, zero);
+                }
+                _mm512_store_ps(lane_rows.add(((g + o) * P + i) * LANES), y);
+            }
         }
-        _mm512_store_ps(lanes.0[o].as_mut_ptr(), y);
     }
-    let channel = _mm512_setr_epi32(
-        0, 16, 32, 48, 64, 80, 96, 112, 128, 144, 160, 176, 192, 208, 224, 240,
+    // The channels of each pixel gathered from the lanes.
+    let channel = _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+        _mm512_set1_epi32((P * LANES) as i32),
     );
-    let base = lanes.0.as_ptr().cast::<f32>();
+    let base = lane_rows.cast_const();
     for i in 0..valid {
         let index = _mm512_add_epi32(channel, _mm512_set1_epi32(i as i32));
         for c0 in (0..N).step_by(LANES) {
@@ -311,7 +353,7 @@ unsafe fn tile<const N: usize, const S: usize>(
             } else {
                 (1u16 << count) - 1
             };
-            let v = _mm512_mask_i32gather_ps::<4>(zero, mask, index, base.add(c0 * LANES));
+            let v = _mm512_mask_i32gather_ps::<4>(zero, mask, index, base.add(c0 * P * LANES));
             _mm512_mask_storeu_ps(dst.add(i * N + c0), mask, v);
         }
     }

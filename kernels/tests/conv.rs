@@ -46,3 +46,8 @@ fn transposed_convolutions_match_the_definition() {
 fn max_pooling_matches_the_definition() {
     common::max_pooling_matches_the_definition();
 }
+
+#[test]
+fn dense_layers_match_the_definition() {
+    common::dense_layers_match_the_definition();
+}

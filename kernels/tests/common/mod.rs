@@ -340,8 +340,9 @@ pub fn planar_interleave_matches_the_definition() {
 }
 
 /// A network's first layer from selected planes of a planar input (the pixel-lane kernels for
-/// 8 and 24 outputs where AVX-512 is present, else interleaved first): both strides, output
-/// rows that end in part of a 16-pixel tile, batches, planes picked out of order.
+/// 8, 16 and 24 outputs where AVX-512 is present, else interleaved first): both strides, output
+/// rows that end in part of a 16-pixel register, tiles of one to three registers, batches,
+/// planes picked out of order.
 pub fn planar_inputs_match_the_definition() {
     struct Planar {
         batch: usize,
@@ -368,7 +369,10 @@ pub fn planar_inputs_match_the_definition() {
         case(2, 37, 7, &[6, 2, 0], 24, [7, 2, 3], false),
         case(1, 21, 4, &[3], 8, [5, 2, 2], true),
         case(2, 19, 3, &[1, 0], 8, [3, 1, 1], true),
-        case(1, 35, 3, &[0, 1, 2], 16, [7, 2, 3], true), // whole panels: interleaved first
+        case(1, 35, 3, &[0, 1, 2], 16, [7, 2, 3], true), // the uni-modal network's stem
+        case(1, 230, 3, &[2, 0, 1], 16, [7, 2, 3], true), // 115 wide: tiles of 3, 3 and 2 registers
+        case(2, 70, 2, &[1, 0], 8, [3, 1, 1], false),    // 70 wide: 3 and 2 registers
+        case(1, 33, 3, &[0, 1, 2], 32, [7, 2, 3], true), // whole panels: interleaved first
         case(1, 3, 2, &[0, 1], 24, [7, 2, 3], true),     // smaller than the kernel
     ];
     for (seed, c) in cases.iter().enumerate() {
@@ -512,6 +516,54 @@ pub fn max_pooling_matches_the_definition() {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Dense layers by their definition, small (one thread) and large (column blocks in parallel,
+/// on rayon's threads and on a pass's team), with and without ReLU, batches.
+pub fn dense_layers_match_the_definition() {
+    for (i, &(batch, inputs, outputs, relu)) in [
+        (1, 64, 6, false),
+        (2, 1024, 1000, true),
+        (1, 2048, 517, false),
+        (0, 300, 3000, true),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let seed = 300 + 3 * i as u64;
+        let layer = grasp_kernels::Dense {
+            inputs,
+            outputs,
+            weights: values(inputs * outputs, seed),
+            bias: values(outputs, seed + 1),
+        };
+        let x = values(batch * inputs, seed + 2);
+        let mut want = vec![0.0f32; batch * outputs];
+        for b in 0..batch {
+            for o in 0..outputs {
+                let sum: f64 = (0..inputs)
+                    .map(|j| x[b * inputs + j] as f64 * layer.weights[j * outputs + o] as f64)
+                    .sum::<f64>()
+                    + layer.bias[o] as f64;
+                want[b * outputs + o] = if relu { sum.max(0.0) } else { sum } as f32;
+            }
+        }
+        let plain = layer.forward(&x, batch, relu);
+        let teamed = grasp_kernels::with_team(|| layer.forward(&x, batch, relu));
+        for (how, got) in [("plain", &plain), ("team", &teamed)] {
+            assert_eq!(got.len(), want.len(), "case {i} ({how}): size");
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(g, w)| (g - w).abs())
+                .fold(0.0f32, f32::max);
+            let tolerance = 1e-5 * inputs as f32;
+            assert!(
+                worst <= tolerance,
+                "case {i} ({how}): worst difference {worst} (tolerance {tolerance})"
+            );
         }
     }
 }

@@ -555,19 +555,20 @@ impl FusedModel {
             batch * INPUT_CHANNELS * side * side,
             "fused forward: input size"
         );
-        // The whole forward runs on one of the pool's threads: a layer's parallel loop started
-        // from outside the pool waits on a lock for its end (about 9 us a layer on this
-        // machine, 2 us from inside); `scope` runs in place when already on the pool. The
-        // other threads wait for each next layer in a spin loop (`with_team`), except in the
-        // multi-modal network, whose two backbones run side by side, one per thread.
-        rayon::scope(|_| match self {
+        // The pass runs on this thread with helpers spinning for each next layer
+        // (`with_team`): no thread sleeps between layers or waits for a wake-up at the pass's
+        // start and end. The multi-modal network's two backbones run side by side instead,
+        // one per thread, on one of rayon's threads: a layer's parallel loop started from
+        // outside the pool waits on a lock for its end (about 9 us a layer on this machine, 2
+        // us from inside); `scope` runs in place when already on the pool.
+        match self {
             Self::ResnetGrid(m) => with_team(|| {
                 let planes: [usize; INPUT_CHANNELS] = std::array::from_fn(|c| c);
                 m.forward(PlanarInput::new(input, batch, side, &planes))
             }),
             Self::ResnetUnimodal(m) => with_team(|| m.forward(input, batch, side)),
-            Self::ResnetMultimodal(m) => m.forward(input, batch, side),
+            Self::ResnetMultimodal(m) => rayon::scope(|_| m.forward(input, batch, side)),
             Self::Graspnet(m) => with_team(|| m.forward(input, batch, side)),
-        })
+        }
     }
 }
