@@ -71,11 +71,6 @@ impl Phases {
     fn row_start(&self, b: usize, c: usize, q: usize, y: usize) -> usize {
         (((b * self.channels + c) * self.stride + q) * self.rows + y) * self.width
     }
-
-    /// Floats between the same row of consecutive input channels.
-    fn channel_stride(&self) -> usize {
-        self.stride * self.rows * self.width
-    }
 }
 
 impl Conv {
@@ -129,33 +124,32 @@ impl Conv {
         let k = self.kernel * self.kernel * self.in_channels;
         let parallel = out.data.len() * k >= PARALLEL_MACS && rayon::current_num_threads() > 1;
         let split = split_phases(&x, &phases, parallel);
+        let offsets: Vec<usize> = (0..self.kernel)
+            .flat_map(|kx| (0..self.in_channels).map(move |c| (kx, c)))
+            .map(|(kx, c)| phases.row_start(0, c, kx % self.stride, 0) + kx / self.stride)
+            .collect();
         let layer = PixelLayer {
             phases: &phases,
             split: &split,
+            offsets: &offsets,
             weights: &self.weights,
             bias: &self.bias,
             relu,
         };
-        // The kernels for this channel count and stride (one per tile width of one to three
-        // registers of pixels), picked once: the stride known to the compiler (its division
-        // and remainder per tap were 8-9 % of the stem: 0.67 -> 0.61 ms at 112 px, 1.40 ->
-        // 1.29 ms at 224 on two threads).
-        macro_rules! widths {
-            ($n:literal, $s:literal, $g:literal) => {
-                [
-                    tile::<$n, $s, $g, 1>,
-                    tile::<$n, $s, $g, 2>,
-                    tile::<$n, $s, $g, 3>,
-                ]
-            };
-        }
-        let (tiles, max_registers): ([Tile; MAX_TILE_REGISTERS], usize) = match (n, self.stride) {
-            (8, 1) => (widths!(8, 1, 8), MAX_TILE_REGISTERS),
-            (8, _) => (widths!(8, 2, 8), MAX_TILE_REGISTERS),
-            (16, 1) => (widths!(16, 1, 8), MAX_TILE_REGISTERS),
-            (16, _) => (widths!(16, 2, 8), MAX_TILE_REGISTERS),
-            (24, 1) => ([tile::<24, 1, 24, 1>; MAX_TILE_REGISTERS], 1),
-            (24, _) => ([tile::<24, 2, 24, 1>; MAX_TILE_REGISTERS], 1),
+        // The kernels for this channel count, one per tile width of one to three registers
+        // of pixels. The stride is in the taps' table (`offsets`): a division and remainder
+        // per tap were 8-9 % of the stem (0.67 -> 0.61 ms at 112 px, 1.40 -> 1.29 ms at 224
+        // on two threads).
+        let (tiles, max_registers): ([Tile; MAX_TILE_REGISTERS], usize) = match n {
+            8 => (
+                [tile::<8, 8, 1>, tile::<8, 8, 2>, tile::<8, 8, 3>],
+                MAX_TILE_REGISTERS,
+            ),
+            16 => (
+                [tile::<16, 8, 1>, tile::<16, 8, 2>, tile::<16, 8, 3>],
+                MAX_TILE_REGISTERS,
+            ),
+            24 => ([tile::<24, 24, 1>; MAX_TILE_REGISTERS], 1),
             _ => unreachable!("pixel lanes: 8, 16 or 24 output channels"),
         };
         let data = crate::SyncMut(out.data.as_mut_ptr());
@@ -248,6 +242,9 @@ unsafe fn even_lanes(src: &[f32], dst: &mut [f32]) {
 struct PixelLayer<'a> {
     phases: &'a Phases,
     split: &'a [f32],
+    /// Per tap of a kernel row and input channel (`kx * channels + c`, the weights' order):
+    /// where its lanes start, from the start of phase 0 of channel 0 of the same input row.
+    offsets: &'a [usize],
     weights: &'a [f32],
     bias: &'a [f32],
     relu: bool,
@@ -257,7 +254,7 @@ struct PixelLayer<'a> {
 #[cfg(target_arch = "x86_64")]
 type Tile = unsafe fn(&PixelLayer, (usize, usize), usize, *mut f32, usize);
 
-/// Output pixels `x0..x0 + 16 * P` of row `oy` of image `b`, all `N` channels, stride `S`,
+/// Output pixels `x0..x0 + 16 * P` of row `oy` of image `b`, all `N` channels,
 /// `G` channels at a time: every tap inside the image multiplies `16 * P` phase-plane values
 /// by each channel's weight, then bias and ReLU, and the `valid` first pixels are stored
 /// channels-last at `dst`.
@@ -273,7 +270,7 @@ type Tile = unsafe fn(&PixelLayer, (usize, usize), usize, *mut f32, usize);
 /// AVX-512F present; `dst` valid for `valid * N` floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn tile<const N: usize, const S: usize, const G: usize, const P: usize>(
+unsafe fn tile<const N: usize, const G: usize, const P: usize>(
     layer: &PixelLayer,
     (b, oy): (usize, usize),
     x0: usize,
@@ -284,17 +281,23 @@ unsafe fn tile<const N: usize, const S: usize, const G: usize, const P: usize>(
     let PixelLayer {
         phases: p,
         split,
+        offsets,
         weights,
         bias,
         relu,
     } = *layer;
-    let (k, s, cin) = (p.kernel, S, p.channels);
-    let top = s * oy;
+    let (k, cin) = (p.kernel, p.channels);
+    let top = p.stride * oy;
     // Kernel rows over image rows: `top + ky - padding` in `0..rows`.
     let ky_first = p.padding.saturating_sub(top);
     let ky_end = (p.rows + p.padding).saturating_sub(top).min(k);
-    let channel_stride = p.channel_stride();
-    assert!(weights.len() >= k * k * cin * N && bias.len() >= N);
+    assert!(weights.len() >= k * k * cin * N && bias.len() >= N && offsets.len() == k * cin);
+    if ky_first < ky_end {
+        // The last lane read, of the last kernel row's farthest tap, is inside the buffer.
+        let last_row = p.row_start(b, 0, 0, top + ky_end - 1 - p.padding);
+        let farthest = offsets.iter().max().copied().unwrap_or(0);
+        assert!(last_row + x0 + farthest + P * LANES <= split.len());
+    }
     // The channels of the tile's pixels, one row of `16 * P` lanes per channel.
     #[repr(C, align(64))]
     struct Lanes<const N: usize, const P: usize>([[[f32; LANES]; P]; N]);
@@ -307,21 +310,17 @@ unsafe fn tile<const N: usize, const S: usize, const G: usize, const P: usize>(
         let mut acc = [[zero; P]; G];
         for ky in ky_first..ky_end {
             let y = top + ky - p.padding;
-            for kx in 0..k {
-                let start = p.row_start(b, 0, kx % s, y) + x0 + kx / s;
-                // The last channel's lanes are inside the buffer.
-                assert!(start + (cin - 1) * channel_stride + P * LANES <= split.len());
-                let a = split.as_ptr().add(start);
-                let w = weights.as_ptr().add((ky * k + kx) * cin * N + g);
-                for c in 0..cin {
-                    let a = a.add(c * channel_stride);
-                    let v: [__m512; P] = std::array::from_fn(|i| _mm512_loadu_ps(a.add(i * LANES)));
-                    let w = w.add(c * N);
-                    for (o, acc) in acc.iter_mut().enumerate() {
-                        let wo = _mm512_set1_ps(*w.add(o));
-                        for (acc, v) in acc.iter_mut().zip(&v) {
-                            *acc = _mm512_fmadd_ps(*v, wo, *acc);
-                        }
+            let row = split.as_ptr().add(p.row_start(b, 0, 0, y) + x0);
+            let w = weights.as_ptr().add(ky * k * cin * N + g);
+            // One loop over the kernel row's taps and channels, their lanes found in a table.
+            for (t, &offset) in offsets.iter().enumerate() {
+                let a = row.add(offset);
+                let v: [__m512; P] = std::array::from_fn(|i| _mm512_loadu_ps(a.add(i * LANES)));
+                let w = w.add(t * N);
+                for (o, acc) in acc.iter_mut().enumerate() {
+                    let wo = _mm512_set1_ps(*w.add(o));
+                    for (acc, v) in acc.iter_mut().zip(&v) {
+                        *acc = _mm512_fmadd_ps(*v, wo, *acc);
                     }
                 }
             }
