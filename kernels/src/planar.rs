@@ -4,7 +4,9 @@
 //!
 //! Why: the channel-lane micro-kernels compute whole panels of 16 output channels, so the small
 //! grid network's 24-channel stem (more than half of that network's arithmetic) multiplied a
-//! third of its lanes by zero padding; here every lane is an output. The input is first split
+//! third of its lanes by zero padding, and tiles of one or two panels take an input broadcast
+//! per multiply-add or two; here every lane is an output, and eight channels by three
+//! registers of pixels share each load. The input is first split
 //! into its stride phases (every `stride`-th column, zero outside the image), so that each tap
 //! of 16 output pixels is one contiguous load; the interleaving of the planes into channels-last
 //! maps that the other path needs first is not done at all. Each tile's accumulators are
@@ -75,15 +77,16 @@ impl Phases {
 
 impl Conv {
     /// Whether [`Conv::forward_planar`] runs on the pixel-lane kernels: AVX-512, no dilation,
-    /// and 8, 16 or 24 output channels (less than two whole panels, whose channel-lane tiles
-    /// take a broadcast per multiply-add; the 3 -> 16 stem of the small uni-modal network here:
-    /// its network 1.32-1.36 -> 1.27-1.31 ms, mostly from not interleaving its input first).
+    /// and 8, 16, 24 or 32 output channels, whose channel-lane tiles of one panel take a
+    /// broadcast per multiply-add (two threads, interleaved: the small uni-modal network
+    /// 1.32-1.36 -> 1.27-1.31 ms with its 3 -> 16 stem here, also from not interleaving its
+    /// input first; small GraspNet's 4 -> 32 stem 4.81-5.03 -> 4.65-4.93 ms).
     pub fn pixel_lanes_fit(&self) -> bool {
         packed::available()
             && self.dilation == 1
             && self.stride <= 2
             && self.padding < self.kernel
-            && matches!(self.out_channels, 8 | 16 | 24)
+            && matches!(self.out_channels, 8 | 16 | 24 | 32)
     }
 
     /// `relu?(conv(x) + bias)` of selected planes of a planar input, channels-last out.
@@ -150,7 +153,11 @@ impl Conv {
                 MAX_TILE_REGISTERS,
             ),
             24 => ([tile::<24, 24, 1>; MAX_TILE_REGISTERS], 1),
-            _ => unreachable!("pixel lanes: 8, 16 or 24 output channels"),
+            32 => (
+                [tile::<32, 8, 1>, tile::<32, 8, 2>, tile::<32, 8, 3>],
+                MAX_TILE_REGISTERS,
+            ),
+            _ => unreachable!("pixel lanes: 8, 16, 24 or 32 output channels"),
         };
         let data = crate::SyncMut(out.data.as_mut_ptr());
         let registers = side.div_ceil(LANES);

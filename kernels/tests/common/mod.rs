@@ -340,7 +340,7 @@ pub fn planar_interleave_matches_the_definition() {
 }
 
 /// A network's first layer from selected planes of a planar input (the pixel-lane kernels for
-/// 8, 16 and 24 outputs where AVX-512 is present, else interleaved first): both strides, output
+/// 8 to 32 outputs where AVX-512 is present, else interleaved first): both strides, output
 /// rows that end in part of a 16-pixel register, tiles of one to three registers, batches,
 /// planes picked out of order.
 pub fn planar_inputs_match_the_definition() {
@@ -372,7 +372,8 @@ pub fn planar_inputs_match_the_definition() {
         case(1, 35, 3, &[0, 1, 2], 16, [7, 2, 3], true), // the uni-modal network's stem
         case(1, 230, 3, &[2, 0, 1], 16, [7, 2, 3], true), // 115 wide: tiles of 3, 3 and 2 registers
         case(2, 70, 2, &[1, 0], 8, [3, 1, 1], false),    // 70 wide: 3 and 2 registers
-        case(1, 33, 3, &[0, 1, 2], 32, [7, 2, 3], true), // whole panels: interleaved first
+        case(1, 60, 4, &[0, 1, 2, 3], 32, [7, 2, 3], true), // GraspNet's stem
+        case(1, 33, 3, &[0, 1, 2], 48, [7, 2, 3], true), // three panels: interleaved first
         case(1, 3, 2, &[0, 1], 24, [7, 2, 3], true),     // smaller than the kernel
     ];
     for (seed, c) in cases.iter().enumerate() {
