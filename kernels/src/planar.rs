@@ -5,12 +5,12 @@
 //! Why: the channel-lane micro-kernels compute whole panels of 16 output channels, so the small
 //! grid network's 24-channel stem (more than half of that network's arithmetic) multiplied a
 //! third of its lanes by zero padding, and tiles of one or two panels take an input broadcast
-//! per multiply-add or two; here every lane is an output, and eight channels by three
-//! registers of pixels share each load. The input is first split
-//! into its stride phases (every `stride`-th column, zero outside the image), so that each tap
-//! of 16 output pixels is one contiguous load; the interleaving of the planes into channels-last
-//! maps that the other path needs first is not done at all. Each tile's accumulators are
-//! gathered into channels-last pixels once, at the store.
+//! per multiply-add or two; here every lane is an output, and eight channels by three registers
+//! of pixels share each load. The input is first split into its stride phases (every
+//! `stride`-th column, zero outside the image), so that each tap of 16 output pixels is one
+//! contiguous load; the interleaving of the planes into channels-last maps that the other path
+//! needs first is not done at all. Each tile's accumulators are gathered into channels-last
+//! pixels once, at the store.
 
 #[cfg(target_arch = "x86_64")]
 use crate::{for_each_unit, recycle, PARALLEL_MACS};
