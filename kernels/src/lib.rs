@@ -348,9 +348,10 @@ fn tap_major(
 }
 
 /// Runs `unit` on `0..units`, spread over the pass's team ([`with_team`]) or else rayon's
-/// threads when `parallel`.
+/// threads when `parallel` and there are several (with one, a loop handed to the pool from
+/// outside it would wait for its worker to wake, about a layer's worth of time here).
 fn for_each_unit(units: usize, parallel: bool, unit: impl Fn(usize) + Sync + Send) {
-    if !parallel {
+    if !parallel || rayon::current_num_threads() < 2 {
         (0..units).for_each(unit);
     } else if !team::run_units(units, &unit) {
         (0..units).into_par_iter().for_each(unit);
