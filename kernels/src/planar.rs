@@ -261,17 +261,16 @@ struct PixelLayer<'a> {
 #[cfg(target_arch = "x86_64")]
 type Tile = unsafe fn(&PixelLayer, (usize, usize), usize, *mut f32, usize);
 
-/// Output pixels `x0..x0 + 16 * P` of row `oy` of image `b`, all `N` channels,
-/// `G` channels at a time: every tap inside the image multiplies `16 * P` phase-plane values
-/// by each channel's weight, then bias and ReLU, and the `valid` first pixels are stored
-/// channels-last at `dst`.
+/// Output pixels `x0..x0 + 16 * P` of row `oy` of image `b`, all `N` channels, `G` channels at
+/// a time: every tap inside the image multiplies `16 * P` phase-plane values by each channel's
+/// weight, then bias and ReLU, and the `valid` first pixels are stored channels-last at `dst`.
 ///
 /// Eight channels by three registers of pixels (24 accumulators) take three input loads and
-/// eight weight broadcasts per tap and input channel for 24 multiply-adds; 16 channels of one
-/// register took a broadcast per multiply-add (a 3 -> 16 stem, 224 px, two threads in the
-/// network: level, 0.49 ms at the median, but its input is not interleaved first). 24 channels
-/// by one register ran 6 % faster than three groups of eight by three (the grid network's
-/// stem, 1.40 against 1.49 ms).
+/// eight weight broadcasts per tap and input channel for 24 multiply-adds, where a channel-lane
+/// tile of one 16-channel panel takes a broadcast per multiply-add: the 3 -> 16 stem at 224 px,
+/// one thread, 0.90-0.93 ms at the median there, 0.76 here. The grid network's 24 channels run
+/// as one group of one register (6 % faster there than three groups of eight by three: 1.40
+/// against 1.49 ms, two threads).
 ///
 /// # Safety
 /// AVX-512F present; `dst` valid for `valid * N` floats.
