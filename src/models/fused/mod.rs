@@ -357,21 +357,24 @@ impl FusedMultimodal {
 
     fn forward(&self, input: &[f32], batch: usize, side: usize) -> ModelOutput {
         // The two backbones side by side, one per thread where there are two: no thread then
-        // waits at the end of every small layer for the other.
-        let (mut a, mut b) = rayon::join(
-            || {
-                self.rgb.forward(PlanarInput::new(
-                    input,
-                    batch,
-                    side,
-                    &[channel::R, channel::G, channel::B],
-                ))
-            },
-            || {
-                self.depth
-                    .forward(PlanarInput::new(input, batch, side, &[channel::DEPTH]))
-            },
-        );
+        // waits at the end of every small layer for the other. With one, in turn on this thread.
+        let rgb = || {
+            self.rgb.forward(PlanarInput::new(
+                input,
+                batch,
+                side,
+                &[channel::R, channel::G, channel::B],
+            ))
+        };
+        let depth = || {
+            self.depth
+                .forward(PlanarInput::new(input, batch, side, &[channel::DEPTH]))
+        };
+        let (mut a, mut b) = if rayon::current_num_threads() > 1 {
+            rayon::join(rgb, depth)
+        } else {
+            (rgb(), depth())
+        };
         standardise_rows(&mut a, batch);
         standardise_rows(&mut b, batch);
         let (da, db) = (a.len() / batch, b.len() / batch);
@@ -560,14 +563,19 @@ impl FusedModel {
         // start and end. The multi-modal network's two backbones run side by side instead,
         // one per thread, on one of rayon's threads: a layer's parallel loop started from
         // outside the pool waits on a lock for its end (about 9 us a layer on this machine, 2
-        // us from inside); `scope` runs in place when already on the pool.
+        // us from inside); `scope` runs in place when already on the pool. With one thread
+        // there is nothing to share: everything runs here, without handing the pass to the
+        // pool's one worker and waiting for it to wake.
         match self {
             Self::ResnetGrid(m) => with_team(|| {
                 let planes: [usize; INPUT_CHANNELS] = std::array::from_fn(|c| c);
                 m.forward(PlanarInput::new(input, batch, side, &planes))
             }),
             Self::ResnetUnimodal(m) => with_team(|| m.forward(input, batch, side)),
-            Self::ResnetMultimodal(m) => rayon::scope(|_| m.forward(input, batch, side)),
+            Self::ResnetMultimodal(m) if rayon::current_num_threads() > 1 => {
+                rayon::scope(|_| m.forward(input, batch, side))
+            }
+            Self::ResnetMultimodal(m) => m.forward(input, batch, side),
             Self::Graspnet(m) => with_team(|| m.forward(input, batch, side)),
         }
     }
