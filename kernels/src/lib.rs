@@ -1434,7 +1434,7 @@ unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]
             let (row, pixel) = (x.width * c, c);
             let corner = ((b * x.height + rows.start) * x.width + cols.start) * c;
             for c0 in (0..c).step_by(16) {
-                let mask = (u32::MAX >> (32 - (c - c0).min(16))) as u16;
+                let mask = packed::lane_mask(c - c0);
                 // SAFETY: the window's nine pixels are inside the input, `width` channels
                 // from `c0` inside each pixel.
                 let p = x.data.as_ptr().add(corner + c0);
@@ -1452,7 +1452,7 @@ unsafe fn pool_row_avx512(x: &Maps, shape: &PoolShape, r: usize, dst: &mut [f32]
         }
         for c0 in (0..c).step_by(16) {
             let width = (c - c0).min(16);
-            let mask = (u32::MAX >> (32 - width)) as u16;
+            let mask = packed::lane_mask(width);
             let mut acc = _mm512_set1_ps(f32::NEG_INFINITY);
             for y in rows.clone() {
                 let line = (b * x.height + y) * x.width;

@@ -67,6 +67,16 @@ impl PackedWeights {
     }
 }
 
+/// The mask of the first `count` lanes of a register (all 16 from 16 on).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn lane_mask(count: usize) -> u16 {
+    if count >= LANES {
+        0xffff
+    } else {
+        (1u16 << count) - 1
+    }
+}
+
 /// Whether this CPU runs the micro-kernels (checked once).
 pub fn available() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
@@ -125,7 +135,7 @@ pub struct Tile {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Block, Tile, LANES};
+    use super::{lane_mask, Block, Tile, LANES};
     use std::arch::x86_64::*;
 
     /// How far ahead of the packed kernel's weights to prefetch.
@@ -133,12 +143,7 @@ mod avx512 {
 
     fn masks<const NV: usize>(width: usize) -> [u16; NV] {
         let mut masks = [0xffffu16; NV];
-        let last = width - LANES * (NV - 1);
-        masks[NV - 1] = if last >= LANES {
-            0xffff
-        } else {
-            (1u16 << last) - 1
-        };
+        masks[NV - 1] = lane_mask(width - LANES * (NV - 1));
         masks
     }
 

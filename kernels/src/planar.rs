@@ -352,12 +352,7 @@ unsafe fn tile<const N: usize, const G: usize, const P: usize>(
     for i in 0..valid {
         let index = _mm512_add_epi32(channel, _mm512_set1_epi32(i as i32));
         for c0 in (0..N).step_by(LANES) {
-            let count = (N - c0).min(LANES);
-            let mask = if count == LANES {
-                0xffff
-            } else {
-                (1u16 << count) - 1
-            };
+            let mask = packed::lane_mask(N - c0);
             let v = _mm512_mask_i32gather_ps::<4>(zero, mask, index, base.add(c0 * P * LANES));
             _mm512_mask_storeu_ps(dst.add(i * N + c0), mask, v);
         }

@@ -91,16 +91,6 @@ unsafe fn at(x: [__m512; 4]) -> [__m512; 2] {
     ]
 }
 
-/// Mask of the lanes of channels `c0..c0 + 16` below `channels`.
-fn lane_mask(c0: usize, channels: usize) -> u16 {
-    let left = channels - c0;
-    if left >= LANES {
-        0xffff
-    } else {
-        (1u16 << left) - 1
-    }
-}
-
 /// One run's (or chunk's) transformed inputs and products, point-major, in recycled buffers
 /// (not zeroed: every value the products and the output transform read is written first),
 /// given back when dropped.
@@ -333,7 +323,7 @@ impl Layer<'_> {
             let columns: [Option<usize>; 4] =
                 std::array::from_fn(|j| (2 * bx + j).checked_sub(padding).filter(|&x| x < iw));
             for c0 in channels.clone().step_by(LANES) {
-                let mask = lane_mask(c0, channels.end);
+                let mask = packed::lane_mask(channels.end - c0);
                 // Each row of the patch (zeros outside the image) through Bᵀ as it is loaded.
                 let row = |y: Option<usize>| match y {
                     Some(y) => {
@@ -415,7 +405,7 @@ impl Layer<'_> {
         for block in blocks {
             let (b, by, bx) = self.place(block);
             for c0 in channels.clone().step_by(LANES) {
-                let mask = lane_mask(c0, channels.end);
+                let mask = packed::lane_mask(channels.end - c0);
                 let load = |i: usize| {
                     let point =
                         |j: usize| _mm512_maskz_loadu_ps(mask, m.at(i * 4 + j, block).add(c0));
