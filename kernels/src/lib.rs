@@ -138,7 +138,7 @@ impl Maps {
             // Blocks of pixels written whole, in parallel; the plane count known to the
             // compiler for the networks' inputs (1, 3, 4 or 7 planes).
             const BLOCK: usize = 4096;
-            let block = |(i, dst): (usize, &mut [f32])| match np {
+            let block = |i: usize, dst: &mut [f32]| match np {
                 1 => interleave::<1>(dst, &src, i * BLOCK),
                 3 => interleave::<3>(dst, &src, i * BLOCK),
                 4 => interleave::<4>(dst, &src, i * BLOCK),
@@ -152,7 +152,7 @@ impl Maps {
                 }
             };
             let parallel = pixels.len() >= PARALLEL_VALUES;
-            for_each_chunk_mut(pixels, BLOCK * np, parallel, |i, dst| block((i, dst)));
+            for_each_chunk_mut(pixels, BLOCK * np, parallel, block);
         }
         out
     }
@@ -1072,7 +1072,7 @@ impl Conv {
         let oc = out.channels;
         let offset = target.offset;
         let weights = SyncPtr(self.weights.as_ptr());
-        let work = |(t, rows): (usize, &mut [f32])| {
+        let work = |t: usize, rows: &mut [f32]| {
             let r0 = t * tile;
             let count = rows.len() / oc;
             let dst = rows.as_mut_ptr();
@@ -1134,9 +1134,7 @@ impl Conv {
                 }
             }
         };
-        for_each_chunk_mut(&mut out.data, tile * oc, parallel_tiles, |t, rows| {
-            work((t, rows))
-        });
+        for_each_chunk_mut(&mut out.data, tile * oc, parallel_tiles, work);
         self.report(started, m, n, k, "");
     }
 
@@ -1505,7 +1503,7 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
         oh,
         ow,
     };
-    let row = |(r, dst): (usize, &mut [f32])| {
+    let row = |r: usize, dst: &mut [f32]| {
         #[cfg(target_arch = "x86_64")]
         if packed::available() {
             // SAFETY: the CPU has AVX-512F.
@@ -1514,7 +1512,7 @@ pub fn max_pool(x: &Maps, kernel: usize, stride: usize, padding: usize) -> Maps 
         pool_row(x, &window, r, dst);
     };
     let parallel = out.data.len() * kernel * kernel >= PARALLEL_MACS;
-    for_each_chunk_mut(&mut out.data, ow * c, parallel, |r, dst| row((r, dst)));
+    for_each_chunk_mut(&mut out.data, ow * c, parallel, row);
     report(started, |dt| {
         format!(
             "max pool {kernel}x{kernel}/{stride}: {:?} -> {:?}: {:.3} ms",
@@ -1685,7 +1683,7 @@ impl Deconv {
                 .collect()
         };
         let (rows, cols) = (sources(oh, x.height), sources(ow, x.width));
-        let row = |(r, dst): (usize, &mut [f32])| {
+        let row = |r: usize, dst: &mut [f32]| {
             let (b, oy) = (r / oh, r % oh);
             let sources = (&rows[oy][..], &cols[..]);
             // GraspNet's upsampling has two classes in and out: sizes known to the compiler,
@@ -1697,7 +1695,7 @@ impl Deconv {
             }
         };
         let parallel = out.data.len() * ci_n * k * k / (s * s) >= PARALLEL_MACS;
-        for_each_chunk_mut(&mut out.data, ow * co_n, parallel, |r, dst| row((r, dst)));
+        for_each_chunk_mut(&mut out.data, ow * co_n, parallel, row);
         report(started, |dt| {
             let k = self.kernel;
             format!(
