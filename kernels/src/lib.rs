@@ -347,6 +347,42 @@ fn tap_major(
     out
 }
 
+/// `dst (m x n) = [dst +] lhs (m x k) x rhs (k x n)` on the `gemm` crate, every matrix
+/// row-major with its rows the given floats apart; `accumulate` adds to what `dst` holds.
+///
+/// # Safety
+/// Every row of the three matrices is valid for its reads, and `dst`'s for its writes.
+unsafe fn gemm_rows(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rows): (*mut f32, usize),
+    accumulate: bool,
+    (lhs, lhs_rows): (*const f32, usize),
+    (rhs, rhs_rows): (*const f32, usize),
+    threads: Parallelism,
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rows as isize,
+        accumulate,
+        lhs,
+        1,
+        lhs_rows as isize,
+        rhs,
+        1,
+        rhs_rows as isize,
+        if accumulate { 1.0 } else { 0.0 },
+        1.0,
+        false,
+        false,
+        false,
+        threads,
+    )
+}
+
 /// Runs `unit` on `0..units`, spread over the pass's team ([`with_team`]) or else rayon's
 /// threads when `parallel` and there are several (with one, a loop handed to the pool from
 /// outside it would wait for its worker to wake, about a layer's worth of time here).
@@ -1079,25 +1115,12 @@ impl Conv {
             let gemm_at = |lhs: *const f32, lhs_rs: usize| unsafe {
                 // SAFETY: lhs holds `count` rows of `k` values at stride `lhs_rs`, the weights
                 // `k x n`, and `rows` `count` rows of `oc >= offset + n` values.
-                gemm::gemm(
-                    count,
-                    n,
-                    k,
-                    dst.add(offset),
-                    1,
-                    oc as isize,
+                gemm_rows(
+                    (count, n, k),
+                    (dst.add(offset), oc),
                     false,
-                    lhs,
-                    1,
-                    lhs_rs as isize,
-                    weights.get(),
-                    1,
-                    n as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
+                    (lhs, lhs_rs),
+                    (weights.get(), n),
                     gemm_threads,
                 )
             };
@@ -1577,25 +1600,12 @@ impl Dense {
                 // outputs`, all row-major and contiguous; this unit writes columns
                 // `c0..c0 + width` of `out` alone.
                 unsafe {
-                    gemm::gemm(
-                        batch,
-                        width,
-                        inputs,
-                        dst.get().add(c0),
-                        1,
-                        n as isize,
+                    gemm_rows(
+                        (batch, width, inputs),
+                        (dst.get().add(c0), n),
                         true,
-                        x.get(),
-                        1,
-                        inputs as isize,
-                        w.get().add(c0),
-                        1,
-                        n as isize,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
+                        (x.get(), inputs),
+                        (w.get().add(c0), n),
                         Parallelism::None,
                     )
                 };
