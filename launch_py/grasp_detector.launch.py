@@ -5,6 +5,8 @@
         camera_info:=/camera/color/camera_info
 
 grasp_node must be on PATH (cargo install --path .) or given with node_executable:=...
+Without a depth camera, leave depth pointing at a topic nobody publishes: after the parameter
+depth_timeout the frames are served colour only (GraspDetections.inputs "rgb", no 3D grasp).
 """
 
 import os

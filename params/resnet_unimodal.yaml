@@ -36,6 +36,12 @@ grasp_detector:
 
     # RGB and depth are paired when their stamps differ by at most this many milliseconds.
     sync_slop_ms: 30.0
+    # Seconds an RGB image waits for its depth; after that (no depth topic, depth stopped) it is
+    # processed alone, colour only: GraspDetections.inputs is "rgb" and no grasp has a pose.
+    # While no depth has arrived for as long, each RGB image waits only 10 ms. Keep it above
+    # the depth stream's period. A depth image with no valid pixel is served colour only too.
+    # 0 or less: RGB is never processed without depth.
+    depth_timeout: 0.5
     # Camera topics' QoS (start-up only): best_effort (ROS sensor-data profile) or reliable,
     # and the history depth.
     qos_reliability: best_effort

@@ -1,7 +1,7 @@
 //! The one contract the command-line tool and the node share: a frame in, ranked grasps out.
 //!
-//! proposals -> crop and resize (preprocess) -> standardise -> model (one batch for all
-//! proposals) -> decode -> map back to frame pixels -> NMS -> top-k, plus the affordance mask
+//! proposals -> crop and resize (preprocess) -> standardise (depth channels blanked for a frame
+//! without depth) -> model (one batch for all proposals) -> decode -> map back to frame pixels -> NMS -> top-k, plus the affordance mask
 //! (the network's own where it has one, else painted from the kept rectangles) and the 3D grasp
 //! where the frame has intrinsics.
 
@@ -10,8 +10,10 @@ use crate::frame::{GraspPose, RgbdFrame};
 use crate::geometry::{non_maximum_suppression, GraspRect};
 use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
-use crate::preprocess::{CropWarp, PreparedFrame};
+use crate::preprocess::{blank_depth_channels, CropWarp, PreparedFrame};
 use crate::proposals::{propose, Proposal, ProposalConfig};
+use crate::refine::{refine_grasp, RefineConfig, TablePlane};
+use crate::tta::{self, TtaConfig, View};
 use burn::prelude::Device;
 use image::{GrayImage, Luma};
 use imageproc::drawing::draw_polygon_mut;
@@ -31,6 +33,10 @@ pub struct DetectorConfig {
     pub nms_iou: f64,
     /// Most grasps kept from one proposal (0: no limit); 1 gives one grasp per object.
     pub max_per_proposal: usize,
+    /// Openings checked against the object in depth (frames with depth only).
+    pub refine: RefineConfig,
+    /// Test-time augmentation (off by default).
+    pub tta: TtaConfig,
 }
 
 impl Default for DetectorConfig {
@@ -41,6 +47,8 @@ impl Default for DetectorConfig {
             top_k: 5,
             nms_iou: 0.3,
             max_per_proposal: 0,
+            refine: RefineConfig::default(),
+            tta: TtaConfig::default(),
         }
     }
 }
@@ -48,6 +56,8 @@ impl Default for DetectorConfig {
 impl DetectorConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.proposals.validate()?;
+        self.refine.validate()?;
+        self.tta.validate()?;
         if self.top_k == 0 {
             return Err("top_k must be at least 1".into());
         }
@@ -88,7 +98,26 @@ pub struct Detections {
     pub proposals: Vec<Proposal>,
     /// Graspability 0..255, the frame's size.
     pub affordance: GrayImage,
+    /// What the network was given.
+    pub inputs: Inputs,
     pub times: StageTimes,
+}
+
+/// The inputs a detection used: colour and depth, or colour alone (a frame without depth).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Inputs {
+    Rgbd,
+    Rgb,
+}
+
+impl Inputs {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rgbd => "rgbd",
+            Self::Rgb => "rgb",
+        }
+    }
 }
 
 /// What runs the network.
@@ -205,24 +234,38 @@ impl Detector {
         let t = Instant::now();
         let side = self.bundle.header.config.input_size();
         let warps: Vec<CropWarp> = proposals.iter().map(|p| p.warp(side as u32)).collect();
-        let mut batch =
-            Vec::with_capacity(warps.len() * crate::models::INPUT_CHANNELS * side * side);
-        for w in &warps {
-            let mut input = prepared.warp(w);
-            self.bundle.header.stats.standardise(&mut input);
-            batch.extend_from_slice(&input.data);
+        // The batch holds every proposal's first (plain) view, then each further view of every
+        // proposal: item b is view b / P of proposal b % P.
+        let views: Vec<Vec<View>> = warps
+            .iter()
+            .map(|w| tta::views(w, &self.config.tta))
+            .collect();
+        let view_count = views.first().map_or(0, Vec::len);
+        let items = warps.len() * view_count;
+        let mut batch = Vec::with_capacity(items * crate::models::INPUT_CHANNELS * side * side);
+        for v in 0..view_count {
+            for proposal_views in &views {
+                let view = &proposal_views[v];
+                let mut input = prepared.warp(&view.warp);
+                self.bundle.header.stats.standardise(&mut input);
+                if !prepared.has_depth() {
+                    blank_depth_channels(&mut input);
+                }
+                if view.flip {
+                    tta::flip_planes(&mut input);
+                }
+                batch.extend_from_slice(&input.data);
+            }
         }
         times.preprocess = t.elapsed();
 
         let t = Instant::now();
-        let output = if warps.is_empty() {
+        let output = if items == 0 {
             None
         } else {
             Some(match &self.engine {
-                Engine::Burn(device) => {
-                    self.bundle.model.forward(&batch, warps.len(), side, device)
-                }
-                Engine::Fused(model) => model.forward(&batch, warps.len(), side),
+                Engine::Burn(device) => self.bundle.model.forward(&batch, items, side, device),
+                Engine::Fused(model) => model.forward(&batch, items, side),
             })
         };
         times.inference = t.elapsed();
@@ -230,10 +273,40 @@ impl Detector {
         let t = Instant::now();
         let mut candidates: Vec<(Candidate, usize)> = Vec::new();
         if let Some(out) = &output {
-            for (i, w) in warps.iter().enumerate() {
-                for c in decode(out, i, &self.bundle.header.config) {
-                    let rect = w.rect_to_source(&c.rect);
-                    candidates.push((Candidate { rect, ..c }, i));
+            let p = warps.len();
+            for (i, proposal_views) in views.iter().enumerate() {
+                let start = candidates.len();
+                let mut view_of = Vec::new();
+                for (v, view) in proposal_views.iter().enumerate() {
+                    for c in decode(out, v * p + i, &self.bundle.header.config) {
+                        let in_view = if view.flip {
+                            tta::unflip(&c.rect, side)
+                        } else {
+                            c.rect
+                        };
+                        let rect = view.warp.rect_to_source(&in_view);
+                        candidates.push((Candidate { rect, ..c }, i));
+                        view_of.push(v);
+                    }
+                }
+                let mut pooled: Vec<Candidate> =
+                    candidates[start..].iter().map(|(c, _)| *c).collect();
+                tta::pool(&mut pooled, &view_of, proposal_views.len());
+                for ((c, _), pooled) in candidates[start..].iter_mut().zip(pooled) {
+                    c.score = pooled.score;
+                }
+            }
+        }
+        if self.config.refine.enabled && prepared.has_depth() {
+            let planes: Vec<Option<TablePlane>> = proposals
+                .iter()
+                .map(|p| TablePlane::fit(frame, p))
+                .collect();
+            for (c, i) in candidates.iter_mut() {
+                if let Some(plane) = &planes[*i] {
+                    let (rect, factor) = refine_grasp(frame, plane, &c.rect, &self.config.refine);
+                    c.rect = rect;
+                    c.score = demote(c.score, factor);
                 }
             }
         }
@@ -276,8 +349,25 @@ impl Detector {
             grasps,
             proposals,
             affordance,
+            inputs: if prepared.has_depth() {
+                Inputs::Rgbd
+            } else {
+                Inputs::Rgb
+            },
             times,
         }
+    }
+}
+
+/// A score lowered by `factor` (in (0, 1]) whatever its sign, so the order among demoted grasps
+/// stays and each falls below where it was.
+fn demote(score: f32, factor: f32) -> f32 {
+    if factor >= 1.0 {
+        score
+    } else if score >= 0.0 {
+        score * factor
+    } else {
+        score / factor.max(1e-3)
     }
 }
 

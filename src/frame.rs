@@ -147,6 +147,45 @@ impl RgbdFrame {
         })
     }
 
+    /// A colour-only frame (no depth sensor, or every depth pixel a hole): depth is all holes,
+    /// models see RGB alone and no grasp gets a 3D pose.
+    pub fn rgb_only(rgb: RgbImage, intrinsics: Option<Intrinsics>) -> Result<Self, FrameError> {
+        let (w, h) = rgb.dimensions();
+        if w == 0 || h == 0 {
+            return Err(FrameError::Empty {
+                width: w,
+                height: h,
+            });
+        }
+        if let Some(k) = &intrinsics {
+            k.validate()?;
+        }
+        Ok(Self {
+            rgb,
+            depth: DepthImage::from_pixel(w, h, Luma([f32::NAN])),
+            intrinsics,
+        })
+    }
+
+    /// [`RgbdFrame::new`], but a depth image of the right size without one valid pixel makes a
+    /// colour-only frame ([`RgbdFrame::rgb_only`]) instead of an error.
+    pub fn new_or_rgb_only(
+        rgb: RgbImage,
+        depth: DepthImage,
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Self, FrameError> {
+        let all_holes = !depth.as_raw().iter().any(|&d| is_valid_depth(d));
+        if all_holes && depth.dimensions() == rgb.dimensions() {
+            return Self::rgb_only(rgb, intrinsics);
+        }
+        Self::new(rgb, depth, intrinsics)
+    }
+
+    /// Whether any depth pixel is valid (else the frame is colour only).
+    pub fn has_depth(&self) -> bool {
+        self.depth.as_raw().iter().any(|&d| is_valid_depth(d))
+    }
+
     pub fn width(&self) -> u32 {
         self.rgb.width()
     }
@@ -248,6 +287,32 @@ mod tests {
         let empty = RgbdFrame::new(RgbImage::new(0, 0), DepthImage::new(0, 0), None);
         assert!(matches!(empty, Err(FrameError::Empty { .. })));
         let good = DepthImage::from_pixel(4, 3, Luma([0.7]));
-        assert!(RgbdFrame::new(rgb, good, Some(Intrinsics::KINECT)).is_ok());
+        assert!(RgbdFrame::new(rgb.clone(), good, Some(Intrinsics::KINECT)).is_ok());
+        assert!(matches!(
+            RgbdFrame::rgb_only(RgbImage::new(0, 3), None),
+            Err(FrameError::Empty { .. })
+        ));
+    }
+
+    #[test]
+    fn colour_only_frames_have_no_depth_and_no_pose() {
+        let holes = DepthImage::from_pixel(4, 3, Luma([f32::NAN]));
+        let frame =
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), holes, Some(Intrinsics::KINECT))
+                .unwrap();
+        assert!(!frame.has_depth());
+        let r = GraspRect::new(2.0, 1.0, 2.0, 1.0, 0.0);
+        assert!(frame.grasp_pose(&r).is_none());
+        let wrong_size = DepthImage::from_pixel(2, 3, Luma([f32::NAN]));
+        assert!(matches!(
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), wrong_size, None),
+            Err(FrameError::SizeMismatch { .. })
+        ));
+        let with_depth = DepthImage::from_pixel(4, 3, Luma([0.7]));
+        assert!(
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), with_depth, None)
+                .unwrap()
+                .has_depth()
+        );
     }
 }

@@ -139,12 +139,11 @@ fn malformed_files_give_errors_that_name_them() {
     let tiff = truncate("pcd0100d.tiff");
     assert!(load_err().contains("pcd0100d.tiff"), "{}", load_err());
     std::fs::write(folder.join("pcd0100d.tiff"), tiff).unwrap();
+    let cpos = std::fs::read(folder.join("pcd0100cpos.txt")).unwrap();
     std::fs::write(folder.join("pcd0100cpos.txt"), "1 2\n3 x\n").unwrap();
     assert!(load_err().contains("pcd0100cpos.txt:2"), "{}", load_err());
     std::fs::remove_file(folder.join("pcd0100cpos.txt")).unwrap();
     assert!(load_err().contains("pcd0100cpos.txt"), "{}", load_err());
-    std::fs::remove_file(folder.join("pcd0100d.tiff")).unwrap();
-    assert!(load_err().contains("no depth"), "{}", load_err());
 
     // The command-line tool reports the same error and exits non-zero, without a panic.
     let out = grasp_bin()
@@ -155,9 +154,15 @@ fn malformed_files_give_errors_that_name_them() {
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("no depth") && !stderr.contains("panicked"),
+        stderr.contains("pcd0100cpos.txt") && !stderr.contains("panicked"),
         "{stderr}"
     );
+
+    // Without a depth file the frame is read as colour only, labels and all.
+    std::fs::write(folder.join("pcd0100cpos.txt"), cpos).unwrap();
+    std::fs::remove_file(folder.join("pcd0100d.tiff")).unwrap();
+    let sample = open_dataset(dir.path()).unwrap().load(0).unwrap();
+    assert!(!sample.frame.has_depth() && !sample.positives.is_empty());
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //! `msg/msg/*.msg` are parsed; the standard messages they use are written out below as ROS
 //! defines them.
 
+use grasp_detector::detector::Inputs;
 use grasp_detector::ros::msgs::{CameraInfo, GraspDetections, Image, PoseStamped};
 use serde_reflection::{ContainerFormat, Format, Registry, Samples, Tracer, TracerConfig};
 use std::collections::BTreeMap;
@@ -126,6 +127,33 @@ fn grasp_msgs_structs_mirror_the_msg_files() {
             cmake.contains(&format!("\"msg/{name}.msg\"")),
             "{name} not in CMakeLists.txt"
         );
+    }
+}
+
+#[test]
+fn inputs_field_documents_every_value_the_node_fills_in() {
+    let path = grasp_detector::files::in_repository("msg/msg/GraspDetections.msg");
+    let text = std::fs::read_to_string(path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let at = lines
+        .iter()
+        .position(|l| l.trim() == "string inputs")
+        .expect("GraspDetections has `string inputs`");
+    // The comment block right above the field.
+    let comment: String = lines[..at]
+        .iter()
+        .rev()
+        .take_while(|l| l.starts_with('#'))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    for inputs in [Inputs::Rgbd, Inputs::Rgb] {
+        assert!(
+            comment.contains(&format!("\"{}\"", inputs.name())),
+            "`{}` not in the comment of `inputs`:\n{comment}",
+            inputs.name()
+        );
+        // The detector's own serialised name is the one on the wire.
+        assert_eq!(serde_json::to_value(inputs).unwrap(), inputs.name());
     }
 }
 

@@ -134,28 +134,30 @@ impl GraspDataset for CornellDataset {
         let (w, h) = rgb.dimensions();
         let tiff = e.file("d.tiff");
         let cloud = e.file(".txt");
-        let range = if tiff.is_file() {
-            read_depth_tiff(&tiff)?
-        } else if cloud.is_file() {
-            read_pcd_range(&cloud, w, h)?
-        } else {
-            return Err(DataError::format(
-                &rgb_path,
-                format!(
-                    "no depth: neither {} nor {}",
-                    tiff.display(),
-                    cloud.display()
-                ),
-            ));
-        };
-        let depth_path = if tiff.is_file() { tiff } else { cloud };
         let intrinsics = Intrinsics::KINECT;
-        let depth = range_to_z(&range, &intrinsics);
-        let frame =
-            RgbdFrame::new(rgb, depth, Some(intrinsics)).map_err(|source| DataError::Frame {
-                path: depth_path,
-                source,
-            })?;
+        let range = if tiff.is_file() {
+            Some((read_depth_tiff(&tiff)?, tiff))
+        } else if cloud.is_file() {
+            Some((read_pcd_range(&cloud, w, h)?, cloud))
+        } else {
+            None
+        };
+        // A frame without a depth file is read as colour only.
+        let frame = match range {
+            Some((range, depth_path)) => {
+                let depth = range_to_z(&range, &intrinsics);
+                RgbdFrame::new(rgb, depth, Some(intrinsics)).map_err(|source| DataError::Frame {
+                    path: depth_path,
+                    source,
+                })?
+            }
+            None => {
+                RgbdFrame::rgb_only(rgb, Some(intrinsics)).map_err(|source| DataError::Frame {
+                    path: rgb_path.clone(),
+                    source,
+                })?
+            }
+        };
         let (positives, skipped_pos) = read_rectangles(&e.file("cpos.txt"))?;
         let cneg = e.file("cneg.txt");
         let (negatives, skipped_neg) = if cneg.is_file() {

@@ -1,19 +1,23 @@
-//! Data sets: Cornell and Jacquard readers, the synthetic generator, and cross-validation folds.
+//! Data sets: Cornell, Cornell-crops and Jacquard readers, the synthetic generator, and cross-validation folds.
 //!
 //! Every source becomes [`Sample`]s: an [`RgbdFrame`] with its labelled rectangles.
 
 pub mod cornell;
+pub mod cornell_crops;
 mod depth_io;
 pub mod folds;
 pub mod jacquard;
 mod pcd;
+pub mod protocol;
 pub mod synth;
 
 pub use depth_io::{read_depth_tiff, write_depth_tiff};
 pub use folds::{Folds, SplitKind};
+pub use protocol::{part_indices, Part};
 
 use crate::frame::{FrameError, RgbdFrame};
 use crate::geometry::GraspRect;
+use crate::proposals::ProposalMode;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -85,14 +89,23 @@ pub trait GraspDataset: Send + Sync {
     /// Object shown in image `index`, for object-wise folds; `None` when the set has no object map.
     fn object_id(&self, index: usize) -> Option<&str>;
     fn load(&self, index: usize) -> Result<Sample, DataError>;
-    /// Which reader this is ("cornell", "jacquard").
+    /// Which reader this is ("cornell", "cornell_crops", "jacquard").
     fn kind(&self) -> &'static str;
+    /// How the network views an image of this set: the centre crop of a camera frame, or the
+    /// whole image of a set that is already cropped.
+    fn view(&self) -> ProposalMode {
+        ProposalMode::Center
+    }
 }
 
 /// Opens a Cornell or Jacquard data set, telling them apart by their file names.
 pub fn open_dataset(root: &Path) -> Result<Box<dyn GraspDataset>, DataError> {
     if !root.is_dir() {
         return Err(DataError::format(root, "not a directory"));
+    }
+    let crops = cornell_crops::CornellCropsDataset::open(root)?;
+    if !crops.is_empty() {
+        return Ok(Box::new(crops));
     }
     let cornell = cornell::CornellDataset::open(root)?;
     if !cornell.is_empty() {
@@ -104,7 +117,8 @@ pub fn open_dataset(root: &Path) -> Result<Box<dyn GraspDataset>, DataError> {
     }
     Err(DataError::format(
         root,
-        "no Cornell (pcdXXXXr.png) or Jacquard (*_RGB.png) images found",
+        "no Cornell (pcdXXXXr.png), Cornell crops (pcdXXXXr_preprocessed_K.png) or Jacquard \
+         (*_RGB.png) images found",
     ))
 }
 

@@ -98,8 +98,21 @@ impl Augmenter {
         &self.config
     }
 
-    /// Draws the geometric part for a `width` x `height` frame.
+    /// Draws the geometric part for a `width` x `height` frame, around its centre.
     pub fn sample_warp(&self, width: u32, height: u32, rng: &mut impl Rng) -> CropWarp {
+        let centre = [
+            (f64::from(width) - 1.0) / 2.0,
+            (f64::from(height) - 1.0) / 2.0,
+        ];
+        let view = CropWarp::crop(centre, self.config.crop_size, self.config.output_size);
+        self.sample_warp_in(&view, rng)
+    }
+
+    /// Draws the geometric part around `view`, the square a frame is seen through unaugmented
+    /// (its centre crop, or the whole image of a set that is already cropped): turned about the
+    /// view's centre and shifted, the shift scaled by `view.size / crop_size`, so that a view of
+    /// another size is augmented in proportion.
+    pub fn sample_warp_in(&self, view: &CropWarp, rng: &mut impl Rng) -> CropWarp {
         let c = &self.config;
         let uniform = |rng: &mut dyn rand::RngCore, max: f64| {
             if max > 0.0 {
@@ -109,26 +122,27 @@ impl Augmenter {
             }
         };
         let angle = uniform(rng, c.max_rotation_deg).to_radians();
-        let shift = [uniform(rng, c.max_shift), uniform(rng, c.max_shift)];
-        // Turn the image about its centre, then crop around centre + shift: the crop's centre
-        // comes from the shift turned back into the source.
-        let o = [
-            (f64::from(width) - 1.0) / 2.0,
-            (f64::from(height) - 1.0) / 2.0,
+        let scale = view.size / c.crop_size;
+        let shift = [
+            uniform(rng, c.max_shift) * scale,
+            uniform(rng, c.max_shift) * scale,
         ];
+        // Turn the image about the view's centre, then crop around centre + shift: the crop's
+        // centre comes from the shift turned back into the source.
+        let o = view.center;
         let (sin, cos) = angle.sin_cos();
         CropWarp {
             center: [
                 o[0] + cos * shift[0] + sin * shift[1],
                 o[1] - sin * shift[0] + cos * shift[1],
             ],
-            size: c.crop_size,
+            size: view.size,
             angle,
             output: c.output_size,
         }
     }
 
-    /// One augmented sample. Rectangles whose centre leaves the input are dropped.
+    /// One augmented sample around the frame's centre crop (see [`Augmenter::augment_in`]).
     pub fn augment(
         &self,
         frame: &PreparedFrame<'_>,
@@ -136,6 +150,29 @@ impl Augmenter {
         rng: &mut impl Rng,
     ) -> Augmented {
         let warp = self.sample_warp(frame.width(), frame.height(), rng);
+        self.augment_with(frame, rects, warp, rng)
+    }
+
+    /// One augmented sample around `view`. Rectangles whose centre leaves the input are dropped;
+    /// a frame without depth gets its depth channels blanked.
+    pub fn augment_in(
+        &self,
+        frame: &PreparedFrame<'_>,
+        rects: &[GraspRect],
+        view: &CropWarp,
+        rng: &mut impl Rng,
+    ) -> Augmented {
+        let warp = self.sample_warp_in(view, rng);
+        self.augment_with(frame, rects, warp, rng)
+    }
+
+    fn augment_with(
+        &self,
+        frame: &PreparedFrame<'_>,
+        rects: &[GraspRect],
+        warp: CropWarp,
+        rng: &mut impl Rng,
+    ) -> Augmented {
         let mut input = frame.warp(&warp);
         self.jitter_colour(&mut input, rng);
         self.stats.standardise(&mut input);
@@ -145,6 +182,9 @@ impl Augmenter {
                 .map(|_| normal.sample(rng))
                 .collect();
             self.stats.add_pca_lighting(&mut input, &alphas);
+        }
+        if !frame.has_depth() {
+            super::blank_depth_channels(&mut input);
         }
         let n = f64::from(warp.output);
         let rects = rects

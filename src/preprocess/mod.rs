@@ -65,6 +65,16 @@ impl PlanarImage {
     }
 }
 
+/// Sets the depth and normal planes of a standardised input to zero, the training set's mean:
+/// what a network sees for a frame without depth (and what training shows it for colour-only
+/// samples and depth dropout), so one network serves RGB-D and RGB frames.
+pub fn blank_depth_channels(input: &mut PlanarImage) {
+    if input.channels == channel::COUNT {
+        let n = input.width * input.height;
+        input.data[channel::DEPTH * n..].fill(0.0);
+    }
+}
+
 /// Intrinsics to use for normals when a frame has none: the Kinect's, scaled to the frame's width.
 pub fn intrinsics_or_default(k: Option<Intrinsics>, width: u32, height: u32) -> Intrinsics {
     k.unwrap_or_else(|| {

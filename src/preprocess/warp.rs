@@ -195,6 +195,8 @@ pub struct PreparedFrame<'a> {
     filled: OnceLock<Vec<f32>>,
     /// `depth` is known to have no holes.
     hole_free: bool,
+    /// The frame had depth; without it `depth` is zeros and the depth channels are blanked.
+    has_depth: bool,
     width: u32,
     height: u32,
     intrinsics: Option<Intrinsics>,
@@ -202,11 +204,19 @@ pub struct PreparedFrame<'a> {
 
 impl<'a> PreparedFrame<'a> {
     pub fn new(frame: &'a RgbdFrame) -> Self {
+        let has_depth = frame.has_depth();
+        let depth = if has_depth {
+            Cow::Borrowed(frame.depth.as_raw().as_slice())
+        } else {
+            // A flat plane (valid, hole-free) to warp; what the network sees of it is blanked.
+            Cow::Owned(vec![1.0; frame.depth.as_raw().len()])
+        };
         Self {
             rgb: Cow::Borrowed(frame.rgb.as_raw()),
-            depth: Cow::Borrowed(frame.depth.as_raw()),
+            depth,
             filled: OnceLock::new(),
-            hole_free: false,
+            hole_free: !has_depth,
+            has_depth,
             width: frame.depth.width(),
             height: frame.depth.height(),
             intrinsics: frame.intrinsics,
@@ -227,6 +237,7 @@ impl<'a> PreparedFrame<'a> {
             depth: Cow::Owned(depth),
             filled: OnceLock::new(),
             hole_free: true,
+            has_depth: self.has_depth,
             width: self.width,
             height: self.height,
             intrinsics: self.intrinsics,
@@ -256,6 +267,12 @@ impl<'a> PreparedFrame<'a> {
 
     pub fn width(&self) -> u32 {
         self.width
+    }
+
+    /// Whether the frame had depth (else its depth channels carry nothing: see
+    /// [`blank_depth_channels`](super::blank_depth_channels)).
+    pub fn has_depth(&self) -> bool {
+        self.has_depth
     }
 
     pub fn height(&self) -> u32 {

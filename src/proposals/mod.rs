@@ -123,6 +123,14 @@ pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
             center,
             size: w.max(h),
         }],
+        // Without depth there is nothing to segment: the centre crop instead.
+        ProposalMode::DepthSegment if !frame.has_depth() => propose(
+            frame,
+            &ProposalConfig {
+                mode: ProposalMode::Center,
+                ..config.clone()
+            },
+        ),
         ProposalMode::DepthSegment => {
             let min_size = (config.crop_size * w / 640.0).min(w.min(h));
             segment_objects(&frame.depth, &config.segment)

@@ -211,7 +211,7 @@ pub fn depth_from_view(msg: &ImageView<'_>) -> Result<DepthImage, InputError> {
             valid_or_nan(f32::from_be_bytes(b))
         }),
     }
-    // An all-NaN depth is refused with the frame (`FrameError::NoValidDepth`).
+    // An all-NaN depth is a hole everywhere: the node serves such a frame as colour only.
     Ok(DepthImage::from_raw(msg.width, msg.height, out).expect("buffer sized from width x height"))
 }
 
@@ -432,6 +432,7 @@ pub fn detections_msg(
     GraspDetections {
         header: header.clone(),
         model: model.into(),
+        inputs: d.inputs.name().into(),
         rectangles: d.grasps.iter().map(rectangle_msg).collect(),
         proposals: d
             .proposals
@@ -706,6 +707,33 @@ mod tests {
         let d = depth_from_msg(&msg).unwrap();
         assert_eq!(d.get_pixel(0, 0).0[0], 0.75);
         assert!(d.get_pixel(1, 0).0[0].is_nan() && d.get_pixel(2, 0).0[0].is_nan());
+    }
+
+    #[test]
+    fn detections_say_which_inputs_were_used_and_colour_only_has_no_pose() {
+        use crate::detector::{Inputs, StageTimes};
+        use crate::geometry::GraspRect;
+        let grasp = Grasp {
+            rect: GraspRect::new(30.0, 20.0, 10.0, 5.0, 0.25),
+            score: 0.9,
+            proposal: 0,
+            pose: None,
+        };
+        for inputs in [Inputs::Rgbd, Inputs::Rgb] {
+            let d = Detections {
+                grasps: vec![grasp.clone()],
+                proposals: vec![],
+                affordance: GrayImage::new(64, 48),
+                inputs,
+                times: StageTimes::default(),
+            };
+            let msg = detections_msg(&d, &Header::default(), "resnet_grid", 64, 48);
+            assert_eq!(msg.inputs, inputs.name());
+            let r = &msg.rectangles[0];
+            assert!(!r.has_pose && r.opening_m == 0.0 && r.plate_m == 0.0);
+            assert_eq!(r.pose, Pose::default());
+            assert!(best_pose_msg(&d, &Header::default()).is_none());
+        }
     }
 
     #[test]

@@ -142,6 +142,8 @@ pub struct GraspRectangle {
 pub struct GraspDetections {
     pub header: Header,
     pub model: String,
+    /// `rgbd`, or `rgb` for a frame served colour only (then no rectangle has a pose).
+    pub inputs: String,
     pub rectangles: Vec<GraspRectangle>,
     pub proposals: Vec<RegionOfInterest>,
 }

@@ -1,13 +1,14 @@
 //! `grasp_node`: subscribes to RGB, depth and camera info, pairs them by stamp, runs the
 //! detector off the DDS thread on the newest pair, and publishes grasps, the affordance mask,
-//! the best grasp's pose and (on request) an overlay.
+//! the best grasp's pose and (on request) an overlay. Without depth (no depth topic, depth
+//! stopped, or a depth image of holes only) frames are served colour only, with no 3D grasp.
 
 use super::convert::{self, DepthMessage, InputError};
 use super::msgs::{type_names, CameraInfo, GraspDetections, Header, Image, PoseStamped};
 use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, STARTUP_ONLY};
-use super::sync::{LatestSlot, StampPairer, Stamped};
+use super::sync::{LatestSlot, Paired, StampPairer, Stamped};
 use super::{RosArgs, RosError};
-use crate::detector::Detector;
+use crate::detector::{Detector, Inputs};
 use crate::frame::{FrameError, RgbdFrame};
 use crate::models::ModelBundle;
 use futures::StreamExt;
@@ -32,6 +33,8 @@ const SOCKET_RECEIVE_BUFFER: usize = 8 * 1024 * 1024;
 const WARN_INTERVAL: Duration = Duration::from_secs(5);
 /// Seconds between two statistics lines.
 const STATS_INTERVAL: Duration = Duration::from_secs(10);
+/// How often RGB images waiting for depth are checked against `depth_timeout`.
+const EXPIRE_INTERVAL: Duration = Duration::from_millis(5);
 
 impl Stamped for Image {
     fn stamp_nanos(&self) -> i64 {
@@ -84,6 +87,8 @@ struct Counters {
     rgb: AtomicU64,
     depth: AtomicU64,
     processed: AtomicU64,
+    /// Processed without depth (none paired within `depth_timeout`, or no valid pixel).
+    colour_only: AtomicU64,
     skipped: AtomicU64,
     /// Microseconds summed over processed frames, per stage: image conversion, proposals,
     /// pre-processing, inference, decoding, publishing, and the whole.
@@ -114,7 +119,8 @@ struct Shared {
     detector: Mutex<Detector>,
     pairer: Mutex<StampPairer<Image, DepthMessage>>,
     camera_info: Mutex<Option<CameraInfo>>,
-    frames: LatestSlot<(Image, DepthMessage)>,
+    /// The newest RGB image with its depth, or alone when no depth came within `depth_timeout`.
+    frames: LatestSlot<Paired<Image, DepthMessage>>,
     counters: Counters,
     warnings: WarnLimiter,
     shutdown: AtomicBool,
@@ -175,7 +181,11 @@ impl Shared {
         } else {
             lock(&self.detector).set_config(next.detector_config())?;
         }
-        lock(&self.pairer).set_slop(Duration::from_secs_f64(next.sync_slop_ms / 1000.0));
+        {
+            let mut pairer = lock(&self.pairer);
+            pairer.set_slop(next.sync_slop());
+            pairer.set_alone_after(next.depth_timeout());
+        }
         *lock(&self.params) = next;
         Ok(())
     }
@@ -320,8 +330,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     let shared = Arc::new(Shared {
         pairer: Mutex::new(StampPairer::new(
-            Duration::from_secs_f64(params.sync_slop_ms / 1000.0),
+            params.sync_slop(),
             8,
+            params.depth_timeout(),
         )),
         params: Mutex::new(params.clone()),
         detector: Mutex::new(detector),
@@ -421,16 +432,30 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     spawn_reader(&runtime, rgb_sub, &shared, "rgb/image", |s, msg| {
         s.counters.rgb.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&s.pairer).push_a(msg);
+        let pair = lock(&s.pairer).push_a(msg, Instant::now());
         if let Some(pair) = pair {
             s.frames.put(pair);
         }
     });
     spawn_reader(&runtime, depth_sub, &shared, "depth/image", |s, msg| {
         s.counters.depth.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&s.pairer).push_b(msg);
+        let pair = lock(&s.pairer).push_b(msg, Instant::now());
         if let Some(pair) = pair {
             s.frames.put(pair);
+        }
+    });
+    // RGB images that waited `depth_timeout` for depth go on alone (on the DDS runtime too:
+    // it only moves a message into the slot, never waits on inference).
+    let s = Arc::clone(&shared);
+    runtime.spawn(async move {
+        let mut tick = tokio::time::interval(EXPIRE_INTERVAL);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        while !s.shutdown.load(Ordering::Relaxed) {
+            tick.tick().await;
+            let alone = lock(&s.pairer).expire(Instant::now());
+            if let Some(frame) = alone {
+                s.frames.put(frame);
+            }
         }
     });
     spawn_reader(&runtime, info_sub, &shared, "rgb/camera_info", |s, msg| {
@@ -515,10 +540,11 @@ fn log_stats(s: &Shared) {
         .map(|(i, name)| format!("{name} {:.1}", mean_ms(i)))
         .collect();
     info!(
-        "frames: rgb {} depth {} processed {} dropped {} unpaired {} skipped {}; mean detection {:.1} ms ({} ms)",
+        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} skipped {}; mean detection {:.1} ms ({} ms)",
         c.rgb.load(Ordering::Relaxed),
         c.depth.load(Ordering::Relaxed),
         processed,
+        c.colour_only.load(Ordering::Relaxed),
         s.frames.dropped(),
         lock(&s.pairer).unmatched,
         c.skipped.load(Ordering::Relaxed),
@@ -585,14 +611,20 @@ fn process(
     s: &Shared,
     out: &Outputs,
     rgb_msg: Image,
-    depth_msg: DepthMessage,
+    depth_msg: Option<DepthMessage>,
 ) -> Result<(), FrameSkip> {
     let start = Instant::now();
     // The depth was converted as it was deserialised, on the reader's thread: counted here.
-    let converted_earlier = depth_msg.converted_in;
+    let converted_earlier = depth_msg
+        .as_ref()
+        .map_or(Duration::ZERO, |d| d.converted_in);
     let header: Header = rgb_msg.header.clone();
     let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
-    let depth = depth_msg.depth.map_err(FrameSkip::Input)?;
+    // A depth image that is bad input is refused as before; only a missing one is not.
+    let depth = depth_msg
+        .map(|d| d.depth.map_err(FrameSkip::Input))
+        .transpose()?;
+    let paired = depth.is_some();
     let (w, h) = rgb.dimensions();
     let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
         convert::intrinsics_from_camera_info(info, w, h)
@@ -605,11 +637,34 @@ fn process(
     let converted = start.elapsed() + converted_earlier;
     let publish_overlay = lock(&s.params).publish_overlay;
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
-    let frame = RgbdFrame::new(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
+    let frame = match depth {
+        // A depth image of holes only makes a colour-only frame, as a missing one does.
+        Some(depth) => RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics),
+        None => RgbdFrame::rgb_only(rgb, intrinsics),
+    }
+    .map_err(FrameSkip::Frame)?;
     let (mut detections, model) = {
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())
     };
+    if detections.inputs == Inputs::Rgb {
+        s.counters.colour_only.fetch_add(1, Ordering::Relaxed);
+        if paired {
+            s.warnings.warn(
+                "no_valid_depth",
+                "the depth image has no valid pixel: frame processed as colour only, no 3D grasp",
+            );
+        } else {
+            let timeout = lock(&s.params).depth_timeout;
+            s.warnings.warn(
+                "no_depth",
+                &format!(
+                    "no depth image within depth_timeout ({timeout} s): frame processed as \
+                     colour only, no 3D grasp"
+                ),
+            );
+        }
+    }
     let publish_start = Instant::now();
     let msg = convert::detections_msg(&detections, &header, model, w, h);
     let publish = |r: Result<(), String>, topic: &'static str| {

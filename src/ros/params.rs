@@ -7,6 +7,7 @@ use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
 use ros2_client::ParameterValue;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// How DDS reliability is asked of the camera topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,6 +33,9 @@ pub struct NodeParams {
     pub nms_iou: f64,
     pub max_per_proposal: usize,
     pub sync_slop_ms: f64,
+    /// Seconds an RGB image waits for a depth partner before it is processed alone, colour
+    /// only; <= 0: RGB always waits for depth. See [`NodeParams::depth_timeout`].
+    pub depth_timeout: f64,
     pub qos_reliability: Reliability,
     pub qos_depth: usize,
     pub threads: usize,
@@ -58,6 +62,7 @@ impl Default for NodeParams {
             nms_iou: d.nms_iou,
             max_per_proposal: d.max_per_proposal,
             sync_slop_ms: 30.0,
+            depth_timeout: 0.5,
             qos_reliability: Reliability::BestEffort,
             qos_depth: 5,
             threads: 0,
@@ -112,6 +117,7 @@ impl NodeParams {
             ("nms_iou", Double(self.nms_iou)),
             ("max_per_proposal", Integer(self.max_per_proposal as i64)),
             ("sync_slop_ms", Double(self.sync_slop_ms)),
+            ("depth_timeout", Double(self.depth_timeout)),
             (
                 "qos_reliability",
                 String(
@@ -146,6 +152,7 @@ impl NodeParams {
             "nms_iou" => next.nms_iou = as_f64(name, v)?,
             "max_per_proposal" => next.max_per_proposal = as_count(name, v)?,
             "sync_slop_ms" => next.sync_slop_ms = as_f64(name, v)?,
+            "depth_timeout" => next.depth_timeout = as_f64(name, v)?,
             "qos_reliability" => {
                 next.qos_reliability = match as_str(name, v)? {
                     "best_effort" | "sensor_data" => Reliability::BestEffort,
@@ -187,6 +194,12 @@ impl NodeParams {
                 self.sync_slop_ms
             ));
         }
+        if !self.depth_timeout.is_finite() {
+            return Err(format!(
+                "`depth_timeout` must be a number of seconds (<= 0: never without depth), not {}",
+                self.depth_timeout
+            ));
+        }
         if self.qos_depth == 0 {
             return Err("`qos_depth` must be at least 1".into());
         }
@@ -210,7 +223,24 @@ impl NodeParams {
             top_k: self.top_k,
             nms_iou: self.nms_iou,
             max_per_proposal: self.max_per_proposal,
+            ..DetectorConfig::default()
         }
+    }
+
+    /// How long an RGB image waits for its depth before it is processed alone, colour only (no
+    /// 3D grasp); while no depth has arrived for as long, each waits only
+    /// [`super::sync::MISSING_GRACE`]. `None` (`depth_timeout` <= 0, or longer than a
+    /// `Duration` holds): RGB images are never processed without depth.
+    pub fn depth_timeout(&self) -> Option<Duration> {
+        // Beyond what a Duration holds is as good as for ever.
+        (self.depth_timeout > 0.0)
+            .then(|| Duration::try_from_secs_f64(self.depth_timeout).ok())
+            .flatten()
+    }
+
+    /// `sync_slop_ms` as a duration (saturating: a huge slop pairs anything).
+    pub fn sync_slop(&self) -> Duration {
+        Duration::try_from_secs_f64(self.sync_slop_ms / 1000.0).unwrap_or(Duration::MAX)
     }
 
     /// The bundle to load: `weights`, or the shipped one for `model`.
@@ -386,9 +416,34 @@ mod tests {
             )
             .is_err());
         assert!(p.set("no_such", &ParameterValue::Boolean(true)).is_err());
+        assert!(p
+            .set("depth_timeout", &ParameterValue::Double(f64::NAN))
+            .is_err());
+        assert!(p
+            .set("depth_timeout", &ParameterValue::String("0.5".into()))
+            .is_err());
         assert_eq!(p, before);
         p.set("crop_size", &ParameterValue::Integer(300)).unwrap();
         assert_eq!(p.crop_size, 300.0);
+    }
+
+    #[test]
+    fn depth_timeout_off_at_zero_or_below() {
+        let mut p = NodeParams::default();
+        assert_eq!(p.depth_timeout(), Some(Duration::from_millis(500)));
+        p.set("depth_timeout", &ParameterValue::Integer(2)).unwrap();
+        assert_eq!(p.depth_timeout(), Some(Duration::from_secs(2)));
+        p.set("depth_timeout", &ParameterValue::Double(1e300))
+            .unwrap();
+        assert_eq!(p.depth_timeout(), None, "longer than a Duration: for ever");
+        for off in [0.0, -1.0] {
+            p.set("depth_timeout", &ParameterValue::Double(off))
+                .unwrap();
+            assert_eq!(p.depth_timeout(), None);
+        }
+        p.set("sync_slop_ms", &ParameterValue::Double(1e300))
+            .unwrap();
+        assert_eq!(p.sync_slop(), Duration::MAX);
     }
 
     #[test]

@@ -29,12 +29,11 @@ pub enum Targets {
         mask: Vec<f32>,
         cells: usize,
     },
-    Regression(Vec<f32>),
+    /// `truths` encoded ground truths per image (`[batch, truths, 6]`); the loss is taken against
+    /// the closest of them.
+    Regression { values: Vec<f32>, truths: usize },
     /// One-hot `[batch, 2, side, side]`.
-    Affordance {
-        onehot: Vec<f32>,
-        side: usize,
-    },
+    Affordance { onehot: Vec<f32>, side: usize },
 }
 
 /// The positives of one image painted into a `side` x `side` mask.
@@ -57,6 +56,18 @@ pub fn rasterise(rects: &[GraspRect], side: usize) -> GrayImage {
 /// rectangle get all-background targets (grid, mask) or a zero target (regression, whose loss then
 /// pulls towards nothing in particular; the loader skips such images for regressors).
 pub fn targets(config: &ModelConfig, rects: &[Vec<GraspRect>], rng: &mut impl Rng) -> Targets {
+    targets_with(config, rects, 1, rng)
+}
+
+/// [`targets`], with up to `regression_truths` ground truths per image for the regressors (drawn
+/// at random; fewer labels are repeated): their loss is against the closest one, so a net is not
+/// pulled towards the mean of an object's several grasps. 1 is the papers' one random truth.
+pub fn targets_with(
+    config: &ModelConfig,
+    rects: &[Vec<GraspRect>],
+    regression_truths: usize,
+    rng: &mut impl Rng,
+) -> Targets {
     let side = config.input_size();
     match config {
         ModelConfig::ResnetGrid(c) => {
@@ -84,14 +95,21 @@ pub fn targets(config: &ModelConfig, rects: &[Vec<GraspRect>], rng: &mut impl Rn
             }
         }
         ModelConfig::ResnetUnimodal(_) | ModelConfig::ResnetMultimodal(_) => {
-            let mut v = Vec::with_capacity(rects.len() * 6);
+            let k = regression_truths.max(1);
+            let mut values = Vec::with_capacity(rects.len() * k * 6);
             for rs in rects {
-                match rs.choose(rng) {
-                    Some(r) => v.extend_from_slice(&regression::encode(r, side as f64)),
-                    None => v.extend_from_slice(&[0.0; 6]),
+                let mut chosen: Vec<&GraspRect> = rs.choose_multiple(rng, k).collect();
+                if chosen.is_empty() {
+                    values.extend(std::iter::repeat_n(0.0, k * 6));
+                    continue;
                 }
+                for i in 0..k {
+                    let r = chosen[i % chosen.len()];
+                    values.extend_from_slice(&regression::encode(r, side as f64));
+                }
+                chosen.clear();
             }
-            Targets::Regression(v)
+            Targets::Regression { values, truths: k }
         }
         ModelConfig::Graspnet(_) => {
             let n = side * side;
@@ -138,10 +156,19 @@ pub fn loss(outputs: ModelTensors, targets: &Targets, device: &Device) -> Tensor
                 .mean();
             conf_loss + rect_loss
         }
-        (ModelTensors::Regression(v), Targets::Regression(t)) => {
+        (ModelTensors::Regression(v), Targets::Regression { values, truths }) => {
             let [batch, k] = v.dims();
-            let t = Tensor::<2>::from_data(TensorData::new(t.clone(), [batch, k]), device);
-            (v - t).powf_scalar(2.0).mean()
+            if *truths == 1 {
+                let t = Tensor::<2>::from_data(TensorData::new(values.clone(), [batch, k]), device);
+                return (v - t).powf_scalar(2.0).mean();
+            }
+            let t = Tensor::<3>::from_data(
+                TensorData::new(values.clone(), [batch, *truths, k]),
+                device,
+            );
+            // Mean squared error against each truth, the smallest per image, averaged.
+            let errors = (v.unsqueeze_dim::<3>(1) - t).powf_scalar(2.0).mean_dim(2);
+            errors.min_dim(1).mean()
         }
         (ModelTensors::Affordance(logits), Targets::Affordance { onehot, side }) => {
             let [batch, ..] = logits.dims();
@@ -184,6 +211,34 @@ mod tests {
         assert_eq!(confidence[..49].iter().sum::<f32>(), 5.0);
         assert_eq!(confidence[49..].iter().sum::<f32>(), 0.0);
         assert_eq!(mask[..49], confidence[..49]);
+    }
+
+    #[test]
+    fn regression_loss_takes_the_closest_truth() {
+        let config = ModelConfig::preset(ModelKind::ResnetUnimodal, Preset::Tiny);
+        let side = config.input_size() as f64;
+        let near = GraspRect::new(20.0, 20.0, 10.0, 5.0, 0.0);
+        let far = GraspRect::new(side - 10.0, side - 10.0, 30.0, 5.0, 1.2);
+        let device = burn::tensor::Device::flex();
+        let predicted = crate::decode::regression::encode(&near, side);
+        let output = || {
+            ModelTensors::Regression(Tensor::<2>::from_data(
+                TensorData::new(predicted.to_vec(), [1, 6]),
+                &device,
+            ))
+        };
+        let rng = &mut ChaCha8Rng::seed_from_u64(3);
+        let t = targets_with(&config, &[vec![far, near]], 2, rng);
+        let l: f32 = loss(output(), &t, &device).into_scalar();
+        assert!(l.abs() < 1e-9, "{l}");
+        // Against the far one alone (one truth, as in the papers) the loss is large.
+        let t = targets_with(&config, &[vec![far]], 1, rng);
+        let l: f32 = loss(output(), &t, &device).into_scalar();
+        assert!(l > 0.05, "{l}");
+        // One label and two truths: repeated, the same loss as one truth.
+        let t = targets_with(&config, &[vec![far]], 2, rng);
+        let l2: f32 = loss(output(), &t, &device).into_scalar();
+        assert!((l - l2).abs() < 1e-6);
     }
 
     #[test]

@@ -25,9 +25,10 @@ use crate::models::{
     GraspModel, ModelBundle, ModelConfig, ModelError, ModelTensors, INPUT_CHANNELS,
 };
 use crate::preprocess::{
-    channel, AugmentConfig, Augmenter, ChannelStats, CropWarp, PreparedFrame, StatsAccumulator,
+    blank_depth_channels, channel, AugmentConfig, Augmenter, ChannelStats, CropWarp, PlanarImage,
+    PreparedFrame, StatsAccumulator,
 };
-use crate::proposals::{propose, ProposalConfig, ProposalMode};
+use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{decay::WeightDecayConfig, GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::prelude::*;
@@ -87,6 +88,18 @@ pub struct TrainConfig {
     pub augment: AugmentConfig,
     #[serde(default)]
     pub seed: u64,
+    /// Share of the training samples with depth shown without it (depth and normals blanked),
+    /// so that the network also serves colour-only frames.
+    #[serde(default)]
+    pub depth_dropout: f64,
+    /// A bundle whose weights and input statistics the run starts from (fine-tuning), instead
+    /// of random weights; its network must have this config's kind and shape.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
+    /// Regressors: ground truths drawn per image, the loss taken against the closest (1: the
+    /// papers' one random truth).
+    #[serde(default = "default_one")]
+    pub regression_truths: usize,
 }
 
 fn default_divisor() -> f64 {
@@ -97,6 +110,9 @@ fn default_momentum() -> f64 {
 }
 fn default_true() -> bool {
     true
+}
+fn default_one() -> usize {
+    1
 }
 
 impl TrainConfig {
@@ -120,6 +136,9 @@ impl TrainConfig {
             gradient_clip_norm: None,
             augment,
             seed: 0,
+            depth_dropout: 0.0,
+            init_from: None,
+            regression_truths: 1,
         }
     }
 
@@ -133,8 +152,8 @@ impl TrainConfig {
                 self.model.input_size()
             ));
         }
-        if self.epochs == 0 || self.batch_size == 0 {
-            return Err("epochs and batch_size must be at least 1".into());
+        if self.epochs == 0 || self.batch_size == 0 || self.regression_truths == 0 {
+            return Err("epochs, batch_size and regression_truths must be at least 1".into());
         }
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !ok(self.learning_rate) || !ok(self.lr_divisor) {
@@ -145,6 +164,12 @@ impl TrainConfig {
             .is_some_and(|c| !(c.is_finite() && c > 0.0))
         {
             return Err("gradient_clip_norm must be positive".into());
+        }
+        if !(0.0..=1.0).contains(&self.depth_dropout) {
+            return Err(format!(
+                "depth_dropout must be in [0, 1], not {}",
+                self.depth_dropout
+            ));
         }
         if !(0.0..1.0).contains(&self.momentum)
             || self.weight_decay.is_nan()
@@ -184,6 +209,8 @@ pub struct Frames {
     frames: Vec<RgbdFrame>,
     prepared: Vec<PreparedFrame<'static>>,
     positives: Vec<Vec<GraspRect>>,
+    /// How each frame is viewed (its data set's [`GraspDataset::view`]).
+    views: Vec<ProposalMode>,
 }
 
 impl Frames {
@@ -192,12 +219,24 @@ impl Frames {
         Self::default()
     }
 
-    /// Adds one labelled frame, preparing it.
+    /// Adds one labelled camera frame (seen through its centre crop), preparing it.
     pub fn push(&mut self, name: String, frame: RgbdFrame, positives: Vec<GraspRect>) {
+        self.push_viewed(name, frame, positives, ProposalMode::Center);
+    }
+
+    /// Adds one labelled frame seen through `view`, preparing it.
+    pub fn push_viewed(
+        &mut self,
+        name: String,
+        frame: RgbdFrame,
+        positives: Vec<GraspRect>,
+        view: ProposalMode,
+    ) {
         self.prepared.push(PreparedFrame::new(&frame).into_owned());
         self.names.push(name);
         self.frames.push(frame);
         self.positives.push(positives);
+        self.views.push(view);
     }
 
     /// Loads images `indices` of a data set; images without a positive rectangle are left out.
@@ -209,9 +248,23 @@ impl Frames {
                 tracing::warn!("{}: no positive rectangle, left out", s.name);
                 continue;
             }
-            out.push(s.name, s.frame, s.positives);
+            out.push_viewed(s.name, s.frame, s.positives, data.view());
         }
         Ok(out)
+    }
+
+    /// Moves every frame of `other` to the end of these.
+    pub fn append(&mut self, mut other: Frames) {
+        self.names.append(&mut other.names);
+        self.frames.append(&mut other.frames);
+        self.prepared.append(&mut other.prepared);
+        self.positives.append(&mut other.positives);
+        self.views.append(&mut other.views);
+    }
+
+    /// How many frames have depth.
+    pub fn with_depth(&self) -> usize {
+        self.prepared.iter().filter(|p| p.has_depth()).count()
     }
 
     pub fn names(&self) -> &[String] {
@@ -234,6 +287,7 @@ impl Frames {
             out.frames.push(self.frames[i].clone());
             out.prepared.push(self.prepared[i].clone());
             out.positives.push(self.positives[i].clone());
+            out.views.push(self.views[i]);
         }
         out
     }
@@ -257,17 +311,70 @@ pub fn centre_proposals(augment: &AugmentConfig) -> ProposalConfig {
     }
 }
 
-fn centre_warp(frame: &RgbdFrame, augment: &AugmentConfig) -> CropWarp {
-    propose(frame, &centre_proposals(augment))[0].warp(augment.output_size)
+/// The square a frame is seen through unaugmented, as the detector takes it at inference.
+pub fn view_proposal(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentConfig) -> Proposal {
+    let config = ProposalConfig {
+        mode: view,
+        ..centre_proposals(augment)
+    };
+    propose(frame, &config)[0]
 }
 
-/// Per-channel statistics of the training frames as the network sees them (centre crops).
+fn view_warp(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentConfig) -> CropWarp {
+    view_proposal(frame, view, augment).warp(augment.output_size)
+}
+
+/// Per-channel statistics of the training frames as the network sees them (unaugmented views):
+/// every channel over the frames with depth, colour over all of them; with no frame of depth,
+/// the depth channels pass unscaled (they are blanked for colour-only frames anyway).
 pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStats {
-    let mut acc = StatsAccumulator::new(channel::COUNT);
-    for (f, p) in frames.frames.iter().zip(&frames.prepared) {
-        acc.add(&p.warp(&centre_warp(f, augment)));
+    let mut all = StatsAccumulator::new(channel::COUNT);
+    let mut colour = StatsAccumulator::new(3);
+    let mut seen_depth = false;
+    for ((f, p), &view) in frames
+        .frames
+        .iter()
+        .zip(&frames.prepared)
+        .zip(&frames.views)
+    {
+        let input = p.warp(&view_warp(f, view, augment));
+        let n = input.width * input.height;
+        colour.add(&PlanarImage {
+            channels: 3,
+            width: input.width,
+            height: input.height,
+            data: input.data[..3 * n].to_vec(),
+        });
+        if p.has_depth() {
+            all.add(&input);
+            seen_depth = true;
+        }
     }
-    acc.finish()
+    let rgb = colour.finish();
+    let mut stats = if seen_depth {
+        all.finish()
+    } else {
+        ChannelStats::identity(channel::COUNT)
+    };
+    stats.mean[..3].copy_from_slice(&rgb.mean);
+    stats.std[..3].copy_from_slice(&rgb.std);
+    if !seen_depth {
+        stats.pca_eigenvalues = rgb.pca_eigenvalues.clone();
+        stats.pca_eigenvectors = rgb
+            .pca_eigenvectors
+            .iter()
+            .map(|v| {
+                let mut row = v.clone();
+                row.resize(channel::COUNT, 0.0);
+                row
+            })
+            .collect();
+        stats.pca_eigenvalues.resize(channel::COUNT, 0.0);
+        stats
+            .pca_eigenvectors
+            .resize(channel::COUNT, vec![0.0; channel::COUNT]);
+    }
+    stats
 }
 
 /// One epoch's figures.
@@ -375,17 +482,22 @@ pub fn score(
     let mut metric = RectangleMetric::default();
     let mut loss_sum = 0.0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for ((frame, prepared), truths) in frames
+    for (((frame, prepared), truths), &view) in frames
         .frames
         .iter()
         .zip(&frames.prepared)
         .zip(&frames.positives)
+        .zip(&frames.views)
     {
-        let d = detector.detect_prepared(frame, prepared, None);
+        let proposal = view_proposal(frame, view, augment);
+        let d = detector.detect_prepared(frame, prepared, Some(proposal));
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
-        let warp = centre_warp(frame, augment);
+        let warp = proposal.warp(augment.output_size);
         let mut input = prepared.warp(&warp);
         stats.standardise(&mut input);
+        if !prepared.has_depth() {
+            blank_depth_channels(&mut input);
+        }
         let side = config.input_size();
         let rects: Vec<GraspRect> = truths
             .iter()
@@ -456,10 +568,31 @@ impl Trainer<'_> {
             self.resume_from(&device)?
         } else {
             device.seed(config.seed);
-            let stats = input_statistics(self.train, &config.augment);
-            let mut b = ModelBundle::new(config.model.clone(), stats, &device)
-                .map_err(TrainError::Config)?;
-            b.header.description = format!("trained by `grasp train`, seed {}", config.seed);
+            let mut b = match &config.init_from {
+                Some(path) => {
+                    let b = ModelBundle::load(path, Some(config.model.kind()), &device)?;
+                    if b.header.config != config.model {
+                        return Err(TrainError::Config(format!(
+                            "init_from {}: its network's config differs from the model's",
+                            path.display()
+                        )));
+                    }
+                    b
+                }
+                None => {
+                    let stats = input_statistics(self.train, &config.augment);
+                    ModelBundle::new(config.model.clone(), stats, &device)
+                        .map_err(TrainError::Config)?
+                }
+            };
+            b.header.description = match &config.init_from {
+                Some(p) => format!(
+                    "trained by `grasp train` from {}, seed {}",
+                    p.display(),
+                    config.seed
+                ),
+                None => format!("trained by `grasp train`, seed {}", config.seed),
+            };
             let state = TrainState {
                 epochs_done: 0,
                 history: Vec::new(),
@@ -502,17 +635,30 @@ impl Trainer<'_> {
                 for &i in chunk.iter() {
                     let mut rng =
                         ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
-                    let a = augmenter.augment(
+                    let view =
+                        view_warp(&self.train.frames[i], self.train.views[i], &config.augment);
+                    let mut a = augmenter.augment_in(
                         &self.train.prepared[i],
                         &self.train.positives[i],
+                        &view,
                         &mut rng,
                     );
+                    // Depth dropout: an RGB-D sample shown as colour only, so that one network
+                    // serves frames with and without depth.
+                    let mut dropout_rng =
+                        ChaCha8Rng::seed_from_u64(key(config.seed, &[5, epoch as u64, i as u64]));
+                    if config.depth_dropout > 0.0
+                        && rand::Rng::random_bool(&mut dropout_rng, config.depth_dropout)
+                    {
+                        blank_depth_channels(&mut a.input);
+                    }
                     data.extend_from_slice(&a.input.data);
                     rects.push(a.rects);
                 }
                 let mut rng =
                     ChaCha8Rng::seed_from_u64(key(config.seed, &[4, epoch as u64, b as u64]));
-                let targets = loss::targets(&config.model, &rects, &mut rng);
+                let targets =
+                    loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
                 let x = Tensor::<4>::from_data(
                     TensorData::new(data, [chunk.len(), INPUT_CHANNELS, side, side]),
                     &device,

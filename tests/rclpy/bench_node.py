@@ -44,9 +44,12 @@ def main():
     rclpy.init()
     node = NodeProcess(*node_args)
     received = {}
+    colour_only = []
 
     def on_detections(msg):
         received[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time_ns()
+        if msg.inputs != "rgbd":
+            colour_only.append(msg)
 
     client = Client(name="grasp_bench", on_detections=on_detections, out_depth=50)
     try:
@@ -83,14 +86,17 @@ def main():
         node.stop()
         log = node.output()
         mean = re.findall(r"mean detection ([0-9.]+) ms", log)
-        counts = re.findall(r"frames: rgb (\d+) depth (\d+) processed (\d+) dropped (\d+) unpaired (\d+) skipped (\d+)", log)
+        counts = re.findall(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
+                            r"dropped (\d+) unpaired (\d+) skipped (\d+)", log)
         print(f"published      {len(sent)} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
               f"({'all interfaces' if args.all_interfaces else 'loopback'})")
         if counts:
-            rgb_n, depth_n, processed, dropped, unpaired, skipped = counts[-1]
-            print(f"node received  rgb {rgb_n}, depth {depth_n}; processed {processed}, "
-                  f"dropped {dropped} (newer frame waiting), unpaired {unpaired}, skipped {skipped}")
-        print(f"detections     {len(lat)} received back ({len(sent) - len(lat)} frames without an answer)")
+            rgb_n, depth_n, processed, colour, dropped, unpaired, skipped = counts[-1]
+            print(f"node received  rgb {rgb_n}, depth {depth_n}; processed {processed} (colour only "
+                  f"{colour}), dropped {dropped} (newer frame waiting), unpaired {unpaired}, "
+                  f"skipped {skipped}")
+        print(f"detections     {len(lat)} received back ({len(sent) - len(lat)} frames without an answer, "
+              f"{len(colour_only)} answered colour only)")
         if len(lat):
             print(f"latency        p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
                   f"max {lat.max():.1f} ms (publish -> GraspDetections received)")

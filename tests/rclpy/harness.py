@@ -192,16 +192,21 @@ class Client:
         raise AssertionError("no DDS match with grasp_node within %.0f s" % timeout)
 
     def publish_frame(self, rgb_msg, depth_msg, info_msg=None):
+        """Publishes a frame; `depth_msg` None publishes colour only."""
         if info_msg is not None:
             self.info.publish(info_msg)
         self.rgb.publish(rgb_msg)
-        self.depth.publish(depth_msg)
+        if depth_msg is not None:
+            self.depth.publish(depth_msg)
 
-    def detect(self, make_msgs, timeout=30.0, resend=2.0):
-        """Publishes `make_msgs(stamp)` = (rgb, depth, info) until a GraspDetections with one of
-        the published stamps comes back (best-effort camera topics may lose a frame)."""
+    def detect(self, make_msgs, timeout=30.0, resend=2.0, inputs="rgbd"):
+        """Publishes `make_msgs(stamp)` = (rgb, depth or None, info) until a GraspDetections with
+        one of the published stamps and the given `inputs` (None: any) comes back. Best-effort
+        camera topics may lose a frame, and an RGB image whose depth was lost is answered
+        colour only ("rgb") after the node's depth_timeout: such answers are passed over."""
         deadline = time.monotonic() + timeout
         sent = {}
+        passed_over = []
         while time.monotonic() < deadline:
             ns = time.time_ns()
             rgb, depth, info = make_msgs(stamp_of(ns))
@@ -212,9 +217,14 @@ class Client:
                 rclpy.spin_once(self.node, timeout_sec=0.05)
                 for d in self.detections:
                     key = (d.header.stamp.sec, d.header.stamp.nanosec)
-                    if key in sent:
+                    if key not in sent:
+                        continue
+                    if inputs is None or d.inputs == inputs:
                         return d
-        raise AssertionError("no detections within %.0f s" % timeout)
+                    if key not in passed_over:
+                        passed_over.append(key)
+        raise AssertionError("no detections with inputs %r within %.0f s (%d answers with other "
+                             "inputs)" % (inputs, timeout, len(passed_over)))
 
     def wait_for(self, items, predicate, timeout=10.0):
         deadline = time.monotonic() + timeout

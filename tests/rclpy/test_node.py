@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -40,6 +41,7 @@ def frame_maker(rgb, depth, colour="rgb8", depth_encoding="32FC1", frame_id="cam
 def check_cornell_answer(client, d, stem, depth):
     _, _, labels = cornell_frame(stem)
     assert d.header.frame_id == "camera_color_optical_frame"
+    assert d.inputs == "rgbd"
     assert d.rectangles, "no grasp"
     scores = [r.score for r in d.rectangles]
     assert scores == sorted(scores, reverse=True)
@@ -133,7 +135,6 @@ def bad_inputs(stamp):
     yield "depth encoding", rgb, image_msg(good_depth, "64FC1", stamp)
     yield "step", raw_image(w, h, "rgb8", w * 3 - 1, bytes(w * 3 * h), stamp), depth
     yield "data length", raw_image(w, h, "rgb8", w * 3, bytes(w * 3 * h - 7), stamp), depth
-    yield "all NaN depth", rgb, image_msg(np.full((h, w), np.nan, np.float32), "32FC1", stamp)
     yield "zero size", raw_image(0, 0, "rgb8", 0, b"", stamp), raw_image(0, 0, "32FC1", 0, b"", stamp)
     yield "oversized", raw_image(100000, 100000, "rgb8", 300000, b"", stamp), \
         raw_image(100000, 100000, "32FC1", 400000, b"", stamp)
@@ -158,6 +159,89 @@ def test_bad_inputs_leave_the_node_serving(start_node, client):
         assert after.rectangles[0].angle == pytest.approx(before.rectangles[0].angle, abs=1e-6), what
     log = node.output()
     assert "frame skipped" in log and "panic" not in log
+
+
+def colour_only(rgb):
+    """Frames of `rgb` with camera info and no depth image at all."""
+    h, w = rgb.shape[:2]
+
+    def make(stamp):
+        return image_msg(rgb, "rgb8", stamp), None, camera_info_msg(w, h, stamp)
+    return make
+
+
+def check_colour_only_answer(client, d, width, height):
+    """The output contract without depth: grasps ranked in image pixels, an affordance of the
+    frame's size, and no 3D pose anywhere."""
+    assert d.inputs == "rgb", d.inputs
+    assert d.rectangles, f"{d.model}: no grasp from colour alone"
+    scores = [r.score for r in d.rectangles]
+    assert scores == sorted(scores, reverse=True)
+    for r in d.rectangles:
+        assert not r.has_pose and r.opening_m == 0.0 and r.plate_m == 0.0, r
+        assert (r.pose.position.x, r.pose.position.y, r.pose.position.z) == (0.0, 0.0, 0.0), r
+        assert all(math.isfinite(v) for v in (r.x, r.y, r.width, r.height, r.angle, r.score)), r
+        assert 0 <= r.x < width and 0 <= r.y < height and r.width > 0 and r.height > 0, r
+        assert r.proposal_index < len(d.proposals), r
+    stamp = (d.header.stamp.sec, d.header.stamp.nanosec)
+    aff = client.wait_for(client.affordances,
+                          lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp)
+    assert aff is not None and (aff.width, aff.height, aff.encoding) == (width, height, "mono8")
+
+
+def test_colour_only_every_model_without_a_depth_topic_then_depth_returns(start_node, client):
+    # Nothing is ever published on depth/image: the first frame goes on alone after
+    # depth_timeout, the rest after a 10 ms grace, through every shipped model.
+    node = start_node()
+    client.wait_matched(node)
+    rgb, depth, _ = cornell_frame("pcd0100")
+    h, w = depth.shape
+    first = client.detect(colour_only(rgb), inputs=None)
+    check_colour_only_answer(client, first, w, h)
+    for model in MODELS:
+        if model == first.model:
+            continue
+        results = set_params(client.node, "/grasp_detector", [Parameter("model", value=model)])
+        assert results[0].successful, results[0].reason
+        client.detections.clear()
+        d = client.detect(colour_only(rgb), inputs=None)
+        assert d.model == model
+        check_colour_only_answer(client, d, w, h)
+    client.spin_for(0.2)
+    assert not client.poses, "a colour-only frame gave a grasp_pose"
+    assert "no depth image within depth_timeout" in node.output()
+    # Depth comes back: the same node, on its default model again (whose RGB-D answer on this
+    # frame is known good), pairs again and the 3D grasp returns.
+    results = set_params(client.node, "/grasp_detector", [Parameter("model", value=first.model)])
+    assert results[0].successful, results[0].reason
+    client.detections.clear()
+    d = client.detect(frame_maker(rgb, depth), resend=1.0)
+    check_cornell_answer(client, d, "pcd0100", depth)
+
+
+def test_depth_without_a_valid_pixel_is_served_colour_only(start_node, client):
+    # depth_segment has nothing to segment without depth: the centre crop instead.
+    node = start_node("-p", "proposal_mode:=depth_segment")
+    client.wait_matched(node)
+    rgb, _, _ = cornell_frame("pcd0101")
+    h, w = rgb.shape[:2]
+    holes = np.full((h, w), np.nan, np.float32)
+    for encoding in ["32FC1", "16UC1"]:  # NaN everywhere; 0 (no reading) everywhere
+        client.detections.clear()
+        d = client.detect(frame_maker(rgb, holes, depth_encoding=encoding), inputs=None)
+        check_colour_only_answer(client, d, w, h)
+        assert len(d.proposals) == 1, d.proposals
+        p = d.proposals[0]
+        assert abs(p.x_offset + p.width / 2 - w / 2) <= 1 and abs(p.y_offset + p.height / 2 - h / 2) <= 1, p
+    client.spin_for(0.2)
+    assert not client.poses, "a colour-only frame gave a grasp_pose"
+    assert node.stop() == 0
+    log = node.output()
+    assert "the depth image has no valid pixel" in log
+    counts = re.findall(r"processed (\d+) \(colour only (\d+)\)", log)
+    assert counts, log
+    processed, colour = map(int, counts[-1])
+    assert processed == colour >= 2, counts[-1]
 
 
 def test_depth_segment_gives_one_grasp_per_object(start_node, client):
@@ -211,6 +295,7 @@ def test_custom_messages_round_trip_every_field(client):
         msg.header.stamp.sec, msg.header.stamp.nanosec = 1765000000, 123456789
         msg.header.frame_id = "camera_optical"
         msg.model = "resnet_multimodal"
+        msg.inputs = "rgbd"
         for i in range(3):
             r = GraspRectangle(x=10.5 + i, y=-20.25, width=33.0, height=12.5, angle=-1.25 + i,
                                score=0.75, proposal_index=7 + i, has_pose=True,

@@ -2,14 +2,16 @@
 
 use anyhow::{bail, Result};
 use clap::Args;
-use grasp_detector::data::SplitKind;
+use grasp_detector::data::{Part, SplitKind};
 use grasp_detector::detector::{Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
 use grasp_detector::models::{
     shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset, DEFAULT_MODEL,
 };
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
+use grasp_detector::refine::RefineConfig;
 use grasp_detector::train::TrainConfig;
+use grasp_detector::tta::TtaConfig;
 use std::path::PathBuf;
 
 /// A model bundle and how to run it on frames.
@@ -22,12 +24,21 @@ pub struct DetectorArgs {
     /// Which shipped model to run when `--model` is left out.
     #[arg(long, default_value_t = DEFAULT_MODEL)]
     pub kind: ModelKind,
-    /// Proposal mode.
-    #[arg(long, default_value = "center")]
-    pub proposals: ProposalMode,
+    /// Proposal mode: center, full or depth_segment [default: center; `eval`: the data set's
+    /// own view, full for Cornell crops].
+    #[arg(long)]
+    pub proposals: Option<ProposalMode>,
     /// Side of the centre crop, pixels of a 640-wide frame.
     #[arg(long, default_value_t = 320.0)]
     pub crop_size: f64,
+    /// Leave the openings as the network gave them (no widening to span the object in depth, no
+    /// demotion of grasps whose centre is off the object).
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Test-time augmentation: each proposal also seen mirrored, turned 90 degrees (and mirrored)
+    /// and at 0.9 scale, candidates re-scored by the views that agree.
+    #[arg(long)]
+    pub tta: bool,
     /// Backend to run the network on: fused (our kernels), flex or ndarray (burn).
     #[arg(long, default_value = "fused")]
     pub backend: BackendKind,
@@ -41,19 +52,33 @@ impl DetectorArgs {
             .unwrap_or_else(|| shipped_bundle_path(self.kind))
     }
 
-    /// Loads the bundle for inference and builds the detector, keeping at most `top_k` grasps.
+    /// Loads the bundle for inference and builds the detector, keeping at most `top_k` grasps,
+    /// with `--proposals` or the centre crop.
     pub fn detector(&self, top_k: usize) -> Result<Detector> {
+        self.detector_viewing(top_k, ProposalMode::Center)
+    }
+
+    /// [`DetectorArgs::detector`] with `view` where `--proposals` is left out.
+    pub fn detector_viewing(&self, top_k: usize, view: ProposalMode) -> Result<Detector> {
         let device = self.backend.device();
         let path = self.model_path();
         let kind = self.model.is_none().then_some(self.kind);
         let bundle = ModelBundle::load_for_inference(&path, kind, &device)?;
         let config = DetectorConfig {
             proposals: ProposalConfig {
-                mode: self.proposals,
+                mode: self.proposals.unwrap_or(view),
                 crop_size: self.crop_size,
                 ..ProposalConfig::default()
             },
             top_k,
+            refine: RefineConfig {
+                enabled: !self.no_refine,
+                ..RefineConfig::default()
+            },
+            tta: TtaConfig {
+                enabled: self.tta,
+                ..TtaConfig::default()
+            },
             ..DetectorConfig::default()
         };
         Detector::with_backend(bundle, self.backend, config).map_err(anyhow::Error::msg)
@@ -75,6 +100,14 @@ pub struct SplitArgs {
     /// Seed of the fold shuffle (with --split); train and evaluate with the same.
     #[arg(long, default_value_t = 0)]
     pub split_seed: u64,
+}
+
+/// One part of the fixed object-wise protocol (object id % 5: 0 test, 1 validation, else train).
+#[derive(Args)]
+pub struct PartArgs {
+    /// Score only this part of the protocol: train, val or test (needs numeric object ids).
+    #[arg(long, conflicts_with = "split")]
+    pub part: Option<Part>,
 }
 
 impl SplitArgs {

@@ -1,6 +1,6 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use grasp_detector::data::{object_ids, open_dataset, Folds, GraspDataset};
+use grasp_detector::data::{object_ids, open_dataset, Folds, GraspDataset, Part};
 use grasp_detector::files::save_png_atomic;
 use grasp_detector::overlay::{depth_picture, draw_rect, RectStyle};
 use grasp_detector::preprocess::{warp_rgb_nearest, AugmentConfig, Augmenter, ChannelStats};
@@ -112,6 +112,17 @@ struct Stats {
     objects: Option<usize>,
     image_folds: Vec<usize>,
     object_folds: Option<Vec<usize>>,
+    /// Images, frames and objects of each part of the object-wise protocol (numeric ids only).
+    protocol: Option<Vec<PartStats>>,
+    /// Images without depth.
+    without_depth: usize,
+}
+
+#[derive(Serialize)]
+struct PartStats {
+    part: Part,
+    images: usize,
+    objects: usize,
 }
 
 pub fn run(cmd: DatasetCommand) -> Result<()> {
@@ -141,11 +152,29 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
     if let Some(f) = &stats.object_folds {
         println!("object-wise folds {f:?}");
     }
+    println!("colour only {} images (no depth)", stats.without_depth);
+    if let Some(parts) = &stats.protocol {
+        let text: Vec<String> = parts
+            .iter()
+            .map(|p| {
+                format!(
+                    "{} {} images of {} objects",
+                    p.part.name(),
+                    p.images,
+                    p.objects
+                )
+            })
+            .collect();
+        println!(
+            "protocol (object id % 5: 0 test, 1 val) {}",
+            text.join(", ")
+        );
+    }
     Ok(())
 }
 
 fn stats(data: &dyn GraspDataset, args: &StatsArgs) -> Result<Stats> {
-    let (mut positives, mut negatives, mut skipped) = (0, 0, 0);
+    let (mut positives, mut negatives, mut skipped, mut without_depth) = (0, 0, 0, 0);
     let mut unreadable = Vec::new();
     let bar = indicatif::ProgressBar::new(data.len() as u64);
     for i in 0..data.len() {
@@ -154,6 +183,7 @@ fn stats(data: &dyn GraspDataset, args: &StatsArgs) -> Result<Stats> {
                 positives += s.positives.len();
                 negatives += s.negatives.len();
                 skipped += s.skipped_rects;
+                without_depth += usize::from(!s.frame.has_depth());
             }
             Err(e) => {
                 tracing::warn!("{e}");
@@ -180,6 +210,25 @@ fn stats(data: &dyn GraspDataset, args: &StatsArgs) -> Result<Stats> {
             .ok(),
         None => None,
     };
+    let protocol = ids
+        .as_ref()
+        .filter(|ids| ids.iter().all(|id| Part::of_object(id).is_some()))
+        .map(|ids| {
+            Part::ALL
+                .into_iter()
+                .map(|part| {
+                    let of_part: Vec<&String> = ids
+                        .iter()
+                        .filter(|id| Part::of_object(id) == Some(part))
+                        .collect();
+                    PartStats {
+                        part,
+                        images: of_part.len(),
+                        objects: of_part.into_iter().collect::<BTreeSet<_>>().len(),
+                    }
+                })
+                .collect()
+        });
     Ok(Stats {
         kind: data.kind(),
         images: data.len(),
@@ -190,5 +239,7 @@ fn stats(data: &dyn GraspDataset, args: &StatsArgs) -> Result<Stats> {
         objects,
         image_folds,
         object_folds,
+        protocol,
+        without_depth,
     })
 }

@@ -16,9 +16,10 @@ pub struct DetectArgs {
     /// Colour image (PNG or JPEG).
     #[arg(long)]
     pub rgb: PathBuf,
-    /// Depth image: float TIFF in metres, or 16-bit PNG/TIFF in millimetres.
+    /// Depth image: float TIFF in metres, or 16-bit PNG/TIFF in millimetres. Without it (or with
+    /// every pixel a hole) the network sees colour only and no grasp gets a 3D pose.
     #[arg(long)]
-    pub depth: PathBuf,
+    pub depth: Option<PathBuf>,
     /// Camera intrinsics `fx,fy,cx,cy` for 3D grasps; `kinect` for Cornell's camera.
     #[arg(long)]
     pub intrinsics: Option<String>,
@@ -76,14 +77,21 @@ pub fn run(args: DetectArgs) -> Result<()> {
     let rgb = image::open(&args.rgb)
         .with_context(|| format!("reading {}", args.rgb.display()))?
         .to_rgb8();
-    let depth = read_depth(&args.depth)?;
     let intrinsics = args
         .intrinsics
         .as_deref()
         .map(parse_intrinsics)
         .transpose()?;
-    let frame = RgbdFrame::new(rgb, depth, intrinsics)
-        .with_context(|| format!("{} + {}", args.rgb.display(), args.depth.display()))?;
+    let frame = match &args.depth {
+        Some(path) => RgbdFrame::new_or_rgb_only(rgb, read_depth(path)?, intrinsics)
+            .with_context(|| format!("{} + {}", args.rgb.display(), path.display()))?,
+        None => {
+            RgbdFrame::rgb_only(rgb, intrinsics).with_context(|| args.rgb.display().to_string())?
+        }
+    };
+    if args.depth.is_some() && !frame.has_depth() {
+        tracing::warn!("the depth image has no valid pixel: detecting on colour only");
+    }
     let detections = detector.detect(&frame, None);
     if let Some(out) = &args.out {
         save_png_atomic(&overlay(&frame, &detections), out)
@@ -108,6 +116,7 @@ fn print(detector: &Detector, d: &Detections, json: bool) -> Result<()> {
     if json {
         let value = serde_json::json!({
             "model": detector.kind().name(),
+            "inputs": d.inputs,
             "grasps": d.grasps,
             "proposals": d.proposals,
             "times_ms": {
@@ -120,7 +129,12 @@ fn print(detector: &Detector, d: &Detections, json: bool) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(());
     }
-    println!("model {} ({} grasps)", detector.kind(), d.grasps.len());
+    println!(
+        "model {} on {} ({} grasps)",
+        detector.kind(),
+        d.inputs.name(),
+        d.grasps.len()
+    );
     println!("rank      x       y   width  height   angle  score  position (m)");
     for (i, g) in d.grasps.iter().enumerate() {
         let pos = g.pose.map_or("-".to_string(), |p| {

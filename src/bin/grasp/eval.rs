@@ -1,7 +1,7 @@
-use crate::args::{DetectorArgs, SplitArgs};
+use crate::args::{DetectorArgs, PartArgs, SplitArgs};
 use anyhow::Result;
 use clap::Args;
-use grasp_detector::data::{open_dataset, SplitKind};
+use grasp_detector::data::{open_dataset, part_indices, Part, SplitKind};
 use grasp_detector::detector::DetectorConfig;
 use grasp_detector::eval::{evaluate, test_indices, EvalOptions, EvalReport, FoldChoice};
 use grasp_detector::proposals::ProposalMode;
@@ -17,6 +17,8 @@ pub struct EvalArgs {
     pub data: PathBuf,
     #[command(flatten)]
     pub split: SplitArgs,
+    #[command(flatten)]
+    pub part: PartArgs,
     /// Also list every image's result (the JSON always has them).
     #[arg(long)]
     pub per_image: bool,
@@ -36,6 +38,7 @@ struct Output<'a> {
     proposals: ProposalMode,
     crop_size: f64,
     split: Option<FoldChoice>,
+    part: Option<Part>,
     #[serde(flatten)]
     report: &'a EvalReport,
 }
@@ -43,8 +46,14 @@ struct Output<'a> {
 pub fn run(args: EvalArgs) -> Result<()> {
     let split = args.split.choice()?;
     let data = open_dataset(&args.data)?;
-    let indices = test_indices(data.as_ref(), split.as_ref())?;
-    let detector = args.detector.detector(DetectorConfig::default().top_k)?;
+    let indices = match args.part.part {
+        Some(part) => part_indices(data.as_ref(), part)?,
+        None => test_indices(data.as_ref(), split.as_ref())?,
+    };
+    let view = data.view();
+    let detector = args
+        .detector
+        .detector_viewing(DetectorConfig::default().top_k, view)?;
     let bar = indicatif::ProgressBar::new(indices.len() as u64);
     let report = evaluate(
         &detector,
@@ -60,9 +69,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         data: &args.data,
         dataset: data.kind(),
         backend: args.detector.backend.name(),
-        proposals: args.detector.proposals,
+        proposals: args.detector.proposals.unwrap_or(view),
         crop_size: args.detector.crop_size,
         split,
+        part: args.part.part,
         report: &report,
     };
     if args.json {
@@ -86,9 +96,10 @@ fn print_table(o: &Output, per_image: bool) {
             ProposalMode::DepthSegment => format!("depth_segment (at least {} px)", o.crop_size),
         }
     );
-    let images = match &o.split {
-        None => "all images".to_string(),
-        Some(s) => format!(
+    let images = match (&o.split, o.part) {
+        (_, Some(part)) => format!("the protocol's {} objects", part.name()),
+        (None, None) => "all images".to_string(),
+        (Some(s), None) => format!(
             "test images of {}-wise fold {} of {} (seed {})",
             match s.kind {
                 SplitKind::Image => "image",

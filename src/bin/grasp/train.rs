@@ -1,7 +1,7 @@
 use crate::args::{SplitArgs, TrainConfigArgs};
 use anyhow::{Context, Result};
 use clap::Args;
-use grasp_detector::data::open_dataset;
+use grasp_detector::data::{open_dataset, part_indices, Part};
 use grasp_detector::eval::test_indices;
 use grasp_detector::train::{Frames, Progress, Trainer};
 use std::path::PathBuf;
@@ -10,37 +10,73 @@ use std::path::PathBuf;
 pub struct TrainArgs {
     #[command(flatten)]
     pub what: TrainConfigArgs,
-    /// Data set folder (Cornell or Jacquard layout).
+    /// Data set folder (Cornell, Cornell crops or Jacquard layout); repeat to train on several.
+    /// A Cornell-crops set trains on its protocol's training objects and validates on its
+    /// validation objects (object id % 5 == 1); its test objects (id % 5 == 0) are never loaded.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Data set scored every epoch for validation (every image); repeatable.
     #[arg(long)]
-    pub data: PathBuf,
+    pub val_data: Vec<PathBuf>,
     /// Output folder: checkpoint, curves, final model.bpk.
     #[arg(long)]
     pub out: PathBuf,
     /// Continue from the checkpoint in `--out`.
     #[arg(long)]
     pub resume: bool,
-    /// Hold out one fold for validation.
+    /// Hold out one fold of each `--data` set (not Cornell crops) for validation.
     #[command(flatten)]
     pub split: SplitArgs,
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = args.what.config()?;
-    let data = open_dataset(&args.data)?;
     let choice = args.split.choice()?;
-    let (train_idx, val_idx) = match &choice {
-        Some(c) => {
-            let val = test_indices(data.as_ref(), Some(c))?;
-            let train: Vec<usize> = (0..data.len()).filter(|i| !val.contains(i)).collect();
-            (train, val)
-        }
-        None => ((0..data.len()).collect(), Vec::new()),
-    };
     let bar = indicatif::ProgressBar::new_spinner();
-    bar.set_message(format!("loading {} training images", train_idx.len()));
-    let train = Frames::load(data.as_ref(), &train_idx).context("loading training images")?;
-    let val = Frames::load(data.as_ref(), &val_idx).context("loading validation images")?;
+    let mut train = Frames::new();
+    let mut val = Frames::new();
+    for dir in &args.data {
+        let data = open_dataset(dir)?;
+        let (train_idx, val_idx) = if data.kind() == "cornell_crops" {
+            (
+                part_indices(data.as_ref(), Part::Train)?,
+                part_indices(data.as_ref(), Part::Val)?,
+            )
+        } else {
+            match &choice {
+                Some(c) => {
+                    let val = test_indices(data.as_ref(), Some(c))?;
+                    let train: Vec<usize> = (0..data.len()).filter(|i| !val.contains(i)).collect();
+                    (train, val)
+                }
+                None => ((0..data.len()).collect(), Vec::new()),
+            }
+        };
+        bar.set_message(format!(
+            "{}: loading {} training and {} validation images",
+            dir.display(),
+            train_idx.len(),
+            val_idx.len()
+        ));
+        let context = || format!("loading {}", dir.display());
+        train.append(Frames::load(data.as_ref(), &train_idx).with_context(context)?);
+        val.append(Frames::load(data.as_ref(), &val_idx).with_context(context)?);
+    }
+    for dir in &args.val_data {
+        let data = open_dataset(dir)?;
+        let all: Vec<usize> = (0..data.len()).collect();
+        val.append(
+            Frames::load(data.as_ref(), &all)
+                .with_context(|| format!("loading {}", dir.display()))?,
+        );
+    }
     bar.finish_and_clear();
+    tracing::info!(
+        "training on {} images ({} with depth), validating on {}",
+        train.len(),
+        train.with_depth(),
+        val.len()
+    );
     let trainer = Trainer {
         config: config.clone(),
         out: args.out.clone(),

@@ -1,0 +1,327 @@
+//! Grasps checked against depth: where depth shows the object, a grasp's opening is widened to
+//! span the object along it (plus a margin) and centred on it, and a grasp whose centre is off
+//! the object, or whose opening would have to more than double to span it, loses most of its
+//! score, so one that would close on an edge or on the table is not ranked first. Frames without
+//! depth pass unchanged.
+//!
+//! The table is the plane fitted to the depth around the proposal's border: for a plane, 1 / z
+//! is linear in the pixel coordinates, so a least-squares fit of 1 / z over the border pixels
+//! (refitted once without the worst quarter, which drops objects that touch the border) gives
+//! the table's depth under every pixel of the crop, tilted camera or not. A pixel is on an object
+//! where it stands `min_height_m` or more in front of that plane.
+
+use crate::frame::{is_valid_depth, RgbdFrame};
+use crate::geometry::GraspRect;
+use crate::proposals::Proposal;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineConfig {
+    /// Apply the check (frames with depth only).
+    pub enabled: bool,
+    /// Height above the table that counts as object, metres.
+    pub min_height_m: f64,
+    /// Margin added on each side of the object's extent, as a share of that extent.
+    pub margin: f64,
+    /// At least this margin on each side, pixels.
+    pub min_margin_px: f64,
+    /// Score factor of a grasp whose centre is not on an object, or whose opening would have to
+    /// grow past `max_widening` times to span it (an opening along a long object's length).
+    pub off_object_factor: f32,
+    /// Most an opening is widened, as a factor of the network's.
+    pub max_widening: f64,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_height_m: 0.01,
+            margin: 0.1,
+            min_margin_px: 3.0,
+            off_object_factor: 0.25,
+            max_widening: 2.0,
+        }
+    }
+}
+
+impl RefineConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = self.min_height_m.is_finite()
+            && self.min_height_m > 0.0
+            && self.margin.is_finite()
+            && self.margin >= 0.0
+            && self.min_margin_px.is_finite()
+            && self.min_margin_px >= 0.0
+            && self.off_object_factor.is_finite()
+            && (0.0..=1.0).contains(&self.off_object_factor)
+            && self.max_widening.is_finite()
+            && self.max_widening >= 1.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("invalid refine settings: {self:?}"))
+        }
+    }
+}
+
+/// The table plane under one proposal: 1 / z = a u + b v + c.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TablePlane {
+    coef: [f64; 3],
+}
+
+impl TablePlane {
+    /// Fits the plane to the valid depth on the border ring of `proposal` (a ring a tenth of its
+    /// side wide); `None` when too few border pixels have depth.
+    pub fn fit(frame: &RgbdFrame, proposal: &Proposal) -> Option<Self> {
+        let (w, h) = frame.depth.dimensions();
+        let (x0, y0, pw, ph) = proposal.bounds(w, h);
+        if pw < 8 || ph < 8 {
+            return None;
+        }
+        let ring = (pw.min(ph) / 10).max(2);
+        let step = (pw.min(ph) / 80).max(1) as usize;
+        let mut samples = Vec::new();
+        for y in (y0..y0 + ph).step_by(step) {
+            for x in (x0..x0 + pw).step_by(step) {
+                let inner =
+                    x >= x0 + ring && x < x0 + pw - ring && y >= y0 + ring && y < y0 + ph - ring;
+                if inner {
+                    continue;
+                }
+                let z = frame.depth.get_pixel(x, y).0[0];
+                if is_valid_depth(z) {
+                    samples.push([f64::from(x), f64::from(y), 1.0 / f64::from(z)]);
+                }
+            }
+        }
+        let first = Self::least_squares(&samples)?;
+        // Objects reaching the border stand in front of the table: drop the quarter of samples
+        // nearest the camera relative to the first fit (largest 1 / z above the plane).
+        let mut residual: Vec<(f64, [f64; 3])> = samples
+            .iter()
+            .map(|s| (s[2] - first.inverse_depth(s[0], s[1]), *s))
+            .collect();
+        residual.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let keep: Vec<[f64; 3]> = residual[..residual.len() * 3 / 4]
+            .iter()
+            .map(|r| r.1)
+            .collect();
+        Self::least_squares(&keep).or(Some(first))
+    }
+
+    fn least_squares(samples: &[[f64; 3]]) -> Option<Self> {
+        if samples.len() < 12 {
+            return None;
+        }
+        // Normal equations in centred coordinates (well conditioned).
+        let n = samples.len() as f64;
+        let mu = [0, 1].map(|i| samples.iter().map(|s| s[i]).sum::<f64>() / n);
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = nalgebra::Vector3::<f64>::zeros();
+        for s in samples {
+            let v = nalgebra::Vector3::new(s[0] - mu[0], s[1] - mu[1], 1.0);
+            m += v * v.transpose();
+            r += v * s[2];
+        }
+        let sol = m.try_inverse()? * r;
+        let coef = [sol[0], sol[1], sol[2] - sol[0] * mu[0] - sol[1] * mu[1]];
+        coef.iter().all(|c| c.is_finite()).then_some(Self { coef })
+    }
+
+    /// 1 / z of the table under pixel (u, v).
+    fn inverse_depth(&self, u: f64, v: f64) -> f64 {
+        self.coef[0] * u + self.coef[1] * v + self.coef[2]
+    }
+
+    /// Depth of the table under pixel (u, v), metres; `None` where the plane is behind the camera.
+    pub fn depth_at(&self, u: f64, v: f64) -> Option<f64> {
+        let inv = self.inverse_depth(u, v);
+        (inv > 1e-6).then(|| 1.0 / inv)
+    }
+}
+
+/// Whether pixel (x, y) is on an object: its depth `min_height` or more in front of the table.
+fn on_object(
+    frame: &RgbdFrame,
+    plane: &TablePlane,
+    x: f64,
+    y: f64,
+    min_height: f64,
+) -> Option<bool> {
+    let (w, h) = frame.depth.dimensions();
+    if !(x >= 0.0 && y >= 0.0 && x < f64::from(w) && y < f64::from(h)) {
+        return None;
+    }
+    let z = frame.depth.get_pixel(x as u32, y as u32).0[0];
+    if !is_valid_depth(z) {
+        return None;
+    }
+    let table = plane.depth_at(x, y)?;
+    Some(table - f64::from(z) >= min_height)
+}
+
+/// The grasp checked against the object under it (see the module): the rectangle, possibly
+/// widened and moved along its opening, and the factor for its score.
+pub fn refine_grasp(
+    frame: &RgbdFrame,
+    plane: &TablePlane,
+    rect: &GraspRect,
+    config: &RefineConfig,
+) -> (GraspRect, f32) {
+    let (dx, dy) = (rect.angle.cos(), rect.angle.sin());
+    let at = |t: f64| {
+        on_object(
+            frame,
+            plane,
+            rect.x + t * dx,
+            rect.y + t * dy,
+            config.min_height_m,
+        )
+    };
+    // The centre counts as on the object if any pixel of a small cross around it is.
+    let near = (rect.height / 4.0).clamp(1.0, 4.0);
+    let centre_on = [0.0, -near, near].iter().any(|&t| at(t) == Some(true))
+        || [-near, near].iter().any(|&s| {
+            on_object(
+                frame,
+                plane,
+                rect.x - s * dy,
+                rect.y + s * dx,
+                config.min_height_m,
+            ) == Some(true)
+        });
+    if !centre_on {
+        // Without depth at the centre there is nothing to say.
+        return match at(0.0) {
+            None => (*rect, 1.0),
+            Some(_) => (*rect, config.off_object_factor),
+        };
+    }
+    // Walk out along the opening from the centre's object pixels to the object's ends; give up
+    // past three times the opening (the object is longer than any gripper sees here).
+    let start = [0.0, -near, near]
+        .into_iter()
+        .find(|&t| at(t) == Some(true))
+        .unwrap_or(0.0);
+    let limit = (rect.width * 1.5).max(8.0) + start.abs();
+    let walk = |sign: f64| {
+        let mut t = start;
+        let mut last_on = start;
+        let mut misses = 0;
+        while (t - start).abs() < limit {
+            t += sign;
+            match at(t) {
+                Some(true) => {
+                    last_on = t;
+                    misses = 0;
+                }
+                // A hole does not end the object; two pixels of table do.
+                None => {}
+                Some(false) => {
+                    misses += 1;
+                    if misses >= 2 {
+                        return Some(last_on);
+                    }
+                }
+            }
+        }
+        None
+    };
+    let (Some(lo), Some(hi)) = (walk(-1.0), walk(1.0)) else {
+        return (*rect, 1.0);
+    };
+    let extent = hi - lo + 1.0;
+    let margin = (extent * config.margin).max(config.min_margin_px);
+    let needed = extent + 2.0 * margin;
+    if rect.width >= needed && lo - margin >= -rect.width / 2.0 && hi + margin <= rect.width / 2.0 {
+        return (*rect, 1.0);
+    }
+    if needed > rect.width * config.max_widening {
+        return (*rect, config.off_object_factor);
+    }
+    let mid = (lo + hi) / 2.0;
+    let width = rect.width.max(needed);
+    (
+        GraspRect::new(
+            rect.x + mid * dx,
+            rect.y + mid * dy,
+            width,
+            rect.height,
+            rect.angle,
+        ),
+        1.0,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{DepthImage, Intrinsics};
+    use image::{Luma, RgbImage};
+
+    /// A table at 0.8 m with a 60 x 20 px box 5 cm high centred at (100, 80).
+    fn scene() -> RgbdFrame {
+        let depth = DepthImage::from_fn(200, 160, |x, y| {
+            let on = (70..130).contains(&x) && (70..90).contains(&y);
+            Luma([if on { 0.75 } else { 0.8 }])
+        });
+        RgbdFrame::new(RgbImage::new(200, 160), depth, Some(Intrinsics::KINECT)).unwrap()
+    }
+
+    fn proposal() -> Proposal {
+        Proposal {
+            center: [99.5, 79.5],
+            size: 160.0,
+        }
+    }
+
+    #[test]
+    fn the_table_plane_ignores_the_object() {
+        let f = scene();
+        let p = TablePlane::fit(&f, &proposal()).unwrap();
+        assert!((p.depth_at(100.0, 80.0).unwrap() - 0.8).abs() < 1e-6);
+        assert!((p.depth_at(10.0, 150.0).unwrap() - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_narrow_opening_is_widened_and_centred_on_the_object() {
+        let f = scene();
+        let plane = TablePlane::fit(&f, &proposal()).unwrap();
+        // Across the box's short side (vertical opening), 12 px wide and 4 px off its middle.
+        let r = GraspRect::new(110.0, 84.0, 12.0, 10.0, std::f64::consts::FRAC_PI_2);
+        let (out, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
+        assert_eq!(factor, 1.0);
+        assert!((out.y - 79.5).abs() < 1.0, "{out:?}");
+        assert!((out.x - 110.0).abs() < 1e-9);
+        assert!(out.width >= 20.0 + 2.0 * 3.0 - 1e-9, "{out:?}");
+        // A wide enough one, centred, is left alone.
+        let wide = GraspRect::new(100.0, 79.5, 40.0, 10.0, std::f64::consts::FRAC_PI_2);
+        assert_eq!(
+            refine_grasp(&f, &plane, &wide, &RefineConfig::default()).0,
+            wide
+        );
+    }
+
+    #[test]
+    fn an_opening_along_the_length_is_demoted_not_stretched() {
+        let f = scene();
+        let plane = TablePlane::fit(&f, &proposal()).unwrap();
+        // Along the 60 px length with a 20 px opening: it would have to triple.
+        let r = GraspRect::new(100.0, 80.0, 20.0, 10.0, 0.0);
+        let (out, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
+        assert_eq!(out, r);
+        assert_eq!(factor, RefineConfig::default().off_object_factor);
+    }
+
+    #[test]
+    fn a_grasp_off_the_object_loses_its_rank() {
+        let f = scene();
+        let plane = TablePlane::fit(&f, &proposal()).unwrap();
+        let r = GraspRect::new(40.0, 40.0, 30.0, 10.0, 0.0);
+        let (_, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
+        assert_eq!(factor, RefineConfig::default().off_object_factor);
+    }
+}
