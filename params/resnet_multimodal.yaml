@@ -50,6 +50,12 @@ grasp_detector:
     threads: 0
     # Also publish an rgb8 picture of the grasps on "overlay".
     publish_overlay: false
+    # Test-time augmentation: each crop also seen mirrored, turned 90 degrees and at 0.9 scale,
+    # one batch, candidates re-scored by the views that agree (about 3x the inference time).
+    tta: true
+    # With depth: widen an opening that is narrower than the object under it, and demote grasps
+    # whose centre is off the object.
+    refine_openings: true
     # Network interfaces DDS uses (start-up only): loopback (this host only: the safe default,
     # see README "DDS and network interfaces"), all, or a list of interface addresses.
     dds_interfaces: [loopback]

@@ -295,6 +295,19 @@ impl Detector {
                 for ((c, _), pooled) in candidates[start..].iter_mut().zip(pooled) {
                     c.score = pooled.score;
                 }
+                // A regressor gives one grasp a crop: with several views, the best agreed one.
+                if matches!(out, ModelOutput::Regression { .. }) && proposal_views.len() > 1 {
+                    let best = candidates[start..]
+                        .iter()
+                        .enumerate()
+                        .max_by(|a, b| a.1 .0.score.total_cmp(&b.1 .0.score))
+                        .map(|(j, _)| start + j);
+                    if let Some(best) = best {
+                        let kept = candidates[best];
+                        candidates.truncate(start);
+                        candidates.push(kept);
+                    }
+                }
             }
         }
         if self.config.refine.enabled && prepared.has_depth() {

@@ -163,6 +163,16 @@ fn on_object(
     Some(table - f64::from(z) >= min_height)
 }
 
+/// How a walk along the opening from the grasp's centre ended.
+enum Walk {
+    /// At the object's last pixel (offset along the opening).
+    Ends(f64),
+    /// Still on the object at the walk's limit.
+    Goes,
+    /// In holes or out of the frame.
+    Unknown,
+}
+
 /// The grasp checked against the object under it (see the module): the rectangle, possibly
 /// widened and moved along its opening, and the factor for its score.
 pub fn refine_grasp(
@@ -223,15 +233,22 @@ pub fn refine_grasp(
                 Some(false) => {
                     misses += 1;
                     if misses >= 2 {
-                        return Some(last_on);
+                        return Walk::Ends(last_on);
                     }
                 }
             }
         }
-        None
+        if (t - last_on).abs() <= 2.0 {
+            Walk::Goes
+        } else {
+            Walk::Unknown
+        }
     };
-    let (Some(lo), Some(hi)) = (walk(-1.0), walk(1.0)) else {
-        return (*rect, 1.0);
+    let (lo, hi) = match (walk(-1.0), walk(1.0)) {
+        (Walk::Ends(lo), Walk::Ends(hi)) => (lo, hi),
+        // The object runs on past three openings: this opening lies along its length.
+        (Walk::Goes, _) | (_, Walk::Goes) => return (*rect, config.off_object_factor),
+        _ => return (*rect, 1.0),
     };
     let extent = hi - lo + 1.0;
     let margin = (extent * config.margin).max(config.min_margin_px);
@@ -291,7 +308,7 @@ mod tests {
         let f = scene();
         let plane = TablePlane::fit(&f, &proposal()).unwrap();
         // Across the box's short side (vertical opening), 12 px wide and 4 px off its middle.
-        let r = GraspRect::new(110.0, 84.0, 12.0, 10.0, std::f64::consts::FRAC_PI_2);
+        let r = GraspRect::new(110.0, 84.0, 14.0, 10.0, std::f64::consts::FRAC_PI_2);
         let (out, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
         assert_eq!(factor, 1.0);
         assert!((out.y - 79.5).abs() < 1.0, "{out:?}");
@@ -311,6 +328,11 @@ mod tests {
         let plane = TablePlane::fit(&f, &proposal()).unwrap();
         // Along the 60 px length with a 20 px opening: it would have to triple.
         let r = GraspRect::new(100.0, 80.0, 20.0, 10.0, 0.0);
+        let (out, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
+        assert_eq!(out, r);
+        assert_eq!(factor, RefineConfig::default().off_object_factor);
+        // With a 28 px opening the walk finds both ends (72 px needed, more than twice 28).
+        let r = GraspRect::new(100.0, 80.0, 28.0, 10.0, 0.0);
         let (out, factor) = refine_grasp(&f, &plane, &r, &RefineConfig::default());
         assert_eq!(out, r);
         assert_eq!(factor, RefineConfig::default().off_object_factor);

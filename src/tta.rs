@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TtaConfig {
-    /// Run the extra views (off: one view per proposal, as without TTA).
+    /// Run the extra views (off: one view per proposal).
     pub enabled: bool,
     /// Turns of the view, degrees (each one view).
     pub rotations_deg: Vec<f64>,
@@ -24,7 +24,8 @@ pub struct TtaConfig {
 impl Default for TtaConfig {
     fn default() -> Self {
         Self {
-            enabled: false,
+            // On: it wins on every validation set (README, "The models").
+            enabled: true,
             rotations_deg: vec![90.0],
             scales: vec![0.9],
             flip: true,
@@ -162,7 +163,13 @@ mod tests {
     #[test]
     fn views_start_with_the_plain_one() {
         let base = CropWarp::crop([50.0, 40.0], 80.0, 32);
-        let off = views(&base, &TtaConfig::default());
+        let off = views(
+            &base,
+            &TtaConfig {
+                enabled: false,
+                ..TtaConfig::default()
+            },
+        );
         assert_eq!(
             off,
             vec![View {
@@ -170,13 +177,7 @@ mod tests {
                 flip: false
             }]
         );
-        let on = views(
-            &base,
-            &TtaConfig {
-                enabled: true,
-                ..TtaConfig::default()
-            },
-        );
+        let on = views(&base, &TtaConfig::default());
         assert_eq!(
             on[0],
             View {

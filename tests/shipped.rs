@@ -68,3 +68,41 @@ fn shipped_models_grasp_the_real_frames() {
         "weights/ holds {total_bytes} bytes"
     );
 }
+
+/// Every shipped model on the real Cornell crops of `../shared/data/cornell-crops` (colour only,
+/// the whole crop as the proposal): training objects, so a check that the committed weights learnt
+/// real images (60 % or better; the synthetic-only models before them got under 5 %), not an
+/// accuracy figure (README: the test objects).
+#[test]
+fn shipped_models_grasp_real_colour_only_crops() {
+    let data = open_dataset(&real_cornell_dir().join("../cornell-crops")).unwrap();
+    let indices: Vec<usize> = (0..data.len()).collect();
+    for kind in ModelKind::ALL {
+        let device = burn::tensor::Device::flex();
+        let bundle =
+            ModelBundle::load_for_inference(&shipped_bundle_path(kind), Some(kind), &device)
+                .unwrap();
+        let config = DetectorConfig {
+            proposals: ProposalConfig {
+                mode: ProposalMode::Full,
+                ..ProposalConfig::default()
+            },
+            ..DetectorConfig::default()
+        };
+        let detector = Detector::new(bundle, device, config).unwrap();
+        let report = evaluate(
+            &detector,
+            data.as_ref(),
+            &indices,
+            &EvalOptions::default(),
+            |_| {},
+        )
+        .unwrap();
+        let accuracy = report.metric.thresholds[0].accuracy;
+        assert!(
+            accuracy >= 0.6,
+            "{kind}: {:.1} % of 32 crops",
+            accuracy * 100.0
+        );
+    }
+}

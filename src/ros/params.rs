@@ -5,6 +5,8 @@ use super::RosError;
 use crate::detector::DetectorConfig;
 use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
+use crate::refine::RefineConfig;
+use crate::tta::TtaConfig;
 use ros2_client::ParameterValue;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -40,6 +42,10 @@ pub struct NodeParams {
     pub qos_depth: usize,
     pub threads: usize,
     pub publish_overlay: bool,
+    /// Test-time augmentation (mirrored, turned and rescaled views of each crop).
+    pub tta: bool,
+    /// Openings widened to span the object in depth, grasps off it demoted.
+    pub refine_openings: bool,
     /// Addresses of the interfaces DDS may use; `loopback` for this host only, `all` for every one.
     pub dds_interfaces: Vec<String>,
 }
@@ -67,6 +73,8 @@ impl Default for NodeParams {
             qos_depth: 5,
             threads: 0,
             publish_overlay: false,
+            tta: d.tta.enabled,
+            refine_openings: d.refine.enabled,
             dds_interfaces: vec!["loopback".into()],
         }
     }
@@ -96,6 +104,13 @@ fn as_str<'a>(name: &str, v: &'a ParameterValue) -> Result<&'a str, String> {
     match v {
         ParameterValue::String(s) => Ok(s),
         other => Err(format!("`{name}` must be a string, not {other:?}")),
+    }
+}
+
+fn as_bool(name: &str, v: &ParameterValue) -> Result<bool, String> {
+    match v {
+        ParameterValue::Boolean(b) => Ok(*b),
+        other => Err(format!("`{name}` must be a bool, not {other:?}")),
     }
 }
 
@@ -131,6 +146,8 @@ impl NodeParams {
             ("qos_depth", Integer(self.qos_depth as i64)),
             ("threads", Integer(self.threads as i64)),
             ("publish_overlay", Boolean(self.publish_overlay)),
+            ("tta", Boolean(self.tta)),
+            ("refine_openings", Boolean(self.refine_openings)),
             ("dds_interfaces", StringArray(self.dds_interfaces.clone())),
         ]
     }
@@ -166,10 +183,9 @@ impl NodeParams {
             }
             "qos_depth" => next.qos_depth = as_count(name, v)?,
             "threads" => next.threads = as_count(name, v)?,
-            "publish_overlay" => match v {
-                ParameterValue::Boolean(b) => next.publish_overlay = *b,
-                other => return Err(format!("`publish_overlay` must be a bool, not {other:?}")),
-            },
+            "publish_overlay" => next.publish_overlay = as_bool(name, v)?,
+            "tta" => next.tta = as_bool(name, v)?,
+            "refine_openings" => next.refine_openings = as_bool(name, v)?,
             "dds_interfaces" => match v {
                 ParameterValue::StringArray(a) => next.dds_interfaces = a.clone(),
                 ParameterValue::String(s) => next.dds_interfaces = vec![s.clone()],
@@ -223,7 +239,14 @@ impl NodeParams {
             top_k: self.top_k,
             nms_iou: self.nms_iou,
             max_per_proposal: self.max_per_proposal,
-            ..DetectorConfig::default()
+            refine: RefineConfig {
+                enabled: self.refine_openings,
+                ..RefineConfig::default()
+            },
+            tta: TtaConfig {
+                enabled: self.tta,
+                ..TtaConfig::default()
+            },
         }
     }
 

@@ -29,6 +29,7 @@ use crate::preprocess::{
     PreparedFrame, StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
+use crate::tta::TtaConfig;
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{decay::WeightDecayConfig, GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::prelude::*;
@@ -475,6 +476,11 @@ pub fn score(
         DetectorConfig {
             proposals: centre_proposals(augment),
             top_k: 1,
+            // One view: validation every epoch stays cheap.
+            tta: TtaConfig {
+                enabled: false,
+                ..TtaConfig::default()
+            },
             ..DetectorConfig::default()
         },
     )

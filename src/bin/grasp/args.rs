@@ -35,10 +35,11 @@ pub struct DetectorArgs {
     /// demotion of grasps whose centre is off the object).
     #[arg(long)]
     pub no_refine: bool,
-    /// Test-time augmentation: each proposal also seen mirrored, turned 90 degrees (and mirrored)
-    /// and at 0.9 scale, candidates re-scored by the views that agree.
-    #[arg(long)]
-    pub tta: bool,
+    /// Test-time augmentation (on by default): each proposal also seen mirrored, turned 90
+    /// degrees (and mirrored) and at 0.9 scale, candidates re-scored by the views that agree;
+    /// `--tta off` runs one view.
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub tta: String,
     /// Backend to run the network on: fused (our kernels), flex or ndarray (burn).
     #[arg(long, default_value = "fused")]
     pub backend: BackendKind,
@@ -76,7 +77,7 @@ impl DetectorArgs {
                 ..RefineConfig::default()
             },
             tta: TtaConfig {
-                enabled: self.tta,
+                enabled: self.tta == "on",
                 ..TtaConfig::default()
             },
             ..DetectorConfig::default()

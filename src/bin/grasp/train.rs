@@ -84,16 +84,21 @@ pub fn run(args: TrainArgs) -> Result<()> {
         val: (!val.is_empty()).then_some(&val),
         stop_after: None,
     };
-    let batches = train.len().div_ceil(config.batch_size) as u64;
-    let bar = indicatif::ProgressBar::new(batches * config.epochs as u64).with_style(
-        indicatif::ProgressStyle::with_template("{bar:30} epoch {msg} {per_sec} eta {eta}")
-            .expect("valid template"),
+    // Counted in samples, so that the rate shown is samples per second.
+    let samples = train.len() as u64;
+    let batch_size = config.batch_size as u64;
+    let bar = indicatif::ProgressBar::new(samples * config.epochs as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} epoch {msg} {per_sec:.1} samples eta {eta}",
+        )
+        .expect("valid template"),
     );
     let outcome = trainer.run(args.resume, |p| match p {
         Progress::Batch {
             epoch, batch, loss, ..
         } => {
-            bar.set_position(epoch as u64 * batches + batch as u64 + 1);
+            let done = ((batch as u64 + 1) * batch_size).min(samples);
+            bar.set_position(epoch as u64 * samples + done);
             bar.set_message(format!("{}/{} loss {loss:.4}", epoch + 1, config.epochs));
         }
         Progress::Epoch(_) => {}
