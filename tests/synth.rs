@@ -76,3 +76,85 @@ fn same_seed_same_files_and_the_reader_takes_them() {
         .unwrap();
     assert_eq!(bad.status.code(), Some(1));
 }
+
+/// The presets and the flags on top of them are as deterministic as the defaults, and each changes
+/// the files; the held-out preset draws other files than the training one.
+#[test]
+fn variety_presets_are_deterministic_and_readable() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        synth(&out, "11", extra);
+        files(&out)
+    };
+    let plain = run("plain", &[]);
+    let wide = run("wide", &["--variety", "wide"]);
+    assert_eq!(
+        wide,
+        run("wide1", &["--variety", "wide", "--threads", "1"]),
+        "same seed and preset must give byte-identical files"
+    );
+    assert_ne!(wide, plain);
+    let outside = run("outside", &["--variety", "outside"]);
+    assert_ne!(outside, wide);
+    assert_ne!(outside, plain);
+    // A flag given with a preset wins over the preset.
+    let kinect = run("kinect", &["--variety", "wide", "--depth-models", "kinect"]);
+    assert_ne!(kinect, wide);
+    // Naming the default preset changes nothing.
+    assert_eq!(run("cornell", &["--variety", "cornell"]), plain);
+    let mixed = run(
+        "mixed",
+        &[
+            "--object-scale",
+            "0.5",
+            "1.5",
+            "--distractors",
+            "1",
+            "2",
+            "--backgrounds",
+            "wide",
+            "--light-tint",
+            "-0.2",
+            "0.1",
+            "--depth-models",
+            "gaussian,stereo",
+        ],
+    );
+    assert_ne!(mixed, plain);
+
+    for set in ["wide", "outside"] {
+        let out = grasp_bin()
+            .args(["dataset", "stats", "--json"])
+            .arg(dir.path().join(set))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{set}");
+        let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(stats["images"], 6, "{set}");
+        assert!(stats["positives"].as_u64().unwrap() >= 6, "{set}");
+    }
+}
+
+#[test]
+fn bad_variety_flags_name_the_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, values, field) in [
+        ("--object-scale", &["2", "1"][..], "object_scale"),
+        ("--light-tint", &["0.3", "-0.3"][..], "light_tint"),
+        ("--distractors", &["3", "1"][..], "distractors"),
+        ("--exposure", &["0", "1"][..], "exposure"),
+    ] {
+        let out = grasp_bin()
+            .args(["synth", "--images", "2", "--out"])
+            .arg(dir.path().join("x"))
+            .arg(flag)
+            .args(values)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{flag}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(field), "{flag}: {err}");
+    }
+    assert!(!dir.path().join("x").exists(), "a bad config wrote files");
+}

@@ -3,6 +3,8 @@
 
 use super::shapes::{Axis, GraspSpec, Primitive, Profile, Section, Shape, ShapeKind};
 use super::texture::{accent_colour, object_colour, object_pattern, Material};
+use super::variety::{self, Variety};
+use super::SynthConfig;
 use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -256,6 +258,227 @@ fn sample_shape(rng: &mut ChaCha8Rng) -> Shape {
             }
         }
     }
+}
+
+fn standing_cylinder(kind: ShapeKind, radius: f64, height: f64) -> Shape {
+    Shape {
+        kind,
+        parts: vec![Primitive::Cylinder {
+            centre: v3(0.0, 0.0, height / 2.0),
+            radius,
+            half_length: height / 2.0,
+            axis: Axis::Z,
+        }],
+        grasps: vec![GraspSpec::Round {
+            centre: v2(0.0, 0.0),
+            radii: v2(radius, radius),
+            grasp_z: height / 2.0,
+            section: Section::Upright,
+        }],
+    }
+}
+
+/// Shapes the `wide` set mixes in: balls, discs, flat cards and near-cubic blocks.
+fn wide_shape(rng: &mut ChaCha8Rng) -> Shape {
+    match rng.random_range(0..4) {
+        0 => {
+            let r = rng.random_range(0.02..0.07);
+            Shape {
+                kind: ShapeKind::Ball,
+                parts: vec![Primitive::Ellipsoid {
+                    centre: v3(0.0, 0.0, r),
+                    radii: v3(r, r, r),
+                }],
+                grasps: vec![GraspSpec::Round {
+                    centre: v2(0.0, 0.0),
+                    radii: v2(r, r),
+                    grasp_z: r,
+                    section: Section::Ellipse,
+                }],
+            }
+        }
+        1 => {
+            let radius = rng.random_range(0.03..0.08);
+            let height = rng.random_range(0.008..0.035);
+            standing_cylinder(ShapeKind::Disc, radius, height)
+        }
+        2 => {
+            let length = rng.random_range(0.05..0.16);
+            let width = rng.random_range(0.03..(0.1f64).min(length));
+            let height = rng.random_range(0.002..0.008);
+            box_shape(ShapeKind::Card, length, width, height)
+        }
+        _ => {
+            let side = rng.random_range(0.03..0.08);
+            let mut jitter = || side * rng.random_range(0.85..1.15);
+            box_shape(ShapeKind::Block, jitter(), jitter(), jitter())
+        }
+    }
+}
+
+/// Shapes no training set draws: crosses, U shapes, stacked boxes and dumbbells.
+fn outside_shape(rng: &mut ChaCha8Rng) -> Shape {
+    match rng.random_range(0..4) {
+        0 => {
+            let w = rng.random_range(0.02..0.045);
+            let lx = rng.random_range(0.09..0.2);
+            let ly = rng.random_range(0.09..0.2);
+            let h = rng.random_range(0.012..0.05);
+            Shape {
+                kind: ShapeKind::Cross,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(0.0, 0.0, h / 2.0),
+                        half: v3(lx / 2.0, w / 2.0, h / 2.0),
+                    },
+                    Primitive::Box {
+                        centre: v3(0.0, 0.0, h / 2.0),
+                        half: v3(w / 2.0, ly / 2.0, h / 2.0),
+                    },
+                ],
+                // One grasp line per arm, from the crossing outwards.
+                grasps: vec![
+                    along(v2(w / 2.0, 0.0), v2(lx / 2.0, 0.0), w / 2.0, h / 2.0),
+                    along(v2(-lx / 2.0, 0.0), v2(-w / 2.0, 0.0), w / 2.0, h / 2.0),
+                    along(v2(0.0, w / 2.0), v2(0.0, ly / 2.0), w / 2.0, h / 2.0),
+                    along(v2(0.0, -ly / 2.0), v2(0.0, -w / 2.0), w / 2.0, h / 2.0),
+                ],
+            }
+        }
+        1 => {
+            // A base bar along x at the bottom (-y), arms up +y at both ends; the gap between the
+            // arms leaves a finger room.
+            let w = rng.random_range(0.018..0.04);
+            let lx = rng.random_range(3.0 * w + 0.03..0.2);
+            let ly = rng.random_range(0.07..0.18);
+            let h = rng.random_range(0.012..0.05);
+            let base_y = -ly / 2.0 + w / 2.0;
+            let arm_x = lx / 2.0 - w / 2.0;
+            let arm = |x: f64| Primitive::Box {
+                centre: v3(x, w / 2.0, h / 2.0),
+                half: v3(w / 2.0, (ly - w) / 2.0, h / 2.0),
+            };
+            let arm_grasp = |x: f64| along(v2(x, -ly / 2.0 + w), v2(x, ly / 2.0), w / 2.0, h / 2.0);
+            Shape {
+                kind: ShapeKind::UShape,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(0.0, base_y, h / 2.0),
+                        half: v3(lx / 2.0, w / 2.0, h / 2.0),
+                    },
+                    arm(-arm_x),
+                    arm(arm_x),
+                ],
+                grasps: vec![
+                    along(
+                        v2(-lx / 2.0 + w, base_y),
+                        v2(lx / 2.0 - w, base_y),
+                        w / 2.0,
+                        h / 2.0,
+                    ),
+                    arm_grasp(-arm_x),
+                    arm_grasp(arm_x),
+                ],
+            }
+        }
+        2 => {
+            // A narrower box on a box: the fingers close over both, so the section is the
+            // lower box's width and the whole height.
+            let l1: f64 = rng.random_range(0.06..0.2);
+            let w1 = rng.random_range(0.03..(0.09f64).min(0.7 * l1));
+            let h1 = rng.random_range(0.02..0.06);
+            let l2 = l1 * rng.random_range(0.4..0.9);
+            let w2 = w1 * rng.random_range(0.5..0.85);
+            let h2 = rng.random_range(0.015..0.05);
+            let dx = rng.random_range(-1.0..1.0) * (l1 - l2) / 2.0;
+            Shape {
+                kind: ShapeKind::Stack,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(0.0, 0.0, h1 / 2.0),
+                        half: v3(l1 / 2.0, w1 / 2.0, h1 / 2.0),
+                    },
+                    Primitive::Box {
+                        centre: v3(dx, 0.0, h1 + h2 / 2.0),
+                        half: v3(l2 / 2.0, w2 / 2.0, h2 / 2.0),
+                    },
+                ],
+                grasps: vec![along(
+                    v2(-l1 / 2.0, 0.0),
+                    v2(l1 / 2.0, 0.0),
+                    w1 / 2.0,
+                    (h1 + h2) / 2.0,
+                )],
+            }
+        }
+        _ => {
+            // A bar between two cubes; only the bar is graspable.
+            let lb = rng.random_range(0.08..0.18);
+            let wb: f64 = rng.random_range(0.015..0.03);
+            let hb = rng.random_range(0.012..0.025);
+            let side = rng.random_range(1.8 * wb..0.06);
+            let weight = |x: f64| Primitive::Box {
+                centre: v3(x, 0.0, side / 2.0),
+                half: v3(side / 2.0, side / 2.0, side / 2.0),
+            };
+            Shape {
+                kind: ShapeKind::Dumbbell,
+                parts: vec![
+                    Primitive::Box {
+                        centre: v3(0.0, 0.0, hb / 2.0),
+                        half: v3(lb / 2.0, wb / 2.0, hb / 2.0),
+                    },
+                    weight(-(lb + side) / 2.0),
+                    weight((lb + side) / 2.0),
+                ],
+                grasps: vec![along(
+                    v2(-lb / 2.0, 0.0),
+                    v2(lb / 2.0, 0.0),
+                    wb / 2.0,
+                    hb / 2.0,
+                )],
+            }
+        }
+    }
+}
+
+/// Share of `wide` catalogue objects that take one of the added shapes.
+const WIDE_SHAPE_SHARE: f64 = 0.35;
+
+/// Catalogue object `object` (as [`sample_object`] drew it) under `config`'s shape set, size range
+/// and looks. Draws only from `rng`, a stream of its own, and none at all under the defaults, so the
+/// default catalogue stays what it was.
+pub fn vary_object(
+    mut object: CatalogueObject,
+    config: &SynthConfig,
+    rng: &mut ChaCha8Rng,
+) -> CatalogueObject {
+    let cornell_size = object.shape.size();
+    match config.shapes {
+        Variety::Cornell => {}
+        Variety::Wide => {
+            if rng.random_bool(WIDE_SHAPE_SHARE) {
+                object.shape = wide_shape(rng);
+            }
+        }
+        Variety::Outside => object.shape = outside_shape(rng),
+    }
+    if config.object_scale != [1.0, 1.0] {
+        let [lo, hi] = config.object_scale.map(f64::ln);
+        let s = if hi > lo {
+            rng.random_range(lo..hi).exp()
+        } else {
+            lo.exp()
+        };
+        object.shape = object.shape.scaled(s);
+    }
+    let size = object.shape.size();
+    object.material = match config.object_looks {
+        // Patterns are sized to the object: keep them so on a new shape or size.
+        Variety::Cornell => object.material.scaled(size / cornell_size),
+        looks => variety::object_material(looks, rng, size),
+    };
+    object
 }
 
 /// Samples catalogue object `id` from its own RNG.

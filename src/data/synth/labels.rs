@@ -236,6 +236,9 @@ pub fn label_scene(scene: &Scene, surface: &[u8], rng: &mut ChaCha8Rng) -> Vec<O
                     if !drawable(&rect) || surface_at(surface, rect.x, rect.y) != Some(code) {
                         continue;
                     }
+                    if p.clear_of_others && reaches_another(&rect, surface, code) {
+                        continue;
+                    }
                     let axis_angle =
                         axis.and_then(|d| image_direction(camera, thing, &g.centre, &d, g.z));
                     labels.positives.push(rect);
@@ -246,6 +249,25 @@ pub fn label_scene(scene: &Scene, surface: &[u8], rng: &mut ChaCha8Rng) -> Vec<O
             labels
         })
         .collect()
+}
+
+/// Pixels past each plate that the fingers take up, along the opening.
+const FINGER_PX: f64 = 3.0;
+
+/// Whether the rectangle, or the fingers just past its plates, covers an object other than `own`:
+/// probes on a 9 x 5 grid over the rectangle stretched by the fingers.
+fn reaches_another(rect: &GraspRect, surface: &[u8], own: u8) -> bool {
+    let (s, c) = rect.angle.sin_cos();
+    let half_w = rect.width / 2.0 + FINGER_PX;
+    let half_h = rect.height / 2.0;
+    (0..9).any(|i| {
+        let a = -half_w + 2.0 * half_w * i as f64 / 8.0;
+        (0..5).any(|j| {
+            let b = -half_h + 2.0 * half_h * j as f64 / 4.0;
+            let (x, y) = (rect.x + a * c - b * s, rect.y + a * s + b * c);
+            surface_at(surface, x, y).is_some_and(|k| k >= OBJECT_BASE && k != own)
+        })
+    })
 }
 
 /// A wrong-orientation rectangle on the longest elongated part (when the part is longer than the

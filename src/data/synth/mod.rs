@@ -4,6 +4,11 @@
 //!
 //! Every image is a pure function of `(seed, index)`: its RNG is seeded from both, so images can be
 //! made in any order, on any number of threads, and the same config writes byte-identical files.
+//!
+//! The variety settings (object sizes and shapes, distractors, backgrounds, lighting, looks, depth
+//! models) widen the scenes for training (`Variety::Wide`) or move them out of those ranges for
+//! scoring (`Variety::Outside`). At their defaults they draw nothing, so the files stay what they
+//! were; what they add is drawn from RNG streams of its own.
 
 mod camera;
 mod catalogue;
@@ -13,15 +18,18 @@ mod scene;
 mod sensor;
 mod shapes;
 mod texture;
+mod variety;
 
 pub use render::{OBJECT_BASE, SURFACE_BACKGROUND, SURFACE_TABLE};
+pub use sensor::DepthModel;
+pub use variety::Variety;
 
 use super::cornell::{folder_of, write_object_map_lines, write_record, CornellRecord};
 use super::DataError;
 use crate::files::write_atomic;
 use crate::frame::{Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
-use catalogue::{sample_object, CatalogueObject};
+use catalogue::{sample_object, vary_object, CatalogueObject};
 use image::GrayImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -40,6 +48,8 @@ pub const OBJECT_MAP: &str = "cgd_objects.txt";
 
 /// Scenes are redrawn (with a fresh RNG stream) when some object got no drawable positive.
 const MAX_ATTEMPTS: u64 = 8;
+/// Most distractors beside a single object.
+pub const MAX_DISTRACTORS: usize = 8;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default)]
@@ -68,6 +78,37 @@ pub struct SynthConfig {
     pub depth_holes: bool,
     /// Worker threads for `generate`; 0 uses every core.
     pub threads: usize,
+    /// Each catalogue object is this many times its drawn size `[min, max]` (log-uniform, fixed per
+    /// object); the camera then stays far enough back for it to fit 40 % of the frame width.
+    pub object_scale: [f64; 2],
+    /// Catalogue shapes: `cornell` (boxes, cylinders, ellipsoids, L, T, handles, spoons), `wide`
+    /// (a third of them balls, discs, cards or blocks), `outside` (only crosses, U shapes, stacks,
+    /// dumbbells).
+    pub shapes: Variety,
+    /// Catalogue objects' colours, patterns and gloss.
+    pub object_looks: Variety,
+    /// Single-object scenes: other catalogue objects around the centred one, count `[min, max]`.
+    /// They are labelled as multi-object scenes label every object.
+    pub distractors: [usize; 2],
+    /// Drop positives whose rectangle or fingers reach onto another object (always on when a
+    /// scene has distractors).
+    pub clear_grasps: bool,
+    /// Table, floor and wall looks, and (not `cornell`) sometimes a mat on the table.
+    pub backgrounds: Variety,
+    /// Light elevation above the table, degrees `[min, max]`.
+    pub light_elevation_deg: [f64; 2],
+    /// Share of the light that is ambient (the rest comes from the light and casts shadows).
+    pub ambient: [f64; 2],
+    /// Brightness against the auto-exposure keyed on the table top.
+    pub exposure: [f64; 2],
+    /// Colour temperature: the light is `[1 + t, 1, 1 - t]` in RGB (t > 0 warm).
+    pub light_tint: [f64; 2],
+    /// Angular radius of the light, radians: shadow softness.
+    pub light_spread: [f64; 2],
+    /// Depth sensor models, one drawn per image.
+    pub depth_models: Vec<DepthModel>,
+    /// Depth noise at 1 m, metres `[min, max]` (times `depth_noise`).
+    pub depth_sigma_1m: [f64; 2],
 }
 
 impl Default for SynthConfig {
@@ -86,9 +127,43 @@ impl Default for SynthConfig {
             depth_noise: 1.0,
             depth_holes: true,
             threads: 0,
+            object_scale: [1.0, 1.0],
+            shapes: Variety::Cornell,
+            object_looks: Variety::Cornell,
+            distractors: [0, 0],
+            clear_grasps: false,
+            backgrounds: Variety::Cornell,
+            light_elevation_deg: [35.0, 85.0],
+            ambient: [0.3, 0.6],
+            exposure: [0.95, 1.12],
+            light_tint: [-0.06, 0.06],
+            light_spread: [0.02, 0.12],
+            depth_models: vec![DepthModel::Kinect],
+            depth_sigma_1m: [0.001, 0.003],
         }
     }
 }
+
+/// Where a range-valued variety setting may lie.
+struct Bounds {
+    name: &'static str,
+    lo: f64,
+    hi: f64,
+}
+
+const fn bounds(name: &'static str, lo: f64, hi: f64) -> Bounds {
+    Bounds { name, lo, hi }
+}
+
+const OBJECT_SCALE: Bounds = bounds("object_scale", 0.2, 4.0);
+const LIGHT_ELEVATION: Bounds = bounds("light_elevation_deg", 5.0, 90.0);
+const AMBIENT: Bounds = bounds("ambient", 0.0, 0.95);
+const EXPOSURE: Bounds = bounds("exposure", 0.2, 3.0);
+const LIGHT_TINT: Bounds = bounds("light_tint", -0.5, 0.5);
+const LIGHT_SPREAD: Bounds = bounds("light_spread", 0.0, 0.5);
+const DEPTH_SIGMA: Bounds = bounds("depth_sigma_1m", 0.0, 0.05);
+/// Most depth models to draw from.
+const MAX_DEPTH_MODELS: usize = 8;
 
 fn check_range(name: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), String> {
     if r.iter().all(|v| v.is_finite()) && lo <= r[0] && r[0] <= r[1] && r[1] <= hi {
@@ -138,7 +213,43 @@ impl SynthConfig {
                 self.depth_noise
             ));
         }
+        for (b, r) in self.variety_ranges() {
+            check_range(b.name, r, b.lo, b.hi)?;
+        }
+        let [d0, d1] = self.distractors;
+        if d0 > d1 || d1 > MAX_DISTRACTORS {
+            return Err(format!(
+                "distractors must satisfy 0 <= min <= max <= {MAX_DISTRACTORS}, got {:?}",
+                self.distractors
+            ));
+        }
+        if self.depth_models.is_empty() || self.depth_models.len() > MAX_DEPTH_MODELS {
+            return Err(format!(
+                "depth_models must name 1..={MAX_DEPTH_MODELS} models, got {}",
+                self.depth_models.len()
+            ));
+        }
         Ok(())
+    }
+
+    /// The range-valued variety settings with their bounds.
+    fn variety_ranges(&self) -> [(Bounds, [f64; 2]); 7] {
+        [
+            (OBJECT_SCALE, self.object_scale),
+            (LIGHT_ELEVATION, self.light_elevation_deg),
+            (AMBIENT, self.ambient),
+            (EXPOSURE, self.exposure),
+            (LIGHT_TINT, self.light_tint),
+            (LIGHT_SPREAD, self.light_spread),
+            (DEPTH_SIGMA, self.depth_sigma_1m),
+        ]
+    }
+
+    /// Whether catalogue objects differ from the Cornell-like ones (and need their own stream).
+    fn varies_objects(&self) -> bool {
+        self.object_scale != [1.0, 1.0]
+            || self.shapes != Variety::Cornell
+            || self.object_looks != Variety::Cornell
     }
 
     /// The config with every field forced into range, so rendering never panics on a bad one.
@@ -172,6 +283,46 @@ impl SynthConfig {
                 self.depth_noise.clamp(0.0, 10.0)
             } else {
                 d.depth_noise
+            },
+            object_scale: clamp_range(
+                self.object_scale,
+                OBJECT_SCALE.lo,
+                OBJECT_SCALE.hi,
+                d.object_scale,
+            ),
+            light_elevation_deg: clamp_range(
+                self.light_elevation_deg,
+                LIGHT_ELEVATION.lo,
+                LIGHT_ELEVATION.hi,
+                d.light_elevation_deg,
+            ),
+            ambient: clamp_range(self.ambient, AMBIENT.lo, AMBIENT.hi, d.ambient),
+            exposure: clamp_range(self.exposure, EXPOSURE.lo, EXPOSURE.hi, d.exposure),
+            light_tint: clamp_range(self.light_tint, LIGHT_TINT.lo, LIGHT_TINT.hi, d.light_tint),
+            light_spread: clamp_range(
+                self.light_spread,
+                LIGHT_SPREAD.lo,
+                LIGHT_SPREAD.hi,
+                d.light_spread,
+            ),
+            depth_sigma_1m: clamp_range(
+                self.depth_sigma_1m,
+                DEPTH_SIGMA.lo,
+                DEPTH_SIGMA.hi,
+                d.depth_sigma_1m,
+            ),
+            distractors: {
+                let hi = self.distractors[1].min(MAX_DISTRACTORS);
+                [self.distractors[0].min(hi), hi]
+            },
+            depth_models: if self.depth_models.is_empty() {
+                d.depth_models
+            } else {
+                self.depth_models
+                    .iter()
+                    .copied()
+                    .take(MAX_DEPTH_MODELS)
+                    .collect()
             },
             ..self.clone()
         }
@@ -245,9 +396,12 @@ pub struct SynthSummary {
     pub negatives: usize,
 }
 
-/// RNG streams never shared between purposes: the catalogue's and each image attempt's.
+/// RNG streams never shared between purposes: the catalogue's and each image attempt's, and what
+/// the variety settings add to each.
 const DOMAIN_CATALOGUE: u64 = 1;
 const DOMAIN_IMAGE: u64 = 2;
+const DOMAIN_CATALOGUE_VARIETY: u64 = 3;
+const DOMAIN_IMAGE_VARIETY: u64 = 4;
 
 fn rng_for(seed: u64, domain: u64, a: u64, b: u64) -> ChaCha8Rng {
     let mut key = [0u8; 32];
@@ -257,18 +411,20 @@ fn rng_for(seed: u64, domain: u64, a: u64, b: u64) -> ChaCha8Rng {
     ChaCha8Rng::from_seed(key)
 }
 
-fn catalogue_object(seed: u64, id: usize) -> CatalogueObject {
-    sample_object(id, &mut rng_for(seed, DOMAIN_CATALOGUE, id as u64, 0))
+fn catalogue_object(config: &SynthConfig, id: usize) -> CatalogueObject {
+    let object = sample_object(
+        id,
+        &mut rng_for(config.seed, DOMAIN_CATALOGUE, id as u64, 0),
+    );
+    if !config.varies_objects() {
+        return object;
+    }
+    let mut rng = rng_for(config.seed, DOMAIN_CATALOGUE_VARIETY, id as u64, 0);
+    vary_object(object, config, &mut rng)
 }
 
-/// Catalogue ids for one scene, primary first.
-fn choose_objects(config: &SynthConfig, index: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
-    let primary = config.primary_object(index);
-    let n = config.catalogue_len();
-    if !config.multi_object || n == 1 || config.max_objects == 1 {
-        return vec![primary];
-    }
-    let count = rng.random_range(2..=config.max_objects).min(n);
+/// `count - 1` catalogue ids other than `primary`, after it.
+fn with_others(primary: usize, n: usize, count: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
     let mut ids = vec![primary];
     ids.extend(
         rand::seq::index::sample(rng, n - 1, count - 1)
@@ -278,6 +434,31 @@ fn choose_objects(config: &SynthConfig, index: usize, rng: &mut ChaCha8Rng) -> V
     ids
 }
 
+/// Catalogue ids for one scene, primary first. Distractors come from `variety`, the multi-object
+/// draws from `rng` as they always did.
+fn choose_objects(
+    config: &SynthConfig,
+    index: usize,
+    rng: &mut ChaCha8Rng,
+    variety: &mut ChaCha8Rng,
+) -> Vec<usize> {
+    let primary = config.primary_object(index);
+    let n = config.catalogue_len();
+    if !config.multi_object {
+        let [lo, hi] = config.distractors;
+        if hi == 0 || n == 1 {
+            return vec![primary];
+        }
+        let count = 1 + variety.random_range(lo..=hi).min(n - 1);
+        return with_others(primary, n, count, variety);
+    }
+    if n == 1 || config.max_objects == 1 {
+        return vec![primary];
+    }
+    let count = rng.random_range(2..=config.max_objects).min(n);
+    with_others(primary, n, count, rng)
+}
+
 /// Renders image `index` of the data set `config` describes. Deterministic in `(seed, index)` and
 /// the config; a config that fails [`SynthConfig::validate`] is forced into range, never a panic.
 pub fn render_scene(config: &SynthConfig, index: usize) -> SynthScene {
@@ -285,13 +466,14 @@ pub fn render_scene(config: &SynthConfig, index: usize) -> SynthScene {
     let mut attempt = 0;
     loop {
         let mut rng = rng_for(config.seed, DOMAIN_IMAGE, index as u64, attempt);
-        let ids = choose_objects(&config, index, &mut rng);
+        let mut variety = rng_for(config.seed, DOMAIN_IMAGE_VARIETY, index as u64, attempt);
+        let ids = choose_objects(&config, index, &mut rng, &mut variety);
         let objects: Vec<CatalogueObject> = ids
             .iter()
-            .map(|&id| catalogue_object(config.seed, id))
+            .map(|&id| catalogue_object(&config, id))
             .collect();
         let refs: Vec<&CatalogueObject> = objects.iter().collect();
-        let mut scene = scene::sample_scene(&config, &refs, &mut rng);
+        let mut scene = scene::sample_scene(&config, &refs, &mut rng, &mut variety);
         scene.objects.rotate_left(1);
         let ideal = render::render(&scene);
         let labels = labels::label_scene(&scene, &ideal.surface, &mut rng);

@@ -184,13 +184,16 @@ pub fn render(scene: &Scene) -> Render {
                     let w = scene.wall.as_ref().expect("wall hit implies a wall");
                     (&w.material, point, w.normal, SURFACE_BACKGROUND, None)
                 }
-                Surface::TableTop => (
-                    &table.material,
-                    table.pose.to_local(&point),
-                    V3::z(),
-                    SURFACE_TABLE,
-                    None,
-                ),
+                Surface::TableTop => {
+                    let local = table.pose.to_local(&point);
+                    (
+                        table.material_at(&local),
+                        local,
+                        V3::z(),
+                        SURFACE_TABLE,
+                        None,
+                    )
+                }
                 Surface::TableSide(nw) => (
                     &table.material,
                     table.pose.to_local(&point),

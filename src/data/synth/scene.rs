@@ -1,11 +1,17 @@
-//! Sampling one scene: camera pose, table, floor and wall, light, background clutter, and where the
-//! catalogue objects rest on the table.
+//! Sampling one scene: camera pose, table (and a mat on it), floor and wall, light, background
+//! clutter, and where the catalogue objects rest on the table.
+//!
+//! Everything Cornell-like comes from the image's main RNG stream, in the order it always did;
+//! what the variety settings add comes from a second stream, and only when a setting asks for it.
 
 use super::camera::{Camera, HEIGHT, WIDTH};
 use super::catalogue::CatalogueObject;
+use super::sensor::DepthModel;
 use super::shapes::{Primitive, Shape, ShapeKind};
 use super::texture::{hsv, Material, Pattern, Rgb};
+use super::variety::{self, Variety};
 use super::SynthConfig;
+use crate::frame::Intrinsics;
 use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -59,6 +65,8 @@ pub struct Table {
     pub half: Vector2<f64>,
     pub thickness: f64,
     pub material: Material,
+    /// A second, flat surface lying on the top.
+    pub mat: Option<Mat>,
 }
 
 impl Table {
@@ -66,6 +74,33 @@ impl Table {
     pub fn holds(&self, p: &V3, margin: f64) -> bool {
         let l = self.pose.to_local(p);
         l.x.abs() <= self.half.x - margin && l.y.abs() <= self.half.y - margin
+    }
+
+    /// The material at a point of the top, in the table's frame.
+    pub fn material_at(&self, local: &V3) -> &Material {
+        match &self.mat {
+            Some(m) if m.covers(local) => &m.material,
+            _ => &self.material,
+        }
+    }
+}
+
+/// A placemat, sheet or board on the table: a rectangle of no thickness (it reads as table in depth
+/// and in the surface codes), in the table's frame.
+#[derive(Debug, Clone)]
+pub struct Mat {
+    pub centre: Vector2<f64>,
+    pub half: Vector2<f64>,
+    /// Turn from the table's axes.
+    pub yaw: f64,
+    pub material: Material,
+}
+
+impl Mat {
+    fn covers(&self, local: &V3) -> bool {
+        let (s, c) = self.yaw.sin_cos();
+        let (dx, dy) = (local.x - self.centre.x, local.y - self.centre.y);
+        (c * dx + s * dy).abs() <= self.half.x && (-s * dx + c * dy).abs() <= self.half.y
     }
 }
 
@@ -98,6 +133,7 @@ pub struct SensorParams {
     /// Depth noise sigma at 1 m (metres); grows with the square of depth.
     pub depth_sigma_1m: f64,
     pub depth_holes: bool,
+    pub depth_model: DepthModel,
     pub noise_seed: u32,
 }
 
@@ -114,6 +150,8 @@ pub struct LabelParams {
     pub end_margin: f64,
     /// Orientation of the first of the openings on round objects.
     pub round_offset: f64,
+    /// Drop positives whose rectangle (plates included) reaches onto another labelled object.
+    pub clear_of_others: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -235,6 +273,34 @@ fn wall_material(rng: &mut ChaCha8Rng) -> Material {
     m
 }
 
+/// Replaces the Cornell table, floor and wall looks with `style`'s, and maybe lays a mat on the
+/// table near the point under the image centre.
+fn restyle_background(
+    style: Variety,
+    rng: &mut ChaCha8Rng,
+    table: &mut Table,
+    floor: &mut Material,
+    wall: &mut Option<Wall>,
+) {
+    table.material = variety::table_material(style, rng);
+    *floor = variety::floor_material(style, rng);
+    if let Some(w) = wall {
+        w.material = variety::wall_material(style, rng);
+    }
+    if rng.random_bool(variety::mat_share(style)) {
+        let aim = table.pose.to_local(&V3::zeros());
+        table.mat = Some(Mat {
+            centre: Vector2::new(
+                aim.x + rng.random_range(-0.2..0.2),
+                aim.y + rng.random_range(-0.2..0.2),
+            ),
+            half: Vector2::new(rng.random_range(0.1..0.35), rng.random_range(0.08..0.3)),
+            yaw: rng.random_range(-0.4..0.4),
+            material: variety::table_material(style, rng),
+        });
+    }
+}
+
 /// Projects the corners of a shape's bounding box: `[u0, v0, u1, v1]`, or `None` if any is behind
 /// the camera.
 pub fn image_bounds(camera: &Camera, shape: &Shape, pose: &Pose) -> Option<[f64; 4]> {
@@ -276,8 +342,9 @@ fn on_table(table: &Table, shape: &Shape, pose: &Pose) -> bool {
         .all(|&(x, y)| table.holds(&pose.to_world(&V3::new(x, y, 0.0)), 0.01))
 }
 
-/// Puts `objects` on the table: the first near the image centre (single-object scenes), or all of
-/// them spread over the visible table without touching each other in the world or in the image.
+/// Puts `objects` on the table: the first near the image centre (single-object scenes; any others
+/// are distractors spread around it), or all of them spread over the visible table, never touching
+/// each other in the world or in the image. Objects after the first that find no room are left out.
 fn place_objects(
     rng: &mut ChaCha8Rng,
     camera: &Camera,
@@ -293,7 +360,7 @@ fn place_objects(
         let radius = shape.footprint_radius();
         let mut found = None;
         for _ in 0..60 {
-            let (u, v) = if spread {
+            let (u, v) = if spread || n > 0 {
                 (rng.random_range(70.0..570.0), rng.random_range(60.0..420.0))
             } else {
                 let mut off = || {
@@ -431,13 +498,50 @@ fn place_clutter(
     clutter
 }
 
-/// Samples everything but the per-pixel work. `objects` are the catalogue objects to show.
+/// Camera distances below which `objects` would not fit the frame: the widest footprint spans at
+/// most `FIT_WIDTH` of the image width, and the tallest top stays this far below the camera.
+const FIT_WIDTH: f64 = 0.4;
+const FIT_CLEARANCE_M: f64 = 0.25;
+
+fn fitting_distance(objects: &[&CatalogueObject]) -> f64 {
+    objects
+        .iter()
+        .map(|o| {
+            let across = 2.0 * o.shape.footprint_radius() * Intrinsics::KINECT.fx
+                / (FIT_WIDTH * WIDTH as f64);
+            across.max(o.shape.bounds().1.z + FIT_CLEARANCE_M)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// A draw `d` of `[lo, hi]` moved into `[need, hi]` (same place, proportionally), so rescaled
+/// objects keep the configured camera range wherever they fit it; `hi` when nothing fits.
+fn fit_distance(d: f64, [lo, hi]: [f64; 2], need: f64) -> f64 {
+    if need <= lo {
+        d
+    } else if need >= hi {
+        hi
+    } else {
+        need + (d - lo) / (hi - lo) * (hi - need)
+    }
+}
+
+/// Samples everything but the per-pixel work. `objects` are the catalogue objects to show. `rng`
+/// draws what the Cornell-like scene always drew; `variety` draws only what widened settings add.
 pub fn sample_scene(
     config: &SynthConfig,
     objects: &[&CatalogueObject],
     rng: &mut ChaCha8Rng,
+    variety: &mut ChaCha8Rng,
 ) -> Scene {
-    let distance = range(rng, config.camera_distance_m);
+    let mut distance = range(rng, config.camera_distance_m);
+    if config.object_scale != [1.0, 1.0] {
+        distance = fit_distance(
+            distance,
+            config.camera_distance_m,
+            fitting_distance(objects),
+        );
+    }
     let tilt = range(rng, config.tilt_deg).to_radians();
     let roll = rng.random_range(-1.0..=1.0) * config.max_roll_deg.to_radians();
     let heading = rng.random_range(0.0..TAU);
@@ -459,7 +563,7 @@ pub fn sample_scene(
         position: V3::zeros(),
         yaw: table_yaw,
     };
-    let table = Table {
+    let mut table = Table {
         pose: Pose {
             position: -table_pose.dir_to_world(&V3::new(offset.x, offset.y, 0.0)),
             yaw: table_yaw,
@@ -467,11 +571,12 @@ pub fn sample_scene(
         half,
         thickness: rng.random_range(0.01..0.05),
         material: table_material(rng),
+        mat: None,
     };
     let floor_z = -(table.thickness + rng.random_range(0.0..0.8));
-    let floor = floor_material(rng);
+    let mut floor = floor_material(rng);
     let toward = V3::new(heading.cos(), heading.sin(), 0.0);
-    let wall = rng.random_bool(0.7).then(|| {
+    let mut wall = rng.random_bool(0.7).then(|| {
         let far_edge = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
             .iter()
             .map(|&(sx, sy)| {
@@ -487,11 +592,21 @@ pub fn sample_scene(
             material: wall_material(rng),
         }
     });
+    if config.backgrounds != Variety::Cornell {
+        // The Cornell looks were drawn all the same, so the rest of the scene stays as it was.
+        restyle_background(
+            config.backgrounds,
+            variety,
+            &mut table,
+            &mut floor,
+            &mut wall,
+        );
+    }
 
-    let elevation = rng.random_range(35f64..85.0).to_radians();
+    let elevation = range(rng, config.light_elevation_deg).to_radians();
     let azimuth = rng.random_range(0.0..TAU);
-    let ambient = rng.random_range(0.3..0.6);
-    let tint = rng.random_range(-0.06..0.06);
+    let ambient = range(rng, config.ambient);
+    let tint = range(rng, config.light_tint);
     let light = Light {
         direction: V3::new(
             elevation.cos() * azimuth.cos(),
@@ -501,10 +616,10 @@ pub fn sample_scene(
         ambient,
         diffuse: 1.0 - ambient,
         colour: [1.0 + tint, 1.0, 1.0 - tint],
-        spread: rng.random_range(0.02..0.12),
+        spread: range(rng, config.light_spread),
     };
     // Auto-exposure keyed on the table top, which fills most of a Cornell frame.
-    let exposure = rng.random_range(0.95..1.12) / (ambient + (1.0 - ambient) * elevation.sin());
+    let exposure = range(rng, config.exposure) / (ambient + (1.0 - ambient) * elevation.sin());
 
     let placed = place_objects(
         rng,
@@ -515,12 +630,18 @@ pub fn sample_scene(
         config.centre_offset_px,
     );
     let clutter = place_clutter(rng, &camera, &table, floor_z, wall.as_ref(), &placed);
+    let depth_model = match config.depth_models.as_slice() {
+        [] => DepthModel::Kinect,
+        [only] => *only,
+        many => many[variety.random_range(0..many.len())],
+    };
     let sensor = SensorParams {
         colour_noise: rng.random_range(1.5..5.0) / 255.0,
         blur: rng.random_bool(0.7),
         vignetting: rng.random_range(0.0..0.25),
-        depth_sigma_1m: config.depth_noise * rng.random_range(0.001..0.003),
+        depth_sigma_1m: config.depth_noise * range(rng, config.depth_sigma_1m),
         depth_holes: config.depth_holes,
+        depth_model,
         noise_seed: rng.random(),
     };
     let labels = LabelParams {
@@ -530,6 +651,7 @@ pub fn sample_scene(
         spacing: rng.random_range(0.75..0.9),
         end_margin: rng.random_range(0.55..0.9),
         round_offset: rng.random_range(0.0..PI / 4.0),
+        clear_of_others: config.clear_grasps || (!config.multi_object && placed.len() > 1),
     };
     Scene {
         camera,

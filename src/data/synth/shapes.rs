@@ -157,6 +157,31 @@ fn intersect_ellipsoid(o: &V3, d: &V3, centre: &V3, radii: &V3) -> Option<Hit> {
 }
 
 impl Primitive {
+    /// The solid `s` times the size about the object's origin (still resting on z = 0).
+    pub fn scaled(&self, s: f64) -> Self {
+        match *self {
+            Primitive::Box { centre, half } => Primitive::Box {
+                centre: centre * s,
+                half: half * s,
+            },
+            Primitive::Cylinder {
+                centre,
+                radius,
+                half_length,
+                axis,
+            } => Primitive::Cylinder {
+                centre: centre * s,
+                radius: radius * s,
+                half_length: half_length * s,
+                axis,
+            },
+            Primitive::Ellipsoid { centre, radii } => Primitive::Ellipsoid {
+                centre: centre * s,
+                radii: radii * s,
+            },
+        }
+    }
+
     pub fn intersect(&self, o: &V3, d: &V3) -> Option<Hit> {
         match self {
             Primitive::Box { centre, half } => intersect_box(o, d, centre, half),
@@ -238,6 +263,44 @@ pub enum GraspSpec {
 }
 
 impl GraspSpec {
+    /// The grasps of the solid scaled by `s`.
+    pub fn scaled(&self, s: f64) -> Self {
+        match *self {
+            GraspSpec::Along {
+                from,
+                to,
+                half_width,
+                profile,
+                grasp_z,
+                section,
+            } => GraspSpec::Along {
+                from: from * s,
+                to: to * s,
+                half_width: half_width * s,
+                profile: match profile {
+                    Profile::Constant => Profile::Constant,
+                    Profile::Ellipse { centre, semi } => Profile::Ellipse {
+                        centre: centre * s,
+                        semi: semi * s,
+                    },
+                },
+                grasp_z: grasp_z * s,
+                section,
+            },
+            GraspSpec::Round {
+                centre,
+                radii,
+                grasp_z,
+                section,
+            } => GraspSpec::Round {
+                centre: centre * s,
+                radii: radii * s,
+                grasp_z: grasp_z * s,
+                section,
+            },
+        }
+    }
+
     /// Half the part's width across the line at `point` (a point on the line), for `Along`.
     pub fn half_width_at(&self, point: &Vector2<f64>) -> f64 {
         match self {
@@ -268,6 +331,16 @@ pub enum ShapeKind {
     TShape,
     Handle,
     Spoon,
+    // Kinds only the `wide` shape set draws.
+    Ball,
+    Disc,
+    Card,
+    Block,
+    // Kinds only the `outside` shape set draws: held out of every training range.
+    Cross,
+    UShape,
+    Stack,
+    Dumbbell,
 }
 
 impl ShapeKind {
@@ -281,6 +354,14 @@ impl ShapeKind {
             ShapeKind::TShape => "t_shape",
             ShapeKind::Handle => "handle",
             ShapeKind::Spoon => "spoon",
+            ShapeKind::Ball => "ball",
+            ShapeKind::Disc => "disc",
+            ShapeKind::Card => "card",
+            ShapeKind::Block => "block",
+            ShapeKind::Cross => "cross",
+            ShapeKind::UShape => "u_shape",
+            ShapeKind::Stack => "stack",
+            ShapeKind::Dumbbell => "dumbbell",
         }
     }
 }
@@ -294,6 +375,15 @@ pub struct Shape {
 }
 
 impl Shape {
+    /// The same object `s` times the size.
+    pub fn scaled(&self, s: f64) -> Self {
+        Self {
+            kind: self.kind,
+            parts: self.parts.iter().map(|p| p.scaled(s)).collect(),
+            grasps: self.grasps.iter().map(|g| g.scaled(s)).collect(),
+        }
+    }
+
     /// Nearest hit over all parts.
     pub fn intersect(&self, o: &V3, d: &V3) -> Option<Hit> {
         self.parts

@@ -1,3 +1,6 @@
+//! Unit tests of the synthetic generator: determinism, labels on their objects, the variety settings
+//! and presets, validation, and the writer round trip.
+
 use super::*;
 use crate::data::cornell::CornellDataset;
 use crate::data::GraspDataset;
@@ -184,8 +187,8 @@ fn catalogue_objects_keep_their_looks_across_images() {
         ),
         (0, 0, 1)
     );
-    let a = catalogue_object(5, 1);
-    assert_eq!(a, catalogue_object(5, 1));
+    let a = catalogue_object(&c, 1);
+    assert_eq!(a, catalogue_object(&c, 1));
     let scene = render_scene(&c, 5);
     assert_eq!(scene.objects[0].catalogue_id, 1);
     assert_eq!(scene.objects[0].name, a.shape.kind.name());
@@ -319,4 +322,479 @@ fn bad_configs_are_errors_not_panics() {
         0,
     );
     assert!(!scene.positives.is_empty());
+}
+
+/// FNV-1a over a scene's pixels and rectangles: a fingerprint that does not depend on any encoder.
+fn fingerprint(scene: &SynthScene) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    eat(scene.frame.rgb.as_raw());
+    for d in scene.frame.depth.as_raw() {
+        eat(&d.to_bits().to_le_bytes());
+    }
+    for r in scene.positives.iter().chain(&scene.negatives) {
+        for v in [r.x, r.y, r.width, r.height, r.angle] {
+            eat(&v.to_bits().to_le_bytes());
+        }
+    }
+    h
+}
+
+/// The defaults draw exactly what the generator drew before the variety settings existed (these
+/// values are the earlier generator's, checked against its files byte for byte).
+#[test]
+fn default_scenes_are_the_earlier_generators() {
+    assert_eq!(fingerprint(&render_scene(&config(8, 3), 5)), GOLDEN_SINGLE);
+    assert_eq!(fingerprint(&render_scene(&multi(6, 5), 2)), GOLDEN_MULTI);
+    // Naming the Cornell preset changes nothing.
+    let named = config(8, 3).with_variety(Variety::Cornell);
+    assert_eq!(fingerprint(&render_scene(&named, 5)), GOLDEN_SINGLE);
+}
+
+const GOLDEN_SINGLE: u64 = 9_809_992_685_912_063_917;
+const GOLDEN_MULTI: u64 = 16_107_587_400_385_642_566;
+
+/// One non-default value per variety setting.
+fn each_setting() -> Vec<(&'static str, SynthConfig)> {
+    let c = || SynthConfig {
+        catalogue_size: Some(4),
+        ..config(4, 21)
+    };
+    vec![
+        (
+            "object_scale",
+            SynthConfig {
+                object_scale: [1.5, 1.8],
+                ..c()
+            },
+        ),
+        (
+            "shapes",
+            SynthConfig {
+                shapes: Variety::Outside,
+                ..c()
+            },
+        ),
+        (
+            "object_looks",
+            SynthConfig {
+                object_looks: Variety::Wide,
+                ..c()
+            },
+        ),
+        (
+            "distractors",
+            SynthConfig {
+                distractors: [2, 2],
+                ..c()
+            },
+        ),
+        (
+            "backgrounds",
+            SynthConfig {
+                backgrounds: Variety::Wide,
+                ..c()
+            },
+        ),
+        (
+            "light_elevation_deg",
+            SynthConfig {
+                light_elevation_deg: [10.0, 20.0],
+                ..c()
+            },
+        ),
+        (
+            "ambient",
+            SynthConfig {
+                ambient: [0.05, 0.1],
+                ..c()
+            },
+        ),
+        (
+            "exposure",
+            SynthConfig {
+                exposure: [1.5, 1.6],
+                ..c()
+            },
+        ),
+        (
+            "light_tint",
+            SynthConfig {
+                light_tint: [0.2, 0.3],
+                ..c()
+            },
+        ),
+        (
+            "light_spread",
+            SynthConfig {
+                light_spread: [0.3, 0.4],
+                ..c()
+            },
+        ),
+        (
+            "depth_models gaussian",
+            SynthConfig {
+                depth_models: vec![DepthModel::Gaussian],
+                ..c()
+            },
+        ),
+        (
+            "depth_models stereo",
+            SynthConfig {
+                depth_models: vec![DepthModel::Stereo],
+                ..c()
+            },
+        ),
+        (
+            "depth_models tof",
+            SynthConfig {
+                depth_models: vec![DepthModel::Tof],
+                ..c()
+            },
+        ),
+        (
+            "depth_sigma_1m",
+            SynthConfig {
+                depth_sigma_1m: [0.008, 0.01],
+                ..c()
+            },
+        ),
+        ("wide", c().with_variety(Variety::Wide)),
+        ("outside", c().with_variety(Variety::Outside)),
+    ]
+}
+
+#[test]
+fn every_variety_setting_changes_the_scene_and_stays_deterministic() {
+    let base = SynthConfig {
+        catalogue_size: Some(4),
+        ..config(4, 21)
+    };
+    let plain = render_scene(&base, 1);
+    for (name, c) in each_setting() {
+        assert!(c.validate().is_ok(), "{name}: {:?}", c.validate());
+        let a = render_scene(&c, 1);
+        assert!(
+            same_image(&a, &render_scene(&c, 1)),
+            "{name} is not deterministic"
+        );
+        assert!(!same_image(&a, &plain), "{name} changed nothing");
+        assert!(!a.positives.is_empty(), "{name}: no positive");
+    }
+}
+
+#[test]
+fn bad_variety_ranges_are_rejected_by_name() {
+    let c = || config(2, 0);
+    for (field, bad) in [
+        (
+            "object_scale",
+            SynthConfig {
+                object_scale: [2.0, 1.0],
+                ..c()
+            },
+        ),
+        (
+            "object_scale",
+            SynthConfig {
+                object_scale: [0.0, 1.0],
+                ..c()
+            },
+        ),
+        (
+            "light_elevation_deg",
+            SynthConfig {
+                light_elevation_deg: [30.0, 120.0],
+                ..c()
+            },
+        ),
+        (
+            "ambient",
+            SynthConfig {
+                ambient: [f64::NAN, 0.5],
+                ..c()
+            },
+        ),
+        (
+            "exposure",
+            SynthConfig {
+                exposure: [0.0, 1.0],
+                ..c()
+            },
+        ),
+        (
+            "light_tint",
+            SynthConfig {
+                light_tint: [0.3, -0.3],
+                ..c()
+            },
+        ),
+        (
+            "light_spread",
+            SynthConfig {
+                light_spread: [-0.1, 0.1],
+                ..c()
+            },
+        ),
+        (
+            "depth_sigma_1m",
+            SynthConfig {
+                depth_sigma_1m: [0.0, 1.0],
+                ..c()
+            },
+        ),
+        (
+            "distractors",
+            SynthConfig {
+                distractors: [3, 1],
+                ..c()
+            },
+        ),
+        (
+            "distractors",
+            SynthConfig {
+                distractors: [0, MAX_DISTRACTORS + 1],
+                ..c()
+            },
+        ),
+        (
+            "depth_models",
+            SynthConfig {
+                depth_models: Vec::new(),
+                ..c()
+            },
+        ),
+    ] {
+        let err = bad.validate().unwrap_err();
+        assert!(err.starts_with(field), "{field}: {err}");
+        // Rendering forces it into range instead.
+        assert!(!render_scene(&bad, 0).positives.is_empty(), "{field}");
+    }
+}
+
+/// Mean opening and largest bounding-box side (pixels) of the primary objects of `c`'s images.
+fn primary_sizes(c: &SynthConfig) -> (f64, f64) {
+    let (mut widths, mut sides) = (Vec::new(), Vec::new());
+    for i in 0..c.images {
+        let scene = render_scene(c, i);
+        let primary = scene.objects.last().unwrap();
+        widths.extend(primary.positives.iter().map(|r| r.width));
+        let b = primary.bbox;
+        sides.push((b[2] - b[0]).max(b[3] - b[1]));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    (mean(&widths), mean(&sides))
+}
+
+#[test]
+fn object_scale_sets_the_size_in_pixels() {
+    let at = |s: f64| SynthConfig {
+        object_scale: [s, s],
+        ..config(4, 31)
+    };
+    let (small_w, small_side) = primary_sizes(&at(0.5));
+    let (large_w, large_side) = primary_sizes(&at(2.0));
+    assert!(
+        small_w * 1.5 < large_w && small_side * 2.0 < large_side,
+        "openings {small_w:.0} vs {large_w:.0}, sides {small_side:.0} vs {large_side:.0} px"
+    );
+    // Large objects still fit: the camera backs off rather than cropping them.
+    assert!(large_side < 0.6 * 640.0, "side {large_side:.0} px");
+}
+
+/// Pixels showing labelled objects, and how many objects.
+fn object_pixels(scene: &SynthScene) -> usize {
+    scene
+        .surface
+        .as_raw()
+        .iter()
+        .filter(|&&c| c >= OBJECT_BASE)
+        .count()
+}
+
+/// Whether a rectangle (and 3 px past each plate) covers another object than `own`.
+fn covers_another(scene: &SynthScene, r: &GraspRect, own: usize) -> bool {
+    let (s, c) = r.angle.sin_cos();
+    (0..=10).any(|i| {
+        let a = (i as f64 / 10.0 - 0.5) * (r.width + 6.0);
+        (0..=4).any(|j| {
+            let b = (j as f64 / 4.0 - 0.5) * r.height;
+            let (x, y) = (r.x + a * c - b * s, r.y + a * s + b * c);
+            x >= 0.0
+                && y >= 0.0
+                && scene
+                    .object_at(x.round() as u32, y.round() as u32)
+                    .is_some_and(|k| k != own)
+        })
+    })
+}
+
+#[test]
+fn distractors_add_labelled_objects_clear_of_each_others_grasps() {
+    let plain = SynthConfig {
+        catalogue_size: Some(6),
+        ..config(4, 17)
+    };
+    let busy = SynthConfig {
+        distractors: [2, 3],
+        ..plain.clone()
+    };
+    let (mut before, mut after, mut objects) = (0, 0, 0);
+    for index in 0..4 {
+        let a = render_scene(&plain, index);
+        let b = render_scene(&busy, index);
+        before += object_pixels(&a);
+        after += object_pixels(&b);
+        objects += b.objects.len();
+        // The centred object is still the image's object, last as the object map wants it.
+        assert_eq!(
+            b.objects.last().unwrap().catalogue_id,
+            plain.primary_object(index)
+        );
+        let [u, v] = b.objects.last().unwrap().centre;
+        assert!((u - 319.5).abs() <= 50.5 && (v - 239.5).abs() <= 50.5);
+        for (i, o) in b.objects.iter().enumerate() {
+            assert!(!o.positives.is_empty(), "object {i} of image {index}");
+            for r in &o.positives {
+                assert!(
+                    !covers_another(&b, r, i),
+                    "{r:?} of object {i} reaches another"
+                );
+            }
+        }
+    }
+    assert!(
+        objects >= 4 + 2 * 4 - 2,
+        "only {objects} objects in 4 images"
+    );
+    assert!(
+        after > before + before / 2,
+        "object pixels {before} -> {after}"
+    );
+}
+
+/// Positives of wide and held-out scenes sit on their object (centre pixel) and reach no other.
+#[test]
+fn wide_and_outside_labels_stay_on_their_objects() {
+    for v in [Variety::Wide, Variety::Outside] {
+        for multi_object in [false, true] {
+            let c = SynthConfig {
+                multi_object,
+                catalogue_size: Some(6),
+                ..config(3, 41)
+            }
+            .with_variety(v);
+            for index in 0..3 {
+                let scene = render_scene(&c, index);
+                assert!(!scene.negatives.is_empty(), "{v:?} {index}");
+                for (i, o) in scene.objects.iter().enumerate() {
+                    assert!(!o.positives.is_empty(), "{v:?} image {index} object {i}");
+                    for r in &o.positives {
+                        let at = scene.object_at(r.x.round() as u32, r.y.round() as u32);
+                        assert_eq!(at, Some(i), "{v:?}: {r:?} is off object {i}");
+                        assert!(
+                            !covers_another(&scene, r, i),
+                            "{v:?}: {r:?} reaches another"
+                        );
+                        assert!((15.0..=30.0).contains(&r.height) && r.width > 4.0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn depth_models_leave_their_marks() {
+    let with = |m: DepthModel| SynthConfig {
+        depth_models: vec![m],
+        ..config(2, 8)
+    };
+    let holes = |m: DepthModel| {
+        let s = render_scene(&with(m), 0);
+        s.frame
+            .depth
+            .as_raw()
+            .iter()
+            .filter(|d| !d.is_finite())
+            .count()
+    };
+    let kinect = holes(DepthModel::Kinect);
+    // Gaussian noise makes no holes; stereo makes more than the Kinect, on blank table.
+    assert!(holes(DepthModel::Gaussian) < kinect, "{kinect}");
+    assert!(holes(DepthModel::Stereo) > kinect, "{kinect}");
+    // Every model keeps depth near the truth where it has any.
+    for m in DepthModel::ALL {
+        let noisy = render_scene(&with(m), 0);
+        let exact = render_scene(
+            &SynthConfig {
+                depth_noise: 0.0,
+                depth_holes: false,
+                ..with(m)
+            },
+            0,
+        );
+        let (mut n, mut far) = (0, 0);
+        for (a, b) in noisy
+            .frame
+            .depth
+            .as_raw()
+            .iter()
+            .zip(exact.frame.depth.as_raw())
+        {
+            if a.is_finite() && b.is_finite() {
+                n += 1;
+                far += usize::from((a - b).abs() > 0.05);
+            }
+        }
+        assert!(
+            n > 640 * 480 / 3 && far < n / 50,
+            "{}: {far} of {n} off",
+            m.name()
+        );
+    }
+}
+
+/// Every drawn image keeps its labels through the writer and the Cornell reader, new shape names
+/// included, and wide files do not depend on the thread count.
+#[test]
+fn wide_sets_round_trip_and_do_not_depend_on_threads() {
+    let c = SynthConfig {
+        threads: 2,
+        catalogue_size: Some(3),
+        ..config(3, 13)
+    }
+    .with_variety(Variety::Wide);
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let summary = generate(a.path(), &c, |_| {}).unwrap();
+    generate(
+        b.path(),
+        &SynthConfig {
+            threads: 1,
+            ..c.clone()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let data = CornellDataset::open(a.path()).unwrap();
+    assert_eq!(data.len(), 3);
+    let positives: usize = (0..3).map(|i| data.load(i).unwrap().positives.len()).sum();
+    assert_eq!(positives, summary.positives);
+    for name in [
+        "01/pcd0100r.png",
+        "01/pcd0102d.tiff",
+        "01/pcd0101cpos.txt",
+        OBJECT_MAP,
+    ] {
+        let x = std::fs::read(a.path().join(name)).unwrap();
+        assert_eq!(
+            x,
+            std::fs::read(b.path().join(name)).unwrap(),
+            "{name} differs"
+        );
+    }
 }

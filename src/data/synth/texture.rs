@@ -96,6 +96,18 @@ pub enum Pattern {
         radius: f64,
         fill: f64,
     },
+    /// Wood grain: dark rings across `axis` every `period`, bent by noise of amplitude `warp`
+    /// (in periods).
+    Wood {
+        axis: [f64; 3],
+        period: f64,
+        warp: f64,
+    },
+    /// Lines of width `line` every `cell` along the surface's own x and y: tiles, graph paper.
+    Grid {
+        cell: f64,
+        line: f64,
+    },
 }
 
 /// A Lambertian surface with an optional glossy highlight.
@@ -124,6 +136,39 @@ impl Material {
             specular: 0.0,
             shininess: 16.0,
             seed,
+        }
+    }
+
+    /// The same look on an object `s` times the size: every pattern length scales with it.
+    pub fn scaled(&self, s: f64) -> Self {
+        let pattern = match self.pattern {
+            Pattern::Plain => Pattern::Plain,
+            Pattern::Stripes { axis, period, duty } => Pattern::Stripes {
+                axis,
+                period: period * s,
+                duty,
+            },
+            Pattern::Checker { size } => Pattern::Checker { size: size * s },
+            Pattern::Noise { scale } => Pattern::Noise { scale: scale * s },
+            Pattern::Spots { cell, radius, fill } => Pattern::Spots {
+                cell: cell * s,
+                radius: radius * s,
+                fill,
+            },
+            Pattern::Wood { axis, period, warp } => Pattern::Wood {
+                axis,
+                period: period * s,
+                warp,
+            },
+            Pattern::Grid { cell, line } => Pattern::Grid {
+                cell: cell * s,
+                line: line * s,
+            },
+        };
+        Self {
+            pattern,
+            grain_scale: self.grain_scale * s,
+            ..self.clone()
         }
     }
 
@@ -162,6 +207,24 @@ impl Material {
                     } else {
                         0.0
                     }
+                } else {
+                    0.0
+                }
+            }
+            Pattern::Wood { axis, period, warp } => {
+                let s = (p.x * axis[0] + p.y * axis[1] + p.z * axis[2]) / period
+                    + warp * fbm(self.seed ^ 0x1b87_3593, &(p / (4.0 * period)));
+                let ring = 0.5 + 0.5 * (s * std::f64::consts::TAU).cos();
+                ring * ring * ring
+            }
+            Pattern::Grid { cell, line } => {
+                // Distance to the nearest line, in metres, along each in-plane axis.
+                let off = |v: f64| {
+                    let f = (v / cell).rem_euclid(1.0);
+                    f.min(1.0 - f) * cell
+                };
+                if off(p.x).min(off(p.y)) < line / 2.0 {
+                    1.0
                 } else {
                     0.0
                 }
@@ -294,5 +357,18 @@ mod tests {
         assert_eq!(m.albedo(&Vector3::new(0.5, 0.5, 0.5)), [0.1; 3]);
         assert_eq!(m.albedo(&Vector3::new(1.5, 0.5, 0.5)), [0.9; 3]);
         assert_eq!(hsv(0.0, 1.0, 1.0), [1.0, 0.0, 0.0]);
+        m.pattern = Pattern::Grid {
+            cell: 1.0,
+            line: 0.1,
+        };
+        assert_eq!(m.albedo(&Vector3::new(0.02, 0.5, 0.0)), [0.9; 3]);
+        assert_eq!(m.albedo(&Vector3::new(0.5, 0.5, 0.0)), [0.1; 3]);
+        m.pattern = Pattern::Wood {
+            axis: [1.0, 0.0, 0.0],
+            period: 1.0,
+            warp: 0.0,
+        };
+        assert_eq!(m.albedo(&Vector3::new(0.0, 0.3, 0.0)), [0.9; 3]);
+        assert!(m.albedo(&Vector3::new(0.5, 0.3, 0.0))[0] < 0.11);
     }
 }
