@@ -9,6 +9,17 @@ use grasp_detector::data::{open_dataset, part_indices, Part};
 use grasp_detector::proposals::ProposalMode;
 use std::path::PathBuf;
 
+/// Runs a `grasp` command that must succeed and print JSON.
+fn json_of(cmd: &mut std::process::Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn crops_dir() -> PathBuf {
     real_cornell_dir().join("../cornell-crops")
 }
@@ -37,33 +48,21 @@ fn the_sample_reads_as_colour_only_crops_of_training_objects() {
 
 #[test]
 fn stats_eval_and_detect_run_on_colour_only_crops() {
-    let stats = grasp_bin()
-        .args(["dataset", "stats", "--json"])
-        .arg(crops_dir())
-        .output()
-        .unwrap();
-    assert!(
-        stats.status.success(),
-        "{}",
-        String::from_utf8_lossy(&stats.stderr)
+    let v = json_of(
+        grasp_bin()
+            .args(["dataset", "stats", "--json"])
+            .arg(crops_dir()),
     );
-    let v: serde_json::Value = serde_json::from_slice(&stats.stdout).unwrap();
     assert_eq!(v["kind"], "cornell_crops");
     assert_eq!(v["without_depth"], 32);
     assert_eq!(v["protocol"][0]["part"], "train");
     assert_eq!(v["protocol"][0]["images"], 32);
 
-    let eval = grasp_bin()
-        .args(["eval", "--json", "--part", "train", "--data"])
-        .arg(crops_dir())
-        .output()
-        .unwrap();
-    assert!(
-        eval.status.success(),
-        "{}",
-        String::from_utf8_lossy(&eval.stderr)
+    let v = json_of(
+        grasp_bin()
+            .args(["eval", "--json", "--part", "train", "--data"])
+            .arg(crops_dir()),
     );
-    let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
     assert_eq!(v["frames"], 32);
     assert_eq!(v["proposals"], "full");
     assert_eq!(v["part"], "train");
@@ -75,25 +74,19 @@ fn stats_eval_and_detect_run_on_colour_only_crops() {
     assert_eq!(empty.status.code(), Some(1));
 
     let crop = crops_dir().join("pcd0112r_preprocessed_1.png");
-    let detect = grasp_bin()
-        .args([
-            "detect",
-            "--proposals",
-            "full",
-            "--json",
-            "--intrinsics",
-            "kinect",
-            "--rgb",
-        ])
-        .arg(&crop)
-        .output()
-        .unwrap();
-    assert!(
-        detect.status.success(),
-        "{}",
-        String::from_utf8_lossy(&detect.stderr)
+    let v = json_of(
+        grasp_bin()
+            .args([
+                "detect",
+                "--proposals",
+                "full",
+                "--json",
+                "--intrinsics",
+                "kinect",
+                "--rgb",
+            ])
+            .arg(&crop),
     );
-    let v: serde_json::Value = serde_json::from_slice(&detect.stdout).unwrap();
     assert_eq!(v["inputs"], "rgb");
     let grasps = v["grasps"].as_array().unwrap();
     assert!(!grasps.is_empty());
@@ -106,19 +99,13 @@ fn stats_eval_and_detect_run_on_colour_only_crops() {
     let dir = tempfile::tempdir().unwrap();
     let holes = dir.path().join("holes.png");
     image::GrayImage::new(224, 224).save(&holes).unwrap();
-    let detect = grasp_bin()
-        .args(["detect", "--proposals", "full", "--json", "--rgb"])
-        .arg(&crop)
-        .arg("--depth")
-        .arg(&holes)
-        .output()
-        .unwrap();
-    assert!(
-        detect.status.success(),
-        "{}",
-        String::from_utf8_lossy(&detect.stderr)
+    let w = json_of(
+        grasp_bin()
+            .args(["detect", "--proposals", "full", "--json", "--rgb"])
+            .arg(&crop)
+            .arg("--depth")
+            .arg(&holes),
     );
-    let w: serde_json::Value = serde_json::from_slice(&detect.stdout).unwrap();
     assert_eq!(w["inputs"], "rgb");
     assert_eq!(w["grasps"][0], v["grasps"][0]);
 }
@@ -126,19 +113,13 @@ fn stats_eval_and_detect_run_on_colour_only_crops() {
 #[test]
 fn the_real_frames_report_colour_and_depth() {
     let dir = real_cornell_dir();
-    let detect = grasp_bin()
-        .args(["detect", "--json", "--intrinsics", "kinect", "--rgb"])
-        .arg(dir.join("pcd0100r.png"))
-        .arg("--depth")
-        .arg(dir.join("pcd0100d.tiff"))
-        .output()
-        .unwrap();
-    assert!(
-        detect.status.success(),
-        "{}",
-        String::from_utf8_lossy(&detect.stderr)
+    let v = json_of(
+        grasp_bin()
+            .args(["detect", "--json", "--intrinsics", "kinect", "--rgb"])
+            .arg(dir.join("pcd0100r.png"))
+            .arg("--depth")
+            .arg(dir.join("pcd0100d.tiff")),
     );
-    let v: serde_json::Value = serde_json::from_slice(&detect.stdout).unwrap();
     assert_eq!(v["inputs"], "rgbd");
     assert!(!v["grasps"][0]["pose"].is_null());
 }

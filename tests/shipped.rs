@@ -15,6 +15,22 @@ use grasp_detector::eval::{evaluate, EvalOptions};
 use grasp_detector::models::{shipped_bundle_path, ModelBundle, ModelKind};
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
 
+/// The shipped bundle of `kind` on burn-flex with the default settings and proposals `mode`.
+fn shipped_detector(kind: ModelKind, mode: ProposalMode) -> Detector {
+    let device = burn::tensor::Device::flex();
+    let bundle =
+        ModelBundle::load_for_inference(&shipped_bundle_path(kind), Some(kind), &device).unwrap();
+    let config = DetectorConfig {
+        proposals: ProposalConfig {
+            mode,
+            crop_size: 320.0,
+            ..ProposalConfig::default()
+        },
+        ..DetectorConfig::default()
+    };
+    Detector::new(bundle, device, config).unwrap()
+}
+
 #[test]
 fn shipped_models_grasp_the_real_frames() {
     let data = open_dataset(&real_cornell_dir()).unwrap();
@@ -27,18 +43,8 @@ fn shipped_models_grasp_the_real_frames() {
         total_bytes += std::fs::metadata(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .len();
-        let device = burn::tensor::Device::flex();
-        let bundle = ModelBundle::load_for_inference(&path, Some(kind), &device).unwrap();
         // The centre proposal the models were trained with (as `grasp detect` runs by default).
-        let config = DetectorConfig {
-            proposals: ProposalConfig {
-                mode: ProposalMode::Center,
-                crop_size: 320.0,
-                ..ProposalConfig::default()
-            },
-            ..DetectorConfig::default()
-        };
-        let detector = Detector::new(bundle, device, config).unwrap();
+        let detector = shipped_detector(kind, ProposalMode::Center);
         let report = evaluate(
             &detector,
             data.as_ref(),
@@ -78,18 +84,7 @@ fn shipped_models_grasp_real_colour_only_crops() {
     let data = open_dataset(&real_cornell_dir().join("../cornell-crops")).unwrap();
     let indices: Vec<usize> = (0..data.len()).collect();
     for kind in ModelKind::ALL {
-        let device = burn::tensor::Device::flex();
-        let bundle =
-            ModelBundle::load_for_inference(&shipped_bundle_path(kind), Some(kind), &device)
-                .unwrap();
-        let config = DetectorConfig {
-            proposals: ProposalConfig {
-                mode: ProposalMode::Full,
-                ..ProposalConfig::default()
-            },
-            ..DetectorConfig::default()
-        };
-        let detector = Detector::new(bundle, device, config).unwrap();
+        let detector = shipped_detector(kind, ProposalMode::Full);
         let report = evaluate(
             &detector,
             data.as_ref(),
