@@ -1,5 +1,6 @@
 //! The object catalogue: fixed shapes, sizes and looks, so one object shows up in several images
-//! (object-wise folds need that) while its pose changes from image to image.
+//! (object-wise folds need that) while its pose changes from image to image. The variety settings
+//! add shapes (the `wide` and the held-out `outside` sets), rescale objects and restyle them.
 
 use super::shapes::{Axis, GraspSpec, Primitive, Profile, Section, Shape, ShapeKind};
 use super::texture::{accent_colour, object_colour, object_pattern, Material};
@@ -84,6 +85,24 @@ fn lying_cylinder(kind: ShapeKind, length: f64, radius: f64) -> Shape {
     }
 }
 
+fn standing_cylinder(kind: ShapeKind, radius: f64, height: f64) -> Shape {
+    Shape {
+        kind,
+        parts: vec![Primitive::Cylinder {
+            centre: v3(0.0, 0.0, height / 2.0),
+            radius,
+            half_length: height / 2.0,
+            axis: Axis::Z,
+        }],
+        grasps: vec![GraspSpec::Round {
+            centre: v2(0.0, 0.0),
+            radii: v2(radius, radius),
+            grasp_z: height / 2.0,
+            section: Section::Upright,
+        }],
+    }
+}
+
 /// Samples one shape with sizes between about 2 and 25 cm, narrow sides a gripper can span.
 fn sample_shape(rng: &mut ChaCha8Rng) -> Shape {
     match rng.random_range(0..100) {
@@ -101,21 +120,7 @@ fn sample_shape(rng: &mut ChaCha8Rng) -> Shape {
         32..=41 => {
             let radius = rng.random_range(0.015..0.05);
             let height = rng.random_range(0.03..0.2);
-            Shape {
-                kind: ShapeKind::StandingCylinder,
-                parts: vec![Primitive::Cylinder {
-                    centre: v3(0.0, 0.0, height / 2.0),
-                    radius,
-                    half_length: height / 2.0,
-                    axis: Axis::Z,
-                }],
-                grasps: vec![GraspSpec::Round {
-                    centre: v2(0.0, 0.0),
-                    radii: v2(radius, radius),
-                    grasp_z: height / 2.0,
-                    section: Section::Upright,
-                }],
-            }
+            standing_cylinder(ShapeKind::StandingCylinder, radius, height)
         }
         42..=53 => {
             let a: f64 = rng.random_range(0.025..0.12);
@@ -257,24 +262,6 @@ fn sample_shape(rng: &mut ChaCha8Rng) -> Shape {
                 )],
             }
         }
-    }
-}
-
-fn standing_cylinder(kind: ShapeKind, radius: f64, height: f64) -> Shape {
-    Shape {
-        kind,
-        parts: vec![Primitive::Cylinder {
-            centre: v3(0.0, 0.0, height / 2.0),
-            radius,
-            half_length: height / 2.0,
-            axis: Axis::Z,
-        }],
-        grasps: vec![GraspSpec::Round {
-            centre: v2(0.0, 0.0),
-            radii: v2(radius, radius),
-            grasp_z: height / 2.0,
-            section: Section::Upright,
-        }],
     }
 }
 

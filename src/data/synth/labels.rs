@@ -255,13 +255,13 @@ pub fn label_scene(scene: &Scene, surface: &[u8], rng: &mut ChaCha8Rng) -> Vec<O
 const FINGER_PX: f64 = 3.0;
 
 /// Whether the rectangle, or the fingers just past its plates, covers an object other than `own`:
-/// probes on a 9 x 5 grid over the rectangle stretched by the fingers.
+/// probes on a 17 x 5 grid over the rectangle stretched by the fingers.
 fn reaches_another(rect: &GraspRect, surface: &[u8], own: u8) -> bool {
     let (s, c) = rect.angle.sin_cos();
     let half_w = rect.width / 2.0 + FINGER_PX;
     let half_h = rect.height / 2.0;
-    (0..9).any(|i| {
-        let a = -half_w + 2.0 * half_w * i as f64 / 8.0;
+    (0..17).any(|i| {
+        let a = -half_w + 2.0 * half_w * i as f64 / 16.0;
         (0..5).any(|j| {
             let b = -half_h + 2.0 * half_h * j as f64 / 4.0;
             let (x, y) = (rect.x + a * c - b * s, rect.y + a * s + b * c);

@@ -130,7 +130,8 @@ pub struct SensorParams {
     pub colour_noise: f64,
     pub blur: bool,
     pub vignetting: f64,
-    /// Depth noise sigma at 1 m (metres); grows with the square of depth.
+    /// Depth noise sigma at 1 m (metres); grows with the square of depth (Kinect, stereo) or with
+    /// depth (Gaussian, time of flight).
     pub depth_sigma_1m: f64,
     pub depth_holes: bool,
     pub depth_model: DepthModel,
@@ -498,11 +499,12 @@ fn place_clutter(
     clutter
 }
 
-/// Camera distances below which `objects` would not fit the frame: the widest footprint spans at
-/// most `FIT_WIDTH` of the image width, and the tallest top stays this far below the camera.
+/// An object fits the frame when its footprint spans at most this share of the image width...
 const FIT_WIDTH: f64 = 0.4;
+/// ...and its top stays this far below the camera.
 const FIT_CLEARANCE_M: f64 = 0.25;
 
+/// The least camera distance at which every one of `objects` fits the frame.
 fn fitting_distance(objects: &[&CatalogueObject]) -> f64 {
     objects
         .iter()

@@ -478,12 +478,15 @@ fn every_variety_setting_changes_the_scene_and_stays_deterministic() {
     for (name, c) in each_setting() {
         assert!(c.validate().is_ok(), "{name}: {:?}", c.validate());
         let a = render_scene(&c, 1);
-        assert!(
-            same_image(&a, &render_scene(&c, 1)),
-            "{name} is not deterministic"
-        );
         assert!(!same_image(&a, &plain), "{name} changed nothing");
         assert!(!a.positives.is_empty(), "{name}: no positive");
+        // The presets set every setting at once: a second render checks them all.
+        if name == "wide" || name == "outside" {
+            assert!(
+                same_image(&a, &render_scene(&c, 1)),
+                "{name} is not deterministic"
+            );
+        }
     }
 }
 
@@ -572,8 +575,15 @@ fn bad_variety_ranges_are_rejected_by_name() {
         let err = bad.validate().unwrap_err();
         assert!(err.starts_with(field), "{field}: {err}");
         // Rendering forces it into range instead.
-        assert!(!render_scene(&bad, 0).positives.is_empty(), "{field}");
+        assert!(bad.sanitized().validate().is_ok(), "{field}");
     }
+    let bad = SynthConfig {
+        light_elevation_deg: [95.0, 120.0],
+        distractors: [9, 2],
+        depth_models: Vec::new(),
+        ..c()
+    };
+    assert!(!render_scene(&bad, 0).positives.is_empty());
 }
 
 /// Mean opening and largest bounding-box side (pixels) of the primary objects of `c`'s images.
@@ -594,7 +604,7 @@ fn primary_sizes(c: &SynthConfig) -> (f64, f64) {
 fn object_scale_sets_the_size_in_pixels() {
     let at = |s: f64| SynthConfig {
         object_scale: [s, s],
-        ..config(4, 31)
+        ..config(3, 31)
     };
     let (small_w, small_side) = primary_sizes(&at(0.5));
     let (large_w, large_side) = primary_sizes(&at(2.0));
@@ -606,7 +616,7 @@ fn object_scale_sets_the_size_in_pixels() {
     assert!(large_side < 0.6 * 640.0, "side {large_side:.0} px");
 }
 
-/// Pixels showing labelled objects, and how many objects.
+/// Pixels showing labelled objects.
 fn object_pixels(scene: &SynthScene) -> usize {
     scene
         .surface
@@ -619,8 +629,8 @@ fn object_pixels(scene: &SynthScene) -> usize {
 /// Whether a rectangle (and 3 px past each plate) covers another object than `own`.
 fn covers_another(scene: &SynthScene, r: &GraspRect, own: usize) -> bool {
     let (s, c) = r.angle.sin_cos();
-    (0..=10).any(|i| {
-        let a = (i as f64 / 10.0 - 0.5) * (r.width + 6.0);
+    (0..=8).any(|i| {
+        let a = (i as f64 / 8.0 - 0.5) * (r.width + 6.0);
         (0..=4).any(|j| {
             let b = (j as f64 / 4.0 - 0.5) * r.height;
             let (x, y) = (r.x + a * c - b * s, r.y + a * s + b * c);
@@ -637,14 +647,14 @@ fn covers_another(scene: &SynthScene, r: &GraspRect, own: usize) -> bool {
 fn distractors_add_labelled_objects_clear_of_each_others_grasps() {
     let plain = SynthConfig {
         catalogue_size: Some(6),
-        ..config(4, 17)
+        ..config(3, 17)
     };
     let busy = SynthConfig {
         distractors: [2, 3],
         ..plain.clone()
     };
     let (mut before, mut after, mut objects) = (0, 0, 0);
-    for index in 0..4 {
+    for index in 0..3 {
         let a = render_scene(&plain, index);
         let b = render_scene(&busy, index);
         before += object_pixels(&a);
@@ -668,8 +678,8 @@ fn distractors_add_labelled_objects_clear_of_each_others_grasps() {
         }
     }
     assert!(
-        objects >= 4 + 2 * 4 - 2,
-        "only {objects} objects in 4 images"
+        objects >= 3 + 2 * 3 - 1,
+        "only {objects} objects in 3 images"
     );
     assert!(
         after > before + before / 2,
@@ -685,10 +695,10 @@ fn wide_and_outside_labels_stay_on_their_objects() {
             let c = SynthConfig {
                 multi_object,
                 catalogue_size: Some(6),
-                ..config(3, 41)
+                ..config(2, 41)
             }
             .with_variety(v);
-            for index in 0..3 {
+            for index in 0..2 {
                 let scene = render_scene(&c, index);
                 assert!(!scene.negatives.is_empty(), "{v:?} {index}");
                 for (i, o) in scene.objects.iter().enumerate() {

@@ -127,7 +127,7 @@ fn darker(rng: &mut ChaCha8Rng, base: Rgb, lo: f64, hi: f64) -> Rgb {
     base.map(|c| c * f)
 }
 
-/// A colour with a hue half a turn from nowhere in particular, bright or dark against `base`.
+/// A colour of any hue, dark against a light `base` and light against a dark one.
 fn contrasting(rng: &mut ChaCha8Rng, base: Rgb) -> Rgb {
     let v = if base.iter().sum::<f64>() > 1.5 {
         rng.random_range(0.02..0.2)
@@ -487,6 +487,18 @@ mod tests {
             serde_json::to_string(&back).unwrap(),
             serde_json::to_string(&mine).unwrap()
         );
+        // Configs written before these settings existed read as the defaults.
+        let old: SynthConfig =
+            serde_json::from_str(r#"{"images": 7, "seed": 3, "multi_object": true}"#).unwrap();
+        assert_eq!(
+            serde_json::to_string(&old).unwrap(),
+            serde_json::to_string(&mine).unwrap()
+        );
+        let wide: SynthConfig =
+            serde_json::from_str(r#"{"shapes": "wide", "depth_models": ["stereo", "tof"]}"#)
+                .unwrap();
+        assert_eq!(wide.shapes, Variety::Wide);
+        assert_eq!(wide.depth_models, [DepthModel::Stereo, DepthModel::Tof]);
     }
 
     /// Every range of `outside` lies outside `wide`'s (touching at most at an end).
