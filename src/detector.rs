@@ -1,7 +1,9 @@
 //! The one contract the command-line tool and the node share: a frame in, ranked grasps out.
 //!
 //! proposals -> crop and resize (preprocess) -> standardise (depth channels blanked for a frame
-//! without depth) -> model (one batch for all proposals) -> decode -> map back to frame pixels -> NMS -> top-k, plus the affordance mask
+//! without depth) -> model (one batch for every view of every proposal, `tta`) -> decode -> map
+//! back to frame pixels -> re-score across views -> check openings in depth (`refine`) -> NMS ->
+//! top-k, plus the affordance mask
 //! (the network's own where it has one, else painted from the kept rectangles) and the 3D grasp
 //! where the frame has intrinsics.
 
@@ -10,7 +12,7 @@ use crate::frame::{GraspPose, RgbdFrame};
 use crate::geometry::{non_maximum_suppression, GraspRect};
 use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
-use crate::preprocess::{blank_depth_channels, CropWarp, PreparedFrame};
+use crate::preprocess::{CropWarp, PreparedFrame};
 use crate::proposals::{propose, Proposal, ProposalConfig};
 use crate::refine::{refine_grasp, RefineConfig, TablePlane};
 use crate::tta::{self, TtaConfig, View};
@@ -35,7 +37,7 @@ pub struct DetectorConfig {
     pub max_per_proposal: usize,
     /// Openings checked against the object in depth (frames with depth only).
     pub refine: RefineConfig,
-    /// Test-time augmentation (off by default).
+    /// Test-time augmentation (on by default).
     pub tta: TtaConfig,
 }
 
@@ -246,11 +248,7 @@ impl Detector {
         for v in 0..view_count {
             for proposal_views in &views {
                 let view = &proposal_views[v];
-                let mut input = prepared.warp(&view.warp);
-                self.bundle.header.stats.standardise(&mut input);
-                if !prepared.has_depth() {
-                    blank_depth_channels(&mut input);
-                }
+                let mut input = prepared.standardised_input(&view.warp, &self.bundle.header.stats);
                 if view.flip {
                     tta::flip_planes(&mut input);
                 }
@@ -275,7 +273,7 @@ impl Detector {
         if let Some(out) = &output {
             let p = warps.len();
             for (i, proposal_views) in views.iter().enumerate() {
-                let start = candidates.len();
+                let mut found: Vec<Candidate> = Vec::new();
                 let mut view_of = Vec::new();
                 for (v, view) in proposal_views.iter().enumerate() {
                     for c in decode(out, v * p + i, &self.bundle.header.config) {
@@ -285,29 +283,22 @@ impl Detector {
                             c.rect
                         };
                         let rect = view.warp.rect_to_source(&in_view);
-                        candidates.push((Candidate { rect, ..c }, i));
+                        found.push(Candidate { rect, ..c });
                         view_of.push(v);
                     }
                 }
-                let mut pooled: Vec<Candidate> =
-                    candidates[start..].iter().map(|(c, _)| *c).collect();
-                tta::pool(&mut pooled, &view_of, proposal_views.len());
-                for ((c, _), pooled) in candidates[start..].iter_mut().zip(pooled) {
-                    c.score = pooled.score;
-                }
+                tta::pool(&mut found, &view_of, proposal_views.len());
                 // A regressor gives one grasp a crop: with several views, the best agreed one.
                 if matches!(out, ModelOutput::Regression { .. }) && proposal_views.len() > 1 {
-                    let best = candidates[start..]
+                    if let Some(best) = found
                         .iter()
-                        .enumerate()
-                        .max_by(|a, b| a.1 .0.score.total_cmp(&b.1 .0.score))
-                        .map(|(j, _)| start + j);
-                    if let Some(best) = best {
-                        let kept = candidates[best];
-                        candidates.truncate(start);
-                        candidates.push(kept);
+                        .copied()
+                        .max_by(|a, b| a.score.total_cmp(&b.score))
+                    {
+                        found = vec![best];
                     }
                 }
+                candidates.extend(found.into_iter().map(|c| (c, i)));
             }
         }
         if self.config.refine.enabled && prepared.has_depth() {

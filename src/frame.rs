@@ -119,6 +119,34 @@ impl RgbdFrame {
         depth: DepthImage,
         intrinsics: Option<Intrinsics>,
     ) -> Result<Self, FrameError> {
+        Self::checked(rgb, depth, intrinsics, true)
+    }
+
+    /// A colour-only frame (no depth sensor, or every depth pixel a hole): depth is all holes,
+    /// models see RGB alone and no grasp gets a 3D pose.
+    pub fn rgb_only(rgb: RgbImage, intrinsics: Option<Intrinsics>) -> Result<Self, FrameError> {
+        let (w, h) = rgb.dimensions();
+        let holes = DepthImage::from_pixel(w, h, Luma([f32::NAN]));
+        Self::checked(rgb, holes, intrinsics, false)
+    }
+
+    /// [`RgbdFrame::new`], but a depth image of the right size without one valid pixel makes a
+    /// colour-only frame instead of an error.
+    pub fn new_or_rgb_only(
+        rgb: RgbImage,
+        depth: DepthImage,
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Self, FrameError> {
+        Self::checked(rgb, depth, intrinsics, false)
+    }
+
+    /// The checks of [`RgbdFrame::new`], the valid-depth one only when `depth_required`.
+    fn checked(
+        rgb: RgbImage,
+        depth: DepthImage,
+        intrinsics: Option<Intrinsics>,
+        depth_required: bool,
+    ) -> Result<Self, FrameError> {
         let (w, h) = rgb.dimensions();
         if w == 0 || h == 0 {
             return Err(FrameError::Empty {
@@ -134,51 +162,18 @@ impl RgbdFrame {
                 depth_h: depth.height(),
             });
         }
-        if !depth.pixels().any(|p| p.0[0].is_finite() && p.0[0] > 0.0) {
-            return Err(FrameError::NoValidDepth);
-        }
-        if let Some(k) = &intrinsics {
-            k.validate()?;
-        }
-        Ok(Self {
+        let frame = Self {
             rgb,
             depth,
             intrinsics,
-        })
-    }
-
-    /// A colour-only frame (no depth sensor, or every depth pixel a hole): depth is all holes,
-    /// models see RGB alone and no grasp gets a 3D pose.
-    pub fn rgb_only(rgb: RgbImage, intrinsics: Option<Intrinsics>) -> Result<Self, FrameError> {
-        let (w, h) = rgb.dimensions();
-        if w == 0 || h == 0 {
-            return Err(FrameError::Empty {
-                width: w,
-                height: h,
-            });
+        };
+        if depth_required && !frame.has_depth() {
+            return Err(FrameError::NoValidDepth);
         }
-        if let Some(k) = &intrinsics {
+        if let Some(k) = &frame.intrinsics {
             k.validate()?;
         }
-        Ok(Self {
-            rgb,
-            depth: DepthImage::from_pixel(w, h, Luma([f32::NAN])),
-            intrinsics,
-        })
-    }
-
-    /// [`RgbdFrame::new`], but a depth image of the right size without one valid pixel makes a
-    /// colour-only frame ([`RgbdFrame::rgb_only`]) instead of an error.
-    pub fn new_or_rgb_only(
-        rgb: RgbImage,
-        depth: DepthImage,
-        intrinsics: Option<Intrinsics>,
-    ) -> Result<Self, FrameError> {
-        let all_holes = !depth.as_raw().iter().any(|&d| is_valid_depth(d));
-        if all_holes && depth.dimensions() == rgb.dimensions() {
-            return Self::rgb_only(rgb, intrinsics);
-        }
-        Self::new(rgb, depth, intrinsics)
+        Ok(frame)
     }
 
     /// Whether any depth pixel is valid (else the frame is colour only).

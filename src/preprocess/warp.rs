@@ -288,6 +288,19 @@ impl<'a> PreparedFrame<'a> {
     }
 }
 
+impl PreparedFrame<'_> {
+    /// The network input seen through `warp`, standardised with `stats`, its depth channels
+    /// blanked when the frame has no depth: what inference feeds the network.
+    pub fn standardised_input(&self, warp: &CropWarp, stats: &super::ChannelStats) -> PlanarImage {
+        let mut input = self.warp(warp);
+        stats.standardise(&mut input);
+        if !self.has_depth {
+            super::blank_depth_channels(&mut input);
+        }
+        input
+    }
+}
+
 /// Warps a frame into the seven-channel input (see [`PreparedFrame::warp`]).
 pub fn warp_frame(frame: &RgbdFrame, warp: &CropWarp) -> PlanarImage {
     PreparedFrame::new(frame).warp(warp)

@@ -499,11 +499,7 @@ pub fn score(
         let d = detector.detect_prepared(frame, prepared, Some(proposal));
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
         let warp = proposal.warp(augment.output_size);
-        let mut input = prepared.warp(&warp);
-        stats.standardise(&mut input);
-        if !prepared.has_depth() {
-            blank_depth_channels(&mut input);
-        }
+        let input = prepared.standardised_input(&warp, &stats);
         let side = config.input_size();
         let rects: Vec<GraspRect> = truths
             .iter()
