@@ -1,7 +1,7 @@
 //! GraspNet's affordance map -> rectangle (paper 002, section 3): threshold the graspable-class
 //! probability at 0.5 (the arg-max of two classes), take the largest 8-connected blob (or every
 //! blob), and place a rectangle at its centroid whose opening runs along the blob's minor axis:
-//! opening = the blob's extent along that axis + a margin, plate = a fixed length, both scaled from
+//! opening = the blob's extent along that axis (times a calibration factor) + a margin, plate = a fixed length, both scaled from
 //! the reference input size. Score: the blob's mean probability.
 
 use super::Candidate;
@@ -80,7 +80,7 @@ fn rectangle_of(b: &Blob, scale: f64, config: &BlobGraspConfig) -> Candidate {
         rect: GraspRect::new(
             mx,
             my,
-            extent + config.opening_margin_px * scale,
+            extent * config.opening_scale + config.opening_margin_px * scale,
             config.plate_px * scale,
             minor,
         ),
@@ -129,6 +129,12 @@ mod tests {
         assert!((r.width - (13.0 + 40.0)).abs() < 2.0, "{r:?}");
         assert_eq!(r.height, 30.0);
         assert!((c[0].score - 0.9).abs() < 1e-5);
+        let narrower = BlobGraspConfig {
+            opening_scale: 0.5,
+            ..Default::default()
+        };
+        let w = decode(&p, side, &narrower)[0].rect.width;
+        assert!((w - (6.5 + 40.0)).abs() < 1.0, "{w}");
         let every = BlobGraspConfig {
             every_blob: true,
             ..Default::default()

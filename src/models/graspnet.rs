@@ -28,6 +28,10 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields)]
 pub struct BlobGraspConfig {
     pub opening_margin_px: f64,
+    /// The blob's extent across it is multiplied by this before the margin is added: a blob
+    /// painted from overlapping rectangles comes out wider than one of them (1 in the paper).
+    #[serde(default = "one")]
+    pub opening_scale: f64,
     pub plate_px: f64,
     /// Input side the two lengths above are given for.
     pub reference_input: f64,
@@ -37,10 +41,15 @@ pub struct BlobGraspConfig {
     pub every_blob: bool,
 }
 
+fn one() -> f64 {
+    1.0
+}
+
 impl Default for BlobGraspConfig {
     fn default() -> Self {
         Self {
             opening_margin_px: 40.0,
+            opening_scale: 1.0,
             plate_px: 30.0,
             reference_input: 224.0,
             min_blob_px: 20,
@@ -128,6 +137,15 @@ impl GraspNetConfig {
             return Err(format!(
                 "graspnet: dropout must be in [0, 1), not {}",
                 self.dropout
+            ));
+        }
+        let g = &self.grasp;
+        if !(g.opening_scale > 0.0 && g.opening_scale.is_finite())
+            || !(g.plate_px > 0.0 && g.plate_px.is_finite())
+            || !(g.reference_input > 0.0 && g.opening_margin_px.is_finite())
+        {
+            return Err(format!(
+                "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {g:?}"
             ));
         }
         Ok(())
