@@ -50,6 +50,9 @@ grasp_detector:
     threads: 0
     # Also publish an rgb8 picture of the grasps on "overlay".
     publish_overlay: false
+    # Publish "grasp_markers" (visualization_msgs/MarkerArray): each grasp with a 3D pose as a
+    # gripper in the camera's optical frame, for RViz. Needs camera_info.
+    publish_markers: true
     # Test-time augmentation: each crop also seen mirrored, turned 90 degrees and at 0.9 scale,
     # one batch, candidates re-scored by the views that agree (about 3x the inference time).
     tta: true

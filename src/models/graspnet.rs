@@ -140,9 +140,11 @@ impl GraspNetConfig {
             ));
         }
         let g = &self.grasp;
-        if !(g.opening_scale > 0.0 && g.opening_scale.is_finite())
-            || !(g.plate_px > 0.0 && g.plate_px.is_finite())
-            || !(g.reference_input > 0.0 && g.opening_margin_px.is_finite())
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        if ![g.opening_scale, g.plate_px, g.reference_input]
+            .into_iter()
+            .all(positive)
+            || !g.opening_margin_px.is_finite()
         {
             return Err(format!(
                 "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {g:?}"

@@ -3,7 +3,9 @@
 
 pub mod args;
 pub mod convert;
+pub mod diagnostics;
 pub mod logging;
+pub mod markers;
 pub mod msgs;
 pub mod node;
 pub mod params;

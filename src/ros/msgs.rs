@@ -148,7 +148,122 @@ pub struct GraspDetections {
     pub proposals: Vec<RegionOfInterest>,
 }
 
+/// builtin_interfaces/Duration
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Duration {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+/// geometry_msgs/Vector3
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// std_msgs/ColorRGBA
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRGBA {
+    pub r: f32,
+    pub g: f32,
+    pub b: f32,
+    pub a: f32,
+}
+
+/// sensor_msgs/CompressedImage
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    pub data: ByteBuf,
+}
+
+/// visualization_msgs/UVCoordinate
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UVCoordinate {
+    pub u: f32,
+    pub v: f32,
+}
+
+/// visualization_msgs/MeshFile
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshFile {
+    pub filename: String,
+    pub data: ByteBuf,
+}
+
+/// visualization_msgs/Marker
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    pub header: Header,
+    pub ns: String,
+    pub id: i32,
+    pub r#type: i32,
+    pub action: i32,
+    pub pose: Pose,
+    pub scale: Vector3,
+    pub color: ColorRGBA,
+    pub lifetime: Duration,
+    pub frame_locked: bool,
+    pub points: Vec<Point>,
+    pub colors: Vec<ColorRGBA>,
+    pub texture_resource: String,
+    pub texture: CompressedImage,
+    pub uv_coordinates: Vec<UVCoordinate>,
+    pub text: String,
+    pub mesh_resource: String,
+    pub mesh_file: MeshFile,
+    pub mesh_use_embedded_materials: bool,
+}
+
+impl Marker {
+    pub const CUBE: i32 = 1;
+    pub const ADD: i32 = 0;
+    pub const DELETEALL: i32 = 3;
+}
+
+/// visualization_msgs/MarkerArray
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MarkerArray {
+    pub markers: Vec<Marker>,
+}
+
+/// diagnostic_msgs/KeyValue
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+
+/// diagnostic_msgs/DiagnosticStatus
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    /// [`DiagnosticStatus::OK`], `WARN`, `ERROR` or `STALE`.
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+
+impl DiagnosticStatus {
+    pub const OK: u8 = 0;
+    pub const WARN: u8 = 1;
+    pub const ERROR: u8 = 2;
+}
+
+/// diagnostic_msgs/DiagnosticArray
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+
 impl ros2_client::Message for Image {}
+impl ros2_client::Message for MarkerArray {}
+impl ros2_client::Message for DiagnosticArray {}
 impl ros2_client::Message for CameraInfo {}
 impl ros2_client::Message for PoseStamped {}
 impl ros2_client::Message for GraspDetections {}
@@ -159,6 +274,8 @@ pub mod type_names {
     pub const CAMERA_INFO: (&str, &str) = ("sensor_msgs", "CameraInfo");
     pub const POSE_STAMPED: (&str, &str) = ("geometry_msgs", "PoseStamped");
     pub const GRASP_DETECTIONS: (&str, &str) = ("grasp_msgs", "GraspDetections");
+    pub const MARKER_ARRAY: (&str, &str) = ("visualization_msgs", "MarkerArray");
+    pub const DIAGNOSTIC_ARRAY: (&str, &str) = ("diagnostic_msgs", "DiagnosticArray");
 }
 
 #[cfg(test)]

@@ -1,10 +1,15 @@
 //! `grasp_node`: subscribes to RGB, depth and camera info, pairs them by stamp, runs the
 //! detector off the DDS thread on the newest pair, and publishes grasps, the affordance mask,
-//! the best grasp's pose and (on request) an overlay. Without depth (no depth topic, depth
+//! the best grasp's pose, RViz gripper markers, `/diagnostics` once a second and (on request)
+//! an overlay. Without depth (no depth topic, depth
 //! stopped, or a depth image of holes only) frames are served colour only, with no 3D grasp.
 
 use super::convert::{self, DepthMessage, InputError};
-use super::msgs::{type_names, CameraInfo, GraspDetections, Header, Image, PoseStamped};
+use super::diagnostics::{self, Totals, Window};
+use super::msgs::{
+    type_names, CameraInfo, DiagnosticArray, GraspDetections, Header, Image, MarkerArray,
+    PoseStamped, Time,
+};
 use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, STARTUP_ONLY};
 use super::sync::{LatestSlot, Paired, StampPairer, Stamped};
 use super::{RosArgs, RosError};
@@ -33,6 +38,10 @@ const SOCKET_RECEIVE_BUFFER: usize = 8 * 1024 * 1024;
 const WARN_INTERVAL: Duration = Duration::from_secs(5);
 /// Seconds between two statistics lines.
 const STATS_INTERVAL: Duration = Duration::from_secs(10);
+/// Seconds between two `/diagnostics` reports.
+const DIAGNOSTICS_INTERVAL: Duration = Duration::from_secs(1);
+/// Latencies kept for one diagnostics window at most (two minutes at 30 Hz).
+const LATENCY_WINDOW: usize = 4096;
 /// How often RGB images waiting for depth are checked against `depth_timeout`.
 const EXPIRE_INTERVAL: Duration = Duration::from_millis(5);
 
@@ -90,6 +99,10 @@ struct Counters {
     /// Processed without depth (none paired within `depth_timeout`, or no valid pixel).
     colour_only: AtomicU64,
     skipped: AtomicU64,
+    /// Frames handed to the detector (pairs, and RGB images that waited for depth in vain).
+    frames_in: AtomicU64,
+    /// Detections that panicked.
+    failed: AtomicU64,
     /// Microseconds summed over processed frames, per stage: image conversion, proposals,
     /// pre-processing, inference, decoding, publishing, and the whole.
     stage_us: [AtomicU64; STAGES.len()],
@@ -122,6 +135,10 @@ struct Shared {
     /// The newest RGB image with its depth, or alone when no depth came within `depth_timeout`.
     frames: LatestSlot<Paired<Image, DepthMessage>>,
     counters: Counters,
+    /// When the last frame reached the slot.
+    last_frame: Mutex<Option<Instant>>,
+    /// In-node milliseconds of the frames processed since the last diagnostics report.
+    latencies: Mutex<Vec<f64>>,
     warnings: WarnLimiter,
     shutdown: AtomicBool,
 }
@@ -136,6 +153,28 @@ fn load_detector(params: &NodeParams) -> Result<Detector, String> {
 }
 
 impl Shared {
+    /// Hands a frame to the inference thread (replacing one it has not taken yet).
+    fn offer(&self, frame: Paired<Image, DepthMessage>) {
+        self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
+        *lock(&self.last_frame) = Some(Instant::now());
+        self.frames.put(frame);
+    }
+
+    fn totals(&self) -> Totals {
+        let c = &self.counters;
+        let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        Totals {
+            rgb: get(&c.rgb),
+            depth: get(&c.depth),
+            frames: get(&c.frames_in),
+            processed: get(&c.processed),
+            colour_only: get(&c.colour_only),
+            dropped: self.frames.dropped(),
+            refused: get(&c.skipped) - get(&c.failed),
+            failed: get(&c.failed),
+        }
+    }
+
     /// The parameters now and with `name` set to `value`; refused when the value is bad or the
     /// parameter can only change at start-up.
     fn changed_params(
@@ -292,6 +331,7 @@ struct Outputs {
     grasps: Publisher<GraspDetections>,
     affordance: Publisher<Image>,
     pose: Publisher<PoseStamped>,
+    markers: Publisher<MarkerArray>,
     overlay: Publisher<Image>,
 }
 
@@ -339,6 +379,8 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         camera_info: Mutex::new(None),
         frames: LatestSlot::default(),
         counters: Counters::default(),
+        last_frame: Mutex::new(None),
+        latencies: Mutex::new(Vec::new()),
         warnings: WarnLimiter::default(),
         shutdown: AtomicBool::new(false),
     });
@@ -391,6 +433,8 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let affordance_topic = publisher("affordance", type_names::IMAGE)?;
     let pose_topic = publisher("grasp_pose", type_names::POSE_STAMPED)?;
     let overlay_topic = publisher("overlay", type_names::IMAGE)?;
+    let markers_topic = publisher("grasp_markers", type_names::MARKER_ARRAY)?;
+    let diagnostics_topic = publisher("/diagnostics", type_names::DIAGNOSTIC_ARRAY)?;
     let dds = |e: ros2_client::CreateError| RosError::Dds(e.to_string());
     let rgb_sub = node
         .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
@@ -412,10 +456,16 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         pose: node
             .create_publisher(&pose_topic, Some(out_qos.clone()))
             .map_err(dds)?,
+        markers: node
+            .create_publisher(&markers_topic, Some(out_qos.clone()))
+            .map_err(dds)?,
         overlay: node
             .create_publisher(&overlay_topic, Some(out_qos.clone()))
             .map_err(dds)?,
     };
+    let diagnostics_pub: Publisher<DiagnosticArray> = node
+        .create_publisher(&diagnostics_topic, Some(out_qos.clone()))
+        .map_err(dds)?;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -434,14 +484,14 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         s.counters.rgb.fetch_add(1, Ordering::Relaxed);
         let pair = lock(&s.pairer).push_a(msg, Instant::now());
         if let Some(pair) = pair {
-            s.frames.put(pair);
+            s.offer(pair);
         }
     });
     spawn_reader(&runtime, depth_sub, &shared, "depth/image", |s, msg| {
         s.counters.depth.fetch_add(1, Ordering::Relaxed);
         let pair = lock(&s.pairer).push_b(msg, Instant::now());
         if let Some(pair) = pair {
-            s.frames.put(pair);
+            s.offer(pair);
         }
     });
     // RGB images that waited `depth_timeout` for depth go on alone (on the DDS runtime too:
@@ -454,8 +504,42 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
             tick.tick().await;
             let alone = lock(&s.pairer).expire(Instant::now());
             if let Some(frame) = alone {
-                s.frames.put(frame);
+                s.offer(frame);
             }
+        }
+    });
+    let s = Arc::clone(&shared);
+    let node_fqn = fully_qualified.clone();
+    runtime.spawn(async move {
+        let mut tick = tokio::time::interval(DIAGNOSTICS_INTERVAL);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let (mut before, mut since) = (s.totals(), Instant::now());
+        while !s.shutdown.load(Ordering::Relaxed) {
+            tick.tick().await;
+            let now = s.totals();
+            let mut latencies = std::mem::take(&mut *lock(&s.latencies));
+            let (model, backend) = {
+                let p = lock(&s.params);
+                (p.model.name(), p.backend.name())
+            };
+            let report = diagnostics::report(
+                &node_fqn,
+                Window {
+                    now,
+                    before,
+                    seconds: since.elapsed().as_secs_f64(),
+                    latencies_ms: &mut latencies,
+                    since_last_frame: lock(&s.last_frame).map(|t| t.elapsed()),
+                    model,
+                    backend,
+                },
+                Time::now(),
+            );
+            if let Err(e) = diagnostics_pub.publish(report) {
+                s.warnings
+                    .warn("diagnostics", &format!("publishing /diagnostics: {e:?}"));
+            }
+            (before, since) = (now, Instant::now());
         }
     });
     spawn_reader(&runtime, info_sub, &shared, "rgb/camera_info", |s, msg| {
@@ -573,6 +657,7 @@ fn inference_loop(s: &Shared, out: &Outputs) {
             }
             Err(_) => {
                 s.counters.skipped.fetch_add(1, Ordering::Relaxed);
+                s.counters.failed.fetch_add(1, Ordering::Relaxed);
                 s.warnings
                     .warn("panic", "frame skipped: detection panicked");
             }
@@ -634,8 +719,12 @@ fn process(
             })
             .ok()
     });
+    let intrinsics_known = intrinsics.is_some();
     let converted = start.elapsed() + converted_earlier;
-    let publish_overlay = lock(&s.params).publish_overlay;
+    let (publish_overlay, publish_markers) = {
+        let p = lock(&s.params);
+        (p.publish_overlay, p.publish_markers)
+    };
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
     let frame = match depth {
         // A depth image of holes only makes a colour-only frame, as a missing one does.
@@ -691,6 +780,15 @@ fn process(
             "grasp_pose",
         );
     }
+    // Markers need metric poses: without intrinsics there is nothing to place.
+    if publish_markers && intrinsics_known {
+        publish(
+            out.markers
+                .publish(super::markers::gripper_markers(&detections, &header))
+                .map_err(|e| format!("{e:?}")),
+            "grasp_markers",
+        );
+    }
     if let Some(img) = overlay_rgb {
         publish(
             out.overlay
@@ -710,6 +808,10 @@ fn process(
         start.elapsed() + converted_earlier,
     ]);
     s.counters.processed.fetch_add(1, Ordering::Relaxed);
+    let mut latencies = lock(&s.latencies);
+    if latencies.len() < LATENCY_WINDOW {
+        latencies.push((start.elapsed() + converted_earlier).as_secs_f64() * 1e3);
+    }
     Ok(())
 }
 

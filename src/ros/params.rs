@@ -42,6 +42,8 @@ pub struct NodeParams {
     pub qos_depth: usize,
     pub threads: usize,
     pub publish_overlay: bool,
+    /// Publish `grasp_markers` (RViz grippers of the grasps with a 3D pose).
+    pub publish_markers: bool,
     /// Test-time augmentation (mirrored, turned and rescaled views of each crop).
     pub tta: bool,
     /// Openings widened to span the object in depth, grasps off it demoted.
@@ -73,6 +75,7 @@ impl Default for NodeParams {
             qos_depth: 5,
             threads: 0,
             publish_overlay: false,
+            publish_markers: true,
             tta: d.tta.enabled,
             refine_openings: d.refine.enabled,
             dds_interfaces: vec!["loopback".into()],
@@ -146,6 +149,7 @@ impl NodeParams {
             ("qos_depth", Integer(self.qos_depth as i64)),
             ("threads", Integer(self.threads as i64)),
             ("publish_overlay", Boolean(self.publish_overlay)),
+            ("publish_markers", Boolean(self.publish_markers)),
             ("tta", Boolean(self.tta)),
             ("refine_openings", Boolean(self.refine_openings)),
             ("dds_interfaces", StringArray(self.dds_interfaces.clone())),
@@ -184,6 +188,7 @@ impl NodeParams {
             "qos_depth" => next.qos_depth = as_count(name, v)?,
             "threads" => next.threads = as_count(name, v)?,
             "publish_overlay" => next.publish_overlay = as_bool(name, v)?,
+            "publish_markers" => next.publish_markers = as_bool(name, v)?,
             "tta" => next.tta = as_bool(name, v)?,
             "refine_openings" => next.refine_openings = as_bool(name, v)?,
             "dds_interfaces" => match v {

@@ -18,9 +18,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from shapely.geometry import Polygon
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from grasp_msgs.msg import GraspDetections
 from sensor_msgs.msg import CameraInfo, Image
+from visualization_msgs.msg import MarkerArray
 
 REPO = Path(__file__).resolve().parents[2]
 CORNELL = (REPO / ".." / "shared" / "data" / "cornell").resolve()
@@ -164,12 +166,17 @@ class Client:
         self.affordances = []
         self.poses = []
         self.overlays = []
+        self.markers = []
+        self.diagnostics = []
         self.subs = [
             self.node.create_subscription(GraspDetections, "grasps",
                                           on_detections or self.detections.append, out_qos),
             self.node.create_subscription(Image, "affordance", self.affordances.append, out_qos),
             self.node.create_subscription(PoseStamped, "grasp_pose", self.poses.append, out_qos),
             self.node.create_subscription(Image, "overlay", self.overlays.append, out_qos),
+            self.node.create_subscription(MarkerArray, "grasp_markers", self.markers.append, out_qos),
+            self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append,
+                                          out_qos),
         ]
 
     def spin_for(self, seconds):

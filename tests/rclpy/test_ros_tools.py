@@ -1,0 +1,121 @@
+"""What ROS tools see of grasp_node: RViz markers and /diagnostics, through real rclpy."""
+
+import math
+import time
+
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+
+from harness import camera_info_msg, cornell_frame, image_msg, stamp_of
+
+DELETEALL, CUBE = 3, 1
+THICKNESS = 0.008  # the node's finger thickness
+
+
+def make_cornell(stem="pcd0100", with_info=True):
+    rgb, depth, _ = cornell_frame(stem)
+    h, w = depth.shape
+
+    def make(stamp):
+        info = camera_info_msg(w, h, stamp) if with_info else None
+        return image_msg(rgb, "rgb8", stamp), image_msg(depth, "32FC1", stamp), info
+    return make
+
+
+def same_stamp(a, b):
+    return (a.header.stamp.sec, a.header.stamp.nanosec) == (b.header.stamp.sec, b.header.stamp.nanosec)
+
+
+def test_markers_draw_each_grasp_as_a_gripper(start_node, client):
+    node = start_node("-p", "top_k:=3")
+    client.wait_matched(node)
+    d = client.detect(make_cornell())
+    arr = client.wait_for(client.markers, lambda m: m.markers and same_stamp(m.markers[0], d))
+    assert arr is not None, "no grasp_markers for the frame"
+    m = arr.markers
+    assert m[0].action == DELETEALL
+    with_pose = [r for r in d.rectangles if r.has_pose]
+    assert with_pose and len(m) == 1 + 3 * len(with_pose)
+    assert all(k.type == CUBE and k.header.frame_id == "camera_color_optical_frame" for k in m[1:])
+    assert len({(k.ns, k.id) for k in m[1:]}) == len(m) - 1, "marker ids repeat"
+    best = with_pose[0]
+    a, b, palm = (k.pose.position for k in m[1:4])
+    gap = math.dist((a.x, a.y, a.z), (b.x, b.y, b.z))
+    assert abs(gap - (best.opening_m + THICKNESS)) < 1e-4, (gap, best.opening_m)
+    mid = ((a.x + b.x) / 2, (a.y + b.y) / 2)
+    assert math.dist(mid, (best.pose.position.x, best.pose.position.y)) < 1e-4
+    assert palm.z < a.z, "the palm is not behind the fingers"
+    assert m[1].color.a == 1.0 and m[1].color.g > 0
+
+    # Off: a later frame's grasps come without markers.
+    pc = AsyncParameterClient(client.node, "/grasp_detector")
+    assert pc.wait_for_services(timeout_sec=20.0)
+    future = pc.set_parameters([Parameter("publish_markers", Parameter.Type.BOOL, False)])
+    rclpy.spin_until_future_complete(client.node, future, timeout_sec=20.0)
+    assert future.result().results[0].successful
+    client.markers.clear()
+    d = client.detect(make_cornell())
+    client.spin_for(1.0)
+    assert not any(m.markers and same_stamp(m.markers[0], d) for m in client.markers)
+
+    # Without camera_info no pose can be placed: no markers either (but grasps still come).
+    node.stop()
+    node = start_node()
+    client.wait_matched(node)
+    client.markers.clear()
+    d = client.detect(make_cornell(with_info=False))
+    assert d.rectangles and not any(r.has_pose for r in d.rectangles)
+    client.spin_for(1.0)
+    assert not client.markers
+
+
+def level(status):
+    return status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+
+
+def ours(client, predicate, timeout):
+    """The first /diagnostics status of grasp_detector meeting `predicate`, waiting up to
+    `timeout` seconds (the node reports once a second)."""
+    def find():
+        for arr in client.diagnostics:
+            for s in arr.status:
+                if s.name.startswith("grasp_detector") and predicate(s):
+                    return s
+        return None
+    return client.wait_for([True], lambda _: find() is not None, timeout) and find()
+
+
+def values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_diagnostics_report_rates_latency_and_health(start_node, client):
+    node = start_node()
+    client.wait_matched(node)
+    # No camera yet: a warning, once a second.
+    s = ours(client, lambda s: level(s) == 1, 10.0)
+    assert s, "no WARN status before the first frame"
+    assert "no camera frame" in s.message
+    assert s.hardware_id == "/grasp_detector"
+
+    # A 10 Hz camera for 4 s: OK, with rates, latencies and counters.
+    make = make_cornell()
+    client.diagnostics.clear()
+    end = time.monotonic() + 4.0
+    while time.monotonic() < end:
+        client.publish_frame(*make(stamp_of(time.time_ns())))
+        client.spin_for(0.1)
+    s = ours(client, lambda s: level(s) == 0 and int(values(s)["processed"]) > 0, 5.0)
+    assert s, "no OK status while frames flow: %s" % [
+        (level(x), x.message) for a in client.diagnostics for x in a.status]
+    v = values(s)
+    assert v["model"] == "resnet_grid" and v["backend"] == "fused"
+    assert float(v["rgb rate (Hz)"]) > 2.0 and float(v["processed rate (Hz)"]) > 1.0, v
+    assert 0.0 < float(v["latency p50 (ms)"]) <= float(v["latency p99 (ms)"]) < 2000.0, v
+    assert int(v["refused"]) == 0 and int(v["model failures"]) == 0
+
+    # The camera stops: a warning within a few seconds.
+    client.diagnostics.clear()
+    s = ours(client, lambda s: level(s) == 1 and "no camera frame for" in s.message, 6.0)
+    assert s, "no WARN after the camera stopped"
