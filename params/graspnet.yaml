@@ -46,6 +46,10 @@ grasp_detector:
     # and the history depth.
     qos_reliability: best_effort
     qos_depth: 5
+    # How images arrive (start-up only), as image_transport names it: raw (sensor_msgs/Image on
+    # rgb/image and depth/image) or compressed (sensor_msgs/CompressedImage on
+    # rgb/image/compressed, jpeg or png, and depth/image/compressedDepth, png).
+    image_transport: raw
     # Inference threads (start-up only); 0 for one per core.
     threads: 0
     # Also publish an rgb8 picture of the grasps on "overlay".

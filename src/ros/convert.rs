@@ -53,6 +53,12 @@ pub enum InputError {
         len: usize,
         expected: u64,
     },
+    #[error("{topic}: cannot decode the compressed image (format `{format}`): {reason}")]
+    Compressed {
+        topic: &'static str,
+        format: String,
+        reason: String,
+    },
 }
 
 impl InputError {
@@ -64,6 +70,7 @@ impl InputError {
             Self::TooLarge { .. } => "too_large",
             Self::Step { .. } => "step",
             Self::DataLength { .. } => "data_length",
+            Self::Compressed { .. } => "compressed",
         }
     }
 }
@@ -346,7 +353,7 @@ fn depth_rows<'a, const N: usize>(
 
 /// 16-bit millimetres in metres; 0 (no reading) is NaN.
 #[inline(always)]
-fn millimetres_to_metres(mm: u16) -> f32 {
+pub(crate) fn millimetres_to_metres(mm: u16) -> f32 {
     let m = f32::from(mm) / 1000.0;
     if mm == 0 {
         f32::NAN

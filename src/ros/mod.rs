@@ -2,6 +2,7 @@
 //! parameters, messages mirroring `msg/`, image conversion and RGB/depth pairing.
 
 pub mod args;
+pub mod compressed;
 pub mod convert;
 pub mod diagnostics;
 pub mod logging;

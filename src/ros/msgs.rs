@@ -263,6 +263,7 @@ pub struct DiagnosticArray {
 
 impl ros2_client::Message for Image {}
 impl ros2_client::Message for MarkerArray {}
+impl ros2_client::Message for CompressedImage {}
 impl ros2_client::Message for DiagnosticArray {}
 impl ros2_client::Message for CameraInfo {}
 impl ros2_client::Message for PoseStamped {}
@@ -272,6 +273,7 @@ impl ros2_client::Message for GraspDetections {}
 pub mod type_names {
     pub const IMAGE: (&str, &str) = ("sensor_msgs", "Image");
     pub const CAMERA_INFO: (&str, &str) = ("sensor_msgs", "CameraInfo");
+    pub const COMPRESSED_IMAGE: (&str, &str) = ("sensor_msgs", "CompressedImage");
     pub const POSE_STAMPED: (&str, &str) = ("geometry_msgs", "PoseStamped");
     pub const GRASP_DETECTIONS: (&str, &str) = ("grasp_msgs", "GraspDetections");
     pub const MARKER_ARRAY: (&str, &str) = ("visualization_msgs", "MarkerArray");

@@ -4,13 +4,16 @@
 //! an overlay. Without depth (no depth topic, depth
 //! stopped, or a depth image of holes only) frames are served colour only, with no 3D grasp.
 
+use super::compressed;
 use super::convert::{self, DepthMessage, InputError};
 use super::diagnostics::{self, Totals, Window};
 use super::msgs::{
-    type_names, CameraInfo, DiagnosticArray, GraspDetections, Header, Image, MarkerArray,
-    PoseStamped, Time,
+    type_names, CameraInfo, CompressedImage, DiagnosticArray, GraspDetections, Header, Image,
+    MarkerArray, PoseStamped, Time,
 };
-use super::params::{read_params_file, yaml_to_value, NodeParams, Reliability, STARTUP_ONLY};
+use super::params::{
+    read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability, STARTUP_ONLY,
+};
 use super::sync::{LatestSlot, Paired, StampPairer, Stamped};
 use super::{RosArgs, RosError};
 use crate::detector::{Detector, Inputs};
@@ -152,7 +155,29 @@ fn load_detector(params: &NodeParams) -> Result<Detector, String> {
     Detector::with_backend(bundle, params.backend, params.detector_config())
 }
 
+/// The camera's two image subscriptions, raw or compressed.
+enum CameraSubscriptions {
+    Raw(Subscription<Image>, Subscription<DepthMessage>),
+    Compressed(Subscription<CompressedImage>, Subscription<CompressedImage>),
+}
+
 impl Shared {
+    fn take_rgb(&self, msg: Image) {
+        self.counters.rgb.fetch_add(1, Ordering::Relaxed);
+        let pair = lock(&self.pairer).push_a(msg, Instant::now());
+        if let Some(pair) = pair {
+            self.offer(pair);
+        }
+    }
+
+    fn take_depth(&self, msg: DepthMessage) {
+        self.counters.depth.fetch_add(1, Ordering::Relaxed);
+        let pair = lock(&self.pairer).push_b(msg, Instant::now());
+        if let Some(pair) = pair {
+            self.offer(pair);
+        }
+    }
+
     /// Hands a frame to the inference thread (replacing one it has not taken yet).
     fn offer(&self, frame: Paired<Image, DepthMessage>) {
         self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
@@ -412,8 +437,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let ns = node.namespace().to_string();
     let sub_qos = camera_qos(&params);
     let out_qos = output_qos();
-    let make_topic = |name: &str, ty: (&str, &str), qos: &QosProfile, role: &str| {
-        let resolved = resolve_topic(&args, &ns, &base, name);
+    let make_topic = |resolved: String, ty: (&str, &str), qos: &QosProfile, role: &str| {
         let topic = node
             .create_topic(
                 &topic_name(&resolved)?,
@@ -424,11 +448,25 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         info!("{role} {resolved}");
         Ok::<_, RosError>(topic)
     };
-    let subscribe = |name: &str, ty| make_topic(name, ty, &sub_qos, "subscribing to");
-    let publisher = |name: &str, ty| make_topic(name, ty, &out_qos, "publishing");
-    let rgb_topic = subscribe("rgb/image", type_names::IMAGE)?;
-    let depth_topic = subscribe("depth/image", type_names::IMAGE)?;
-    let info_topic = subscribe("rgb/camera_info", type_names::CAMERA_INFO)?;
+    let resolve = |name: &str| resolve_topic(&args, &ns, &base, name);
+    let subscribe = |name: String, ty| make_topic(name, ty, &sub_qos, "subscribing to");
+    let publisher = |name: &str, ty| make_topic(resolve(name), ty, &out_qos, "publishing");
+    let transport = params.image_transport;
+    // image_transport's topics hang under the raw ones (after remapping).
+    let (rgb_name, depth_name) = match transport {
+        ImageTransport::Raw => (resolve("rgb/image"), resolve("depth/image")),
+        ImageTransport::Compressed => (
+            format!("{}/{}", resolve("rgb/image"), compressed::RGB_SUFFIX),
+            format!("{}/{}", resolve("depth/image"), compressed::DEPTH_SUFFIX),
+        ),
+    };
+    let image_type = match transport {
+        ImageTransport::Raw => type_names::IMAGE,
+        ImageTransport::Compressed => type_names::COMPRESSED_IMAGE,
+    };
+    let rgb_topic = subscribe(rgb_name, image_type)?;
+    let depth_topic = subscribe(depth_name, image_type)?;
+    let info_topic = subscribe(resolve("rgb/camera_info"), type_names::CAMERA_INFO)?;
     let grasps_topic = publisher("grasps", type_names::GRASP_DETECTIONS)?;
     let affordance_topic = publisher("affordance", type_names::IMAGE)?;
     let pose_topic = publisher("grasp_pose", type_names::POSE_STAMPED)?;
@@ -436,15 +474,23 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let markers_topic = publisher("grasp_markers", type_names::MARKER_ARRAY)?;
     let diagnostics_topic = publisher("/diagnostics", type_names::DIAGNOSTIC_ARRAY)?;
     let dds = |e: ros2_client::CreateError| RosError::Dds(e.to_string());
-    let rgb_sub = node
-        .create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
-        .map_err(dds)?;
-    let depth_sub = node
-        .create_subscription::<DepthMessage>(&depth_topic, Some(sub_qos.clone()))
-        .map_err(dds)?;
     let info_sub = node
         .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
         .map_err(dds)?;
+    let camera = match transport {
+        ImageTransport::Raw => CameraSubscriptions::Raw(
+            node.create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
+                .map_err(dds)?,
+            node.create_subscription::<DepthMessage>(&depth_topic, Some(sub_qos.clone()))
+                .map_err(dds)?,
+        ),
+        ImageTransport::Compressed => CameraSubscriptions::Compressed(
+            node.create_subscription::<CompressedImage>(&rgb_topic, Some(sub_qos.clone()))
+                .map_err(dds)?,
+            node.create_subscription::<CompressedImage>(&depth_topic, Some(sub_qos.clone()))
+                .map_err(dds)?,
+        ),
+    };
 
     let outputs = Outputs {
         grasps: node
@@ -480,20 +526,42 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         }
     });
 
-    spawn_reader(&runtime, rgb_sub, &shared, "rgb/image", |s, msg| {
-        s.counters.rgb.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&s.pairer).push_a(msg, Instant::now());
-        if let Some(pair) = pair {
-            s.offer(pair);
+    match camera {
+        CameraSubscriptions::Raw(rgb_sub, depth_sub) => {
+            spawn_reader(&runtime, rgb_sub, &shared, "rgb/image", Shared::take_rgb);
+            spawn_reader(
+                &runtime,
+                depth_sub,
+                &shared,
+                "depth/image",
+                Shared::take_depth,
+            );
         }
-    });
-    spawn_reader(&runtime, depth_sub, &shared, "depth/image", |s, msg| {
-        s.counters.depth.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&s.pairer).push_b(msg, Instant::now());
-        if let Some(pair) = pair {
-            s.offer(pair);
+        CameraSubscriptions::Compressed(rgb_sub, depth_sub) => {
+            // Decoded on the DDS runtime, as raw depth is converted there.
+            spawn_reader(
+                &runtime,
+                rgb_sub,
+                &shared,
+                "rgb/image/compressed",
+                |s, msg| match compressed::rgb_image(&msg) {
+                    Ok(rgb) => s.take_rgb(rgb),
+                    Err(e) => {
+                        s.counters.rgb.fetch_add(1, Ordering::Relaxed);
+                        s.counters.skipped.fetch_add(1, Ordering::Relaxed);
+                        s.warnings.warn(e.kind(), &format!("frame skipped: {e}"));
+                    }
+                },
+            );
+            spawn_reader(
+                &runtime,
+                depth_sub,
+                &shared,
+                "depth/image/compressedDepth",
+                |s, msg| s.take_depth(compressed::depth_message(&msg)),
+            );
         }
-    });
+    }
     // RGB images that waited `depth_timeout` for depth go on alone (on the DDS runtime too:
     // it only moves a message into the slot, never waits on inference).
     let s = Arc::clone(&shared);

@@ -19,6 +19,25 @@ pub enum Reliability {
     Reliable,
 }
 
+/// How the camera images arrive, as image_transport names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageTransport {
+    /// sensor_msgs/Image on `rgb/image` and `depth/image`.
+    Raw,
+    /// sensor_msgs/CompressedImage on `rgb/image/compressed` (jpeg, png) and
+    /// `depth/image/compressedDepth` (png).
+    Compressed,
+}
+
+impl ImageTransport {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Raw => "raw",
+            Self::Compressed => "compressed",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct NodeParams {
     pub model: ModelKind,
@@ -40,6 +59,7 @@ pub struct NodeParams {
     pub depth_timeout: f64,
     pub qos_reliability: Reliability,
     pub qos_depth: usize,
+    pub image_transport: ImageTransport,
     pub threads: usize,
     pub publish_overlay: bool,
     /// Publish `grasp_markers` (RViz grippers of the grasps with a 3D pose).
@@ -73,6 +93,7 @@ impl Default for NodeParams {
             depth_timeout: 0.5,
             qos_reliability: Reliability::BestEffort,
             qos_depth: 5,
+            image_transport: ImageTransport::Raw,
             threads: 0,
             publish_overlay: false,
             publish_markers: true,
@@ -84,7 +105,13 @@ impl Default for NodeParams {
 }
 
 /// Parameters read once at start-up (they shape DDS entities or thread pools).
-pub const STARTUP_ONLY: &[&str] = &["qos_reliability", "qos_depth", "threads", "dds_interfaces"];
+pub const STARTUP_ONLY: &[&str] = &[
+    "qos_reliability",
+    "qos_depth",
+    "image_transport",
+    "threads",
+    "dds_interfaces",
+];
 
 fn as_f64(name: &str, v: &ParameterValue) -> Result<f64, String> {
     match v {
@@ -147,6 +174,10 @@ impl NodeParams {
                 ),
             ),
             ("qos_depth", Integer(self.qos_depth as i64)),
+            (
+                "image_transport",
+                String(self.image_transport.name().into()),
+            ),
             ("threads", Integer(self.threads as i64)),
             ("publish_overlay", Boolean(self.publish_overlay)),
             ("publish_markers", Boolean(self.publish_markers)),
@@ -186,6 +217,17 @@ impl NodeParams {
                 }
             }
             "qos_depth" => next.qos_depth = as_count(name, v)?,
+            "image_transport" => {
+                next.image_transport = match as_str(name, v)? {
+                    "raw" => ImageTransport::Raw,
+                    "compressed" => ImageTransport::Compressed,
+                    other => {
+                        return Err(format!(
+                            "`image_transport` is raw or compressed, not `{other}`"
+                        ))
+                    }
+                }
+            }
             "threads" => next.threads = as_count(name, v)?,
             "publish_overlay" => next.publish_overlay = as_bool(name, v)?,
             "publish_markers" => next.publish_markers = as_bool(name, v)?,

@@ -206,11 +206,12 @@ class Client:
         if depth_msg is not None:
             self.depth.publish(depth_msg)
 
-    def detect(self, make_msgs, timeout=30.0, resend=2.0, inputs="rgbd"):
+    def detect(self, make_msgs, timeout=30.0, resend=2.0, inputs="rgbd", publish=None):
         """Publishes `make_msgs(stamp)` = (rgb, depth or None, info) until a GraspDetections with
         one of the published stamps and the given `inputs` (None: any) comes back. Best-effort
         camera topics may lose a frame, and an RGB image whose depth was lost is answered
-        colour only ("rgb") after the node's depth_timeout: such answers are passed over."""
+        colour only ("rgb") after the node's depth_timeout: such answers are passed over.
+        `publish(rgb, depth, info)` replaces `publish_frame` (other transports)."""
         deadline = time.monotonic() + timeout
         sent = {}
         passed_over = []
@@ -218,7 +219,7 @@ class Client:
             ns = time.time_ns()
             rgb, depth, info = make_msgs(stamp_of(ns))
             sent[(rgb.header.stamp.sec, rgb.header.stamp.nanosec)] = rgb
-            self.publish_frame(rgb, depth, info)
+            (publish or self.publish_frame)(rgb, depth, info)
             until = time.monotonic() + resend
             while time.monotonic() < min(until, deadline):
                 rclpy.spin_once(self.node, timeout_sec=0.05)

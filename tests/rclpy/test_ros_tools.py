@@ -1,13 +1,19 @@
-"""What ROS tools see of grasp_node: RViz markers and /diagnostics, through real rclpy."""
+"""What ROS tools see of grasp_node through real rclpy: RViz markers, /diagnostics and
+image_transport's compressed topics."""
 
+import io
 import math
+import struct
 import time
+
+import numpy as np
+from PIL import Image as PilImage
 
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from harness import camera_info_msg, cornell_frame, image_msg, stamp_of
+from harness import camera_info_msg, cornell_frame, image_msg, rectangle_metric, stamp_of
 
 DELETEALL, CUBE = 3, 1
 THICKNESS = 0.008  # the node's finger thickness
@@ -119,3 +125,93 @@ def test_diagnostics_report_rates_latency_and_health(start_node, client):
     client.diagnostics.clear()
     s = ours(client, lambda s: level(s) == 1 and "no camera frame for" in s.message, 6.0)
     assert s, "no WARN after the camera stopped"
+
+
+def compressed_colour(rgb, codec, stamp):
+    from sensor_msgs.msg import CompressedImage
+    buf = io.BytesIO()
+    PilImage.fromarray(rgb).save(buf, format="JPEG" if codec == "jpeg" else "PNG", quality=92)
+    msg = CompressedImage()
+    msg.header.stamp = stamp
+    msg.header.frame_id = "camera_color_optical_frame"
+    msg.format = f"rgb8; {codec} compressed rgb8"
+    msg.data = buf.getvalue()
+    return msg
+
+
+def compressed_depth(depth, encoding, stamp):
+    """As compressed_depth_image_transport writes it: a 12-byte header (format, two floats),
+    then a 16-bit png of millimetres (16UC1) or of quantised inverse depth (32FC1)."""
+    from sensor_msgs.msg import CompressedImage
+    valid = np.isfinite(depth) & (depth > 0)
+    if encoding == "16UC1":
+        stored = np.where(valid, np.round(np.nan_to_num(depth) * 1000.0), 0)
+        a = b = 0.0
+    else:
+        a = 100.0 * 101.0
+        b = 1.0 - a / 10.0
+        stored = np.where(valid & (depth < 10.0), np.round(a / np.where(valid, depth, 1.0) + b), 0)
+    buf = io.BytesIO()
+    PilImage.fromarray(stored.astype(np.uint16)).save(buf, format="PNG")
+    msg = CompressedImage()
+    msg.header.stamp = stamp
+    msg.header.frame_id = "camera_color_optical_frame"
+    msg.format = f"{encoding}; compressedDepth png"
+    msg.data = struct.pack("<iff", 0, a, b) + buf.getvalue()
+    return msg
+
+
+def test_compressed_transport_jpeg_png_and_compressed_depth(start_node, client):
+    from sensor_msgs.msg import CompressedImage
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    node = start_node("-p", "image_transport:=compressed")
+    qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+    rgb_pub = client.node.create_publisher(CompressedImage, "rgb/image/compressed", qos)
+    depth_pub = client.node.create_publisher(CompressedImage, "depth/image/compressedDepth", qos)
+    deadline = time.monotonic() + 60
+    while rgb_pub.get_subscription_count() == 0 or depth_pub.get_subscription_count() == 0 \
+            or client.subs[0].get_publisher_count() == 0:
+        assert node.alive() and time.monotonic() < deadline, node.output()
+        rclpy.spin_once(client.node, timeout_sec=0.05)
+    rgb, depth, labels = cornell_frame("pcd0100")
+    h, w = depth.shape
+
+    class Sender:
+        """Stands in for the client's raw publishers in `detect`."""
+        def __init__(self, codec, encoding, corrupt=False):
+            self.codec, self.encoding, self.corrupt = codec, encoding, corrupt
+
+        def __call__(self, stamp):
+            c = compressed_colour(rgb, self.codec, stamp)
+            d = compressed_depth(depth, self.encoding, stamp)
+            if self.corrupt:
+                d.data = bytes(d.data)[: len(d.data) // 2]
+            return c, d, camera_info_msg(w, h, stamp)
+
+    def publish(c, d, info):
+        client.info.publish(info)
+        rgb_pub.publish(c)
+        depth_pub.publish(d)
+
+    for codec, encoding in [("jpeg", "32FC1"), ("png", "16UC1")]:
+        d = client.detect(Sender(codec, encoding), publish=publish)
+        assert d.inputs == "rgbd", (codec, encoding)
+        best = d.rectangles[0]
+        assert rectangle_metric(best, labels), f"{codec}/{encoding}: {best}"
+        # The pose lies on what the depth shows there (32FC1's quantisation: under 1 mm here).
+        x, y = int(round(best.x)), int(round(best.y))
+        table = float(np.nanmedian(depth[max(0, y - 100):y + 100, max(0, x - 100):x + 100]))
+        assert best.has_pose and table - 0.12 < best.pose.position.z < table + 0.02, (table, best)
+
+    # A truncated depth png is refused like any bad input; the node goes on serving.
+    client.detections.clear()
+    send = Sender("jpeg", "16UC1", corrupt=True)
+    for _ in range(3):
+        publish(*send(stamp_of(time.time_ns())))
+        client.spin_for(0.3)
+    assert node.alive()
+    assert not [d for d in client.detections if d.inputs == "rgbd"]
+    d = client.detect(Sender("png", "32FC1"), publish=publish)
+    assert d.inputs == "rgbd" and rectangle_metric(d.rectangles[0], labels)
+    node.stop()
+    assert "compressed" in node.output() and "cannot decode" in node.output()
