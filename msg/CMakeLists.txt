@@ -10,6 +10,7 @@ find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GraspRectangle.msg"
   "msg/GraspDetections.msg"
+  "srv/DetectGrasps.srv"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs
 )
 

@@ -3,7 +3,7 @@
 <package format="3">
   <name>grasp_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of the grasp_detector node: oriented grasp rectangles and per-frame detections.</description>
+  <description>Messages of the grasp_detector node: oriented grasp rectangles, per-frame detections and the detect service.</description>
   <maintainer email="grasp-detector@example.org">grasp_detector developers</maintainer>
   <license>Apache-2.0</license>
 

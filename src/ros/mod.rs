@@ -10,6 +10,7 @@ pub mod markers;
 pub mod msgs;
 pub mod node;
 pub mod params;
+pub mod service;
 pub mod sync;
 
 pub use args::{split_ros_args, RosArgs};

@@ -261,6 +261,28 @@ pub struct DiagnosticArray {
     pub status: Vec<DiagnosticStatus>,
 }
 
+/// grasp_msgs/srv/DetectGrasps, request
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DetectGraspsRequest {
+    pub rgb: Image,
+    /// Empty (width 0) for colour only.
+    pub depth: Image,
+    /// Width 0 when unknown.
+    pub camera_info: CameraInfo,
+    /// Width 0 for the node's own proposals.
+    pub roi: RegionOfInterest,
+}
+
+/// grasp_msgs/srv/DetectGrasps, response
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DetectGraspsResponse {
+    pub success: bool,
+    pub message: String,
+    pub detections: GraspDetections,
+}
+
+impl ros2_client::Message for DetectGraspsRequest {}
+impl ros2_client::Message for DetectGraspsResponse {}
 impl ros2_client::Message for Image {}
 impl ros2_client::Message for MarkerArray {}
 impl ros2_client::Message for CompressedImage {}
@@ -278,6 +300,7 @@ pub mod type_names {
     pub const GRASP_DETECTIONS: (&str, &str) = ("grasp_msgs", "GraspDetections");
     pub const MARKER_ARRAY: (&str, &str) = ("visualization_msgs", "MarkerArray");
     pub const DIAGNOSTIC_ARRAY: (&str, &str) = ("diagnostic_msgs", "DiagnosticArray");
+    pub const DETECT_GRASPS: (&str, &str) = ("grasp_msgs", "DetectGrasps");
 }
 
 #[cfg(test)]

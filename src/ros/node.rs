@@ -8,8 +8,8 @@ use super::compressed;
 use super::convert::{self, DepthMessage, InputError};
 use super::diagnostics::{self, Totals, Window};
 use super::msgs::{
-    type_names, CameraInfo, CompressedImage, DiagnosticArray, GraspDetections, Header, Image,
-    MarkerArray, PoseStamped, Time,
+    type_names, CameraInfo, CompressedImage, DetectGraspsRequest, DetectGraspsResponse,
+    DiagnosticArray, GraspDetections, Header, Image, MarkerArray, PoseStamped, Time,
 };
 use super::params::{
     read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability, STARTUP_ONLY,
@@ -24,7 +24,7 @@ use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile,
-    Subscription,
+    Server, ServiceMapping, ServiceTypeName, Subscription,
 };
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -347,6 +347,15 @@ fn camera_qos(params: &NodeParams) -> QosProfile {
     }
 }
 
+fn service_qos() -> QosProfile {
+    // As rclcpp's services: reliable, volatile, the last 10.
+    QosProfile::publisher_default()
+        .reliability(QosReliability::Reliable {
+            when_full: WhenFull::DEFAULT,
+        })
+        .history(History::KeepLast { depth: 10 })
+}
+
 fn output_qos() -> QosProfile {
     // Reliable writers match reliable and best-effort readers alike; keep-last never blocks.
     QosProfile::publisher_default().history(History::KeepLast { depth: 5 })
@@ -512,6 +521,18 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let diagnostics_pub: Publisher<DiagnosticArray> = node
         .create_publisher(&diagnostics_topic, Some(out_qos.clone()))
         .map_err(dds)?;
+    let detect_name = resolve("~/detect");
+    let (srv_package, srv_type) = type_names::DETECT_GRASPS;
+    let detect_server: Server<DetectGraspsRequest, DetectGraspsResponse> = node
+        .create_server(
+            ServiceMapping::Enhanced,
+            &topic_name(&detect_name)?,
+            &ServiceTypeName::new(srv_package, srv_type),
+            service_qos(),
+            service_qos(),
+        )
+        .map_err(dds)?;
+    info!("serving {detect_name}");
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -615,6 +636,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     });
 
     let s = Arc::clone(&shared);
+    runtime.spawn(async move { serve_detect(s, detect_server).await });
+
+    let s = Arc::clone(&shared);
     let worker = std::thread::Builder::new()
         .name("grasp-inference".into())
         .spawn(move || inference_loop(&s, &outputs))
@@ -632,6 +656,43 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     runtime.shutdown_timeout(Duration::from_secs(2));
     log_stats(&shared);
     Ok(())
+}
+
+/// Answers `~/detect` requests one at a time, each on a blocking thread with the detector
+/// serving then (a model swap replaces it whole under its lock: old or new, never neither).
+async fn serve_detect(s: Arc<Shared>, server: Server<DetectGraspsRequest, DetectGraspsResponse>) {
+    let mut requests = std::pin::pin!(server.receive_request_stream());
+    while let Some(r) = requests.next().await {
+        let (id, request) = match r {
+            Ok(r) => r,
+            Err(e) => {
+                s.warnings.warn("detect", &format!("~/detect: {e:?}"));
+                continue;
+            }
+        };
+        let shared = Arc::clone(&s);
+        let response = tokio::task::spawn_blocking(move || {
+            let detector = lock(&shared.detector);
+            super::service::answer(&detector, detector.kind().name(), &request)
+        })
+        .await
+        .unwrap_or_else(|_| {
+            s.counters.failed.fetch_add(1, Ordering::Relaxed);
+            DetectGraspsResponse {
+                success: false,
+                message: "detection failed inside the model".into(),
+                ..Default::default()
+            }
+        });
+        if !response.success {
+            s.warnings
+                .warn("detect", &format!("~/detect refused: {}", response.message));
+        }
+        if let Err(e) = server.async_send_response(id, response).await {
+            s.warnings
+                .warn("detect", &format!("~/detect: no response sent: {e:?}"));
+        }
+    }
 }
 
 /// Hands every sample of `sub` to `on_message` on the DDS runtime; read errors become warnings.

@@ -215,3 +215,80 @@ def test_compressed_transport_jpeg_png_and_compressed_depth(start_node, client):
     assert d.inputs == "rgbd" and rectangle_metric(d.rectangles[0], labels)
     node.stop()
     assert "compressed" in node.output() and "cannot decode" in node.output()
+
+
+def call(client, cli, req, timeout=30.0):
+    future = cli.call_async(req)
+    rclpy.spin_until_future_complete(client.node, future, timeout_sec=timeout)
+    assert future.done(), "no response from ~/detect"
+    return future.result()
+
+
+def test_detect_service_answers_good_and_refuses_bad_requests(start_node, client):
+    from grasp_msgs.srv import DetectGrasps
+    node = start_node()
+    cli = client.node.create_client(DetectGrasps, "/grasp_detector/detect")
+    assert cli.wait_for_service(timeout_sec=60.0), node.output()
+    rgb, depth, labels = cornell_frame("pcd0101")
+    h, w = depth.shape
+    stamp = stamp_of(time.time_ns())
+
+    def request(**changes):
+        req = DetectGrasps.Request()
+        req.rgb = image_msg(rgb, "rgb8", stamp)
+        req.depth = image_msg(depth, "32FC1", stamp)
+        req.camera_info = camera_info_msg(w, h, stamp)
+        for k, v in changes.items():
+            setattr(req, k, v)
+        return req
+
+    r = call(client, cli, request())
+    assert r.success, r.message
+    d = r.detections
+    assert d.inputs == "rgbd" and d.model == "resnet_grid"
+    assert (d.header.stamp.sec, d.header.stamp.nanosec) == (stamp.sec, stamp.nanosec)
+    assert rectangle_metric(d.rectangles[0], labels) and d.rectangles[0].has_pose
+
+    # Colour only, and a region of interest around the labelled grasps.
+    from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
+    r = call(client, cli, request(depth=Image(), camera_info=CameraInfo()))
+    assert r.success and r.detections.inputs == "rgb"
+    assert not any(x.has_pose for x in r.detections.rectangles)
+    xs = [p[0] for rect in labels for p in rect]
+    ys = [p[1] for rect in labels for p in rect]
+    x0, y0 = int(min(xs)) - 40, int(min(ys)) - 40
+    roi = RegionOfInterest(x_offset=x0, y_offset=y0, width=int(max(xs)) + 40 - x0,
+                           height=int(max(ys)) + 40 - y0)
+    r = call(client, cli, request(roi=roi))
+    assert r.success and len(r.detections.proposals) == 1
+    assert rectangle_metric(r.detections.rectangles[0], labels)
+
+    # Bad requests: refused with the reason, never a crash.
+    small = image_msg(depth[::2, ::2].copy(), "32FC1", stamp)
+    bad = {
+        "encoding": request(rgb=image_msg(rgb, "yuv422", stamp)),
+        "size": request(depth=small),
+        "empty": request(rgb=Image()),
+        "roi": request(roi=RegionOfInterest(x_offset=600, y_offset=0, width=100, height=50)),
+        "camera_info": request(camera_info=camera_info_msg(320, 240, stamp)),
+    }
+    for what, req in bad.items():
+        r = call(client, cli, req)
+        assert not r.success and r.message, what
+        assert not r.detections.rectangles, what
+    assert "yuv422" in call(client, cli, bad["encoding"]).message
+    assert node.alive()
+
+    # A model swap while requests come in: every request is served, by the old model or the new.
+    pc = AsyncParameterClient(client.node, "/grasp_detector")
+    assert pc.wait_for_services(timeout_sec=20.0)
+    swap = pc.set_parameters([Parameter("model", Parameter.Type.STRING, "graspnet")])
+    models = []
+    for _ in range(12):
+        r = call(client, cli, request())
+        assert r.success, r.message
+        models.append(r.detections.model)
+    rclpy.spin_until_future_complete(client.node, swap, timeout_sec=30.0)
+    assert swap.result().results[0].successful
+    models.append(call(client, cli, request()).detections.model)
+    assert set(models) <= {"resnet_grid", "graspnet"} and models[-1] == "graspnet", models
