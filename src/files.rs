@@ -5,18 +5,35 @@
 use image::codecs::png::PngEncoder;
 use image::{EncodableLayout, ImageBuffer, PixelWithColorType};
 use std::io::{self, BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// `relative` inside this repository: in the one `cargo run` / `cargo test` / `cargo bench` runs
-/// in (its `CARGO_MANIFEST_DIR` at run time) where it exists there, else in the one this binary
-/// was built from. Clones share one target folder, and cargo finds a binary built in another
-/// (since deleted) clone fresh, so the compile-time path alone can name a folder that is gone.
+/// in (its `CARGO_MANIFEST_DIR` at run time) where it exists there, else in the ROS install space
+/// this binary was installed into (`share/grasp_detector`, see [`install_share_dir`]), else in
+/// the checkout it was built from. Clones share one target folder, and cargo finds a binary
+/// built in another (since deleted) clone fresh, so the compile-time path alone can name a folder
+/// that is gone.
 pub fn in_repository(relative: &str) -> std::path::PathBuf {
-    std::env::var_os("CARGO_MANIFEST_DIR")
-        .map(|d| Path::new(&d).join(relative))
-        .filter(|p| p.exists())
+    let existing = |dir: Option<PathBuf>| dir.map(|d| d.join(relative)).filter(|p| p.exists());
+    existing(std::env::var_os("CARGO_MANIFEST_DIR").map(PathBuf::from))
+        .or_else(|| existing(install_share_dir()))
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(relative))
 }
+
+/// `<prefix>/share/grasp_detector` when this binary runs from `<prefix>/lib/grasp_detector/`, as
+/// `colcon build` installs it (the folder holds the package's package.xml).
+pub fn install_share_dir() -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let lib_dir = exe.parent()?;
+    if lib_dir.file_name()? != PACKAGE {
+        return None;
+    }
+    let share = lib_dir.parent()?.parent()?.join("share").join(PACKAGE);
+    share.join("package.xml").is_file().then_some(share)
+}
+
+/// The ROS package name.
+const PACKAGE: &str = "grasp_detector";
 
 /// Writes `path` atomically with whatever `write` puts into the buffered writer.
 pub fn write_atomic(

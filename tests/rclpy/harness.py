@@ -39,11 +39,12 @@ def node_binary():
 class NodeProcess:
     """grasp_node started with ROS arguments; always stopped by `stop` (the fixture calls it)."""
 
-    def __init__(self, *ros_args, env=None):
+    def __init__(self, *ros_args, env=None, binary=None, cwd=None, inherit_env=True):
         self.log = tempfile.NamedTemporaryFile("w+", prefix="grasp_node_", suffix=".log", delete=False)
-        cmd = [node_binary(), "--ros-args", *ros_args]
+        cmd = [binary or node_binary(), "--ros-args", *ros_args]
+        base = dict(os.environ) if inherit_env else {}
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
-                                     env={**os.environ, **(env or {})})
+                                     env={**base, **(env or {})}, cwd=cwd)
 
     def alive(self):
         return self.proc.poll() is None

@@ -1,10 +1,13 @@
 """Launch grasp_detector's grasp_node (for users with a ROS 2 install and launch_ros).
 
-    ros2 launch launch_py/grasp_detector.launch.py params_file:=params/graspnet.yaml \
+In a colcon workspace (after `colcon build` and sourcing install/setup.bash):
+
+    ros2 launch grasp_detector grasp_detector.launch.py \
         rgb:=/camera/color/image_raw depth:=/camera/aligned_depth_to_color/image_raw \
         camera_info:=/camera/color/camera_info
 
-grasp_node must be on PATH (cargo install --path .) or given with node_executable:=...
+From a checkout, with grasp_node on PATH (cargo install --path .) or given with
+node_executable:=..., run this file by its path: ros2 launch launch/grasp_detector.launch.py.
 Without a depth camera, leave depth pointing at a topic nobody publishes: after the parameter
 depth_timeout the frames are served colour only (GraspDetections.inputs "rgb", no 3D grasp).
 """
@@ -12,7 +15,7 @@ depth_timeout the frames are served colour only (GraspDetections.inputs "rgb", n
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -32,11 +35,19 @@ def generate_launch_description():
                               description="registered depth topic (16UC1 mm or 32FC1 m)"),
         DeclareLaunchArgument("camera_info", default_value="/camera/color/camera_info",
                               description="camera info of the colour image"),
-        DeclareLaunchArgument("node_executable", default_value="grasp_node",
-                              description="path of the grasp_node binary"),
+        DeclareLaunchArgument("node_executable", default_value="",
+                              description="path of a grasp_node binary (default: the package's)"),
     ]
-    node = Node(
-        executable=LaunchConfiguration("node_executable"),
+    return LaunchDescription(args + [OpaqueFunction(function=grasp_node)])
+
+
+def grasp_node(context):
+    """The package's grasp_node, or the binary node_executable names."""
+    executable = LaunchConfiguration("node_executable").perform(context)
+    where = {"executable": executable} if executable else {
+        "package": "grasp_detector", "executable": "grasp_node"}
+    return [Node(
+        **where,
         name="grasp_detector",
         namespace=LaunchConfiguration("namespace"),
         parameters=[LaunchConfiguration("params_file")],
@@ -47,5 +58,4 @@ def generate_launch_description():
         ],
         output="screen",
         emulate_tty=True,
-    )
-    return LaunchDescription(args + [node])
+    )]
