@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds (once) the Python environment the rclpy tests use: real rclpy and the message packages
-# from the ROS 2 Kilted wheels on PyPI, plus our `msg/` package (grasp_msgs) built with plain
-# CMake into it. Idempotent: a warm cache is reused, the message package is rebuilt only when
+# from the ROS 2 Kilted wheels on PyPI, colcon with colcon-ros-cargo, plus our `msg/` package
+# (grasp_msgs) built with plain CMake into it. Idempotent: a warm cache is reused, the message package is rebuilt only when
 # msg/ changes. Prints nothing but progress; source `$GRASP_ROS_VENV/ros_env` afterwards.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -14,6 +14,9 @@ WHEELS=(
   ros-kilted-ament-package ros-kilted-ament-cmake-include-directories
   ros-kilted-rosidl-core-generators ros-kilted-ament-cmake-ros-core
   ros-kilted-visualization-msgs ros-kilted-diagnostic-msgs
+  colcon-core colcon-cmake colcon-ros colcon-cargo colcon-ros-cargo cargo-ament-build
+  colcon-recursive-crawl colcon-package-selection colcon-package-information colcon-library-path
+  colcon-parallel-executor
   cmake catkin_pkg numpy pytest pillow shapely
 )
 
