@@ -13,7 +13,9 @@
 //! pixels once, at the store.
 
 #[cfg(target_arch = "x86_64")]
-use crate::{for_each_unit, recycle, PARALLEL_MACS};
+use crate::parallel::{for_each_unit, SyncMut, PARALLEL_MACS};
+#[cfg(target_arch = "x86_64")]
+use crate::recycle;
 use crate::{packed, Conv, Maps};
 
 /// Output pixels of one register: one AVX-512 register of `f32`.
@@ -110,7 +112,7 @@ impl Conv {
 impl Conv {
     /// [`Conv::forward_planar`] on the pixel-lane kernels ([`Conv::pixel_lanes_fit`]).
     fn forward_pixel_lanes(&self, x: PlanarInput, relu: bool) -> Maps {
-        let started = crate::profiling().then(std::time::Instant::now);
+        let started = crate::profile::profiling().then(std::time::Instant::now);
         let (n, side) = (self.out_channels, self.output_side(x.side));
         let mut out = Maps::to_overwrite(x.batch, side, side, n);
         if out.data.is_empty() {
@@ -159,7 +161,7 @@ impl Conv {
             ),
             _ => unreachable!("pixel lanes: 8, 16, 24 or 32 output channels"),
         };
-        let data = crate::SyncMut(out.data.as_mut_ptr());
+        let data = SyncMut(out.data.as_mut_ptr());
         let registers = side.div_ceil(LANES);
         for_each_unit(x.batch * side, parallel, |unit| {
             let (b, oy) = (unit / side, unit % side);
@@ -187,7 +189,7 @@ impl Conv {
 fn split_phases(x: &PlanarInput, p: &Phases, parallel: bool) -> Vec<f32> {
     let rows = x.batch * p.channels * p.stride * p.rows;
     let mut split = recycle::take(rows * p.width);
-    let data = crate::SyncMut(split.as_mut_ptr());
+    let data = SyncMut(split.as_mut_ptr());
     for_each_unit(rows, parallel, |r| {
         let (y, q) = (r % p.rows, (r / p.rows) % p.stride);
         let (c, b) = (

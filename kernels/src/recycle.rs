@@ -65,6 +65,20 @@ pub(crate) fn give(buffer: Vec<f32>) {
     });
 }
 
+/// Makes glibc's allocator keep freed memory for reuse instead of returning it to the system:
+/// buffers of every size come and go each frame, and with the default thresholds most
+/// of them come back as fresh pages whose faults cost as much as the small layers themselves.
+/// Process-wide, so the binaries call it once at start; elsewhere it does nothing.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; both values are within glibc's limits
+    // (32 MB is the largest mmap threshold on 64-bit systems).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

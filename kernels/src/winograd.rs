@@ -12,7 +12,10 @@
 //! ±1/2, so the result differs from the direct sum only by float rounding.
 
 use crate::packed::{self, Block, PackedWeights};
-use crate::{for_each_unit, recycle, tile_shape, Conv, Output, SyncMut, SyncPtr, TileTarget, View};
+use crate::parallel::{for_each_unit, SyncMut, SyncPtr};
+use crate::recycle;
+use crate::tiles::{tile_shape, Output, TileTarget};
+use crate::{Conv, View};
 use std::arch::x86_64::*;
 use std::ops::Range;
 
