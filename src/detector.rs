@@ -13,15 +13,16 @@ use crate::geometry::{non_maximum_suppression, GraspRect};
 use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
 use crate::preprocess::{CropWarp, PreparedFrame};
-use crate::proposals::{propose, Proposal, ProposalConfig};
-use crate::refine::{refine_grasp, RefineConfig, TablePlane};
-use crate::tta::{self, TtaConfig, View};
+use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError};
+use crate::refine::{refine_grasp, RefineConfig, RefineError, TablePlane};
+use crate::tta::{self, TtaConfig, TtaError, View};
 use burn::prelude::Device;
 use image::{GrayImage, Luma};
 use imageproc::drawing::draw_polygon_mut;
 use imageproc::point::Point;
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
+use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -55,19 +56,36 @@ impl Default for DetectorConfig {
     }
 }
 
+/// Detection settings that cannot be used; the message names the field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum DetectorError {
+    #[error(transparent)]
+    Proposals(#[from] ProposalError),
+    #[error(transparent)]
+    Refine(#[from] RefineError),
+    #[error(transparent)]
+    Tta(#[from] TtaError),
+    #[error("top_k must be at least 1")]
+    TopK,
+    #[error("nms_iou must be in [0, 1], not {0}")]
+    NmsIou(f64),
+    #[error("score_threshold is NaN")]
+    ScoreThresholdNan,
+}
+
 impl DetectorConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), DetectorError> {
         self.proposals.validate()?;
         self.refine.validate()?;
         self.tta.validate()?;
         if self.top_k == 0 {
-            return Err("top_k must be at least 1".into());
+            return Err(DetectorError::TopK);
         }
         if !(0.0..=1.0).contains(&self.nms_iou) {
-            return Err(format!("nms_iou must be in [0, 1], not {}", self.nms_iou));
+            return Err(DetectorError::NmsIou(self.nms_iou));
         }
         if self.score_threshold.is_nan() {
-            return Err("score_threshold is NaN".into());
+            return Err(DetectorError::ScoreThresholdNan);
         }
         Ok(())
     }
@@ -141,7 +159,7 @@ impl Detector {
         bundle: ModelBundle,
         device: Device,
         config: DetectorConfig,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, DetectorError> {
         Self::with_engine(bundle, Engine::Burn(device), config)
     }
 
@@ -151,7 +169,7 @@ impl Detector {
         bundle: ModelBundle,
         backend: BackendKind,
         config: DetectorConfig,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, DetectorError> {
         let engine = match backend {
             BackendKind::Fused => {
                 let model = FusedModel::compile(&bundle.model);
@@ -174,7 +192,7 @@ impl Detector {
         bundle: ModelBundle,
         engine: Engine,
         config: DetectorConfig,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, DetectorError> {
         config.validate()?;
         Ok(Self {
             bundle,
@@ -201,7 +219,7 @@ impl Detector {
     }
 
     /// New detection settings for the same network; refused (and nothing changed) if invalid.
-    pub fn set_config(&mut self, config: DetectorConfig) -> Result<(), String> {
+    pub fn set_config(&mut self, config: DetectorConfig) -> Result<(), DetectorError> {
         config.validate()?;
         self.config = config;
         Ok(())

@@ -14,6 +14,7 @@ use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
 use crate::proposals::Proposal;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -46,8 +47,15 @@ impl Default for RefineConfig {
     }
 }
 
+/// Refinement settings that cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RefineError {
+    #[error("invalid refine settings: {0:?}")]
+    Settings(Box<RefineConfig>),
+}
+
 impl RefineConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), RefineError> {
         let ok = self.min_height_m.is_finite()
             && self.min_height_m > 0.0
             && self.margin.is_finite()
@@ -61,7 +69,7 @@ impl RefineConfig {
         if ok {
             Ok(())
         } else {
-            Err(format!("invalid refine settings: {self:?}"))
+            Err(RefineError::Settings(Box::new(self.clone())))
         }
     }
 }

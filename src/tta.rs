@@ -7,6 +7,7 @@ use crate::decode::Candidate;
 use crate::geometry::{angle_difference, iou, GraspRect};
 use crate::preprocess::{CropWarp, PlanarImage};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -33,17 +34,22 @@ impl Default for TtaConfig {
     }
 }
 
+/// Test-time augmentation settings that cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TtaError {
+    #[error("tta: rotations must be finite and scales in (0.2, 5): {0:?}")]
+    Views(Box<TtaConfig>),
+}
+
 impl TtaConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TtaError> {
         if !self.rotations_deg.iter().all(|r| r.is_finite())
             || !self
                 .scales
                 .iter()
                 .all(|s| s.is_finite() && *s > 0.2 && *s < 5.0)
         {
-            return Err(format!(
-                "tta: rotations must be finite and scales in (0.2, 5): {self:?}"
-            ));
+            return Err(TtaError::Views(Box::new(self.clone())));
         }
         Ok(())
     }

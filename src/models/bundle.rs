@@ -1,9 +1,9 @@
 //! A model bundle: one burnpack file holding the weights and, in its metadata, a JSON header with
 //! the model kind, its config, the input statistics and the bundle format version.
 
-use super::{GraspModel, ModelConfig, ModelKind, INPUT_CHANNELS};
+use super::{GraspModel, ModelConfig, ModelConfigError, ModelKind, INPUT_CHANNELS};
 use crate::files::write_atomic;
-use crate::preprocess::ChannelStats;
+use crate::preprocess::{ChannelStats, StatsError};
 use burn::prelude::*;
 use burn::store::burn_pack::Reader;
 use burn::store::{BurnpackStore, ModuleSnapshot};
@@ -45,6 +45,14 @@ pub enum ModelError {
     Weights { path: String, reason: String },
     #[error("cannot write bundle {path}: {reason}")]
     Save { path: String, reason: String },
+    #[error(transparent)]
+    Config(#[from] ModelConfigError),
+    #[error(transparent)]
+    Stats(#[from] StatsError),
+    #[error("input statistics have {found} channels, models take {expected}")]
+    StatsChannels { found: usize, expected: usize },
+    #[error("cannot encode the bundle: {reason}")]
+    Encode { reason: String },
 }
 
 /// Everything about a bundle but its weights.
@@ -121,14 +129,18 @@ fn load_from(model: &mut GraspModel, store: &mut BurnpackStore) -> Result<(), St
 
 impl ModelBundle {
     /// A bundle of a freshly initialised network.
-    pub fn new(config: ModelConfig, stats: ChannelStats, device: &Device) -> Result<Self, String> {
+    pub fn new(
+        config: ModelConfig,
+        stats: ChannelStats,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         config.validate()?;
         stats.validate()?;
         if stats.channels() != INPUT_CHANNELS {
-            return Err(format!(
-                "input statistics have {} channels, models take {INPUT_CHANNELS}",
-                stats.channels()
-            ));
+            return Err(ModelError::StatsChannels {
+                found: stats.channels(),
+                expected: INPUT_CHANNELS,
+            });
         }
         Ok(Self {
             model: config.init(device),
@@ -147,12 +159,13 @@ impl ModelBundle {
     }
 
     /// The bundle as bytes.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
-        let header = serde_json::to_string(&self.header).map_err(|e| e.to_string())?;
+    pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
+        let encode = |reason: String| ModelError::Encode { reason };
+        let header = serde_json::to_string(&self.header).map_err(|e| encode(e.to_string()))?;
         let mut store = BurnpackStore::from_bytes(None).metadata(HEADER_KEY, header);
         self.model.sync_stats();
-        snapshot_into(&self.model, &mut store)?;
-        let bytes = store.get_bytes().map_err(|e| format!("{e:?}"))?;
+        snapshot_into(&self.model, &mut store).map_err(encode)?;
+        let bytes = store.get_bytes().map_err(|e| encode(format!("{e:?}")))?;
         Ok(bytes.to_vec())
     }
 
@@ -162,7 +175,7 @@ impl ModelBundle {
             path: path.display().to_string(),
             reason,
         };
-        let bytes = self.to_bytes().map_err(err)?;
+        let bytes = self.to_bytes().map_err(|e| err(e.to_string()))?;
         write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| err(e.to_string()))
     }
 
@@ -208,8 +221,8 @@ impl ModelBundle {
             path: path.to_owned(),
             reason,
         };
-        header.config.validate().map_err(bad)?;
-        header.stats.validate().map_err(bad)?;
+        header.config.validate().map_err(|e| bad(e.to_string()))?;
+        header.stats.validate().map_err(|e| bad(e.to_string()))?;
         if header.stats.channels() != INPUT_CHANNELS {
             return Err(bad(format!(
                 "input statistics have {} channels, models take {INPUT_CHANNELS}",

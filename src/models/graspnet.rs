@@ -15,6 +15,7 @@
 //!   the count would be about 3.65 M). `grasp models` prints the exact count.
 
 use super::blocks::{max_pool, ConvBn, ConvSpec, Fire};
+use super::ModelConfigError;
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{Dropout, DropoutConfig};
@@ -108,27 +109,24 @@ impl GraspNetConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         if self.input_size < 32 || !self.input_size.is_multiple_of(16) {
-            return Err(format!(
-                "graspnet: input_size must be a multiple of 16 and at least 32, not {}",
-                self.input_size
-            ));
+            return Err(ModelConfigError::GraspnetInputSize(self.input_size));
         }
         if self.conv1 == 0 || self.depths.iter().any(|&d| d < 2) || self.squeeze_ratio == 0 {
-            return Err("graspnet: channel counts must be positive".into());
+            return Err(ModelConfigError::GraspnetChannels);
         }
         if !(self.alpha > 0.0 && self.alpha <= 4.0) || self.dilation == 0 {
-            return Err(format!(
-                "graspnet: need 0 < alpha <= 4 and dilation >= 1 (alpha {}, dilation {})",
-                self.alpha, self.dilation
-            ));
+            return Err(ModelConfigError::GraspnetShape {
+                alpha: self.alpha,
+                dilation: self.dilation,
+            });
         }
         if !(0.0..1.0).contains(&self.dropout) {
-            return Err(format!(
-                "graspnet: dropout must be in [0, 1), not {}",
-                self.dropout
-            ));
+            return Err(ModelConfigError::Dropout {
+                model: "graspnet",
+                value: self.dropout,
+            });
         }
         Ok(())
     }

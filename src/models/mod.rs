@@ -23,6 +23,7 @@ use crate::preprocess::channel;
 use burn::module::Module;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 /// Channels of the standard input: RGB, depth, normals.
 pub const INPUT_CHANNELS: usize = channel::COUNT;
@@ -110,6 +111,33 @@ impl std::str::FromStr for Preset {
     }
 }
 
+/// A network config that cannot be built; the message names the model and the field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ModelConfigError {
+    #[error("resnet_grid: sizes must be positive and the input at least 32: {0:?}")]
+    GridSizes(Box<ResnetGridConfig>),
+    #[error("{model}: sizes must be positive and the input at least 32")]
+    Sizes { model: &'static str },
+    #[error("{model}: every stage needs at least one block")]
+    NoBlocks { model: &'static str },
+    #[error("{model}: dropout must be in [0, 1), not {value}")]
+    Dropout { model: &'static str, value: f64 },
+    /// `what`: the hidden layer or layers.
+    #[error("{model}: {what} must be positive")]
+    Hidden {
+        model: &'static str,
+        what: &'static str,
+    },
+    #[error("graspnet: input_size must be a multiple of 16 and at least 32, not {0}")]
+    GraspnetInputSize(usize),
+    #[error("graspnet: channel counts must be positive")]
+    GraspnetChannels,
+    #[error(
+        "graspnet: need 0 < alpha <= 4 and dilation >= 1 (alpha {alpha}, dilation {dilation})"
+    )]
+    GraspnetShape { alpha: f64, dilation: usize },
+}
+
 /// A network's kind and shape, as kept in a bundle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -176,7 +204,7 @@ impl ModelConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         match self {
             Self::ResnetGrid(c) => c.validate(),
             Self::ResnetUnimodal(c) => c.validate(),

@@ -17,6 +17,7 @@
 //!   (w, h) = size over the input side, then (sin 2θ, cos 2θ).
 
 use super::blocks::{conv_out, max_pool, ConvBn, ConvSpec, PreActBlock};
+use super::ModelConfigError;
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
@@ -98,14 +99,14 @@ impl ResnetGridConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         if self.input_size < 32 || self.stem == 0 || self.widths.contains(&0) || self.grid == 0 {
-            return Err(format!(
-                "resnet_grid: sizes must be positive and the input at least 32: {self:?}"
-            ));
+            return Err(ModelConfigError::GridSizes(Box::new(self.clone())));
         }
         if self.blocks.contains(&0) {
-            return Err("resnet_grid: every stage needs at least one block".into());
+            return Err(ModelConfigError::NoBlocks {
+                model: "resnet_grid",
+            });
         }
         Ok(())
     }

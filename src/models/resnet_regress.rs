@@ -22,6 +22,7 @@
 //!   `resnet_multimodal` trains without it (`dropout: 0`).
 
 use super::blocks::{Backbone, BackboneConfig, BlockKind};
+use super::ModelConfigError;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -80,18 +81,19 @@ fn check(
     input_size: usize,
     backbone: &BackboneConfig,
     dropout: f64,
-    name: &str,
-) -> Result<(), String> {
+    model: &'static str,
+) -> Result<(), ModelConfigError> {
     if input_size < 32 || backbone.widths.contains(&0) || backbone.stem == 0 {
-        return Err(format!(
-            "{name}: sizes must be positive and the input at least 32"
-        ));
+        return Err(ModelConfigError::Sizes { model });
     }
     if backbone.layers.contains(&0) {
-        return Err(format!("{name}: every stage needs at least one block"));
+        return Err(ModelConfigError::NoBlocks { model });
     }
     if !(0.0..1.0).contains(&dropout) {
-        return Err(format!("{name}: dropout must be in [0, 1), not {dropout}"));
+        return Err(ModelConfigError::Dropout {
+            model,
+            value: dropout,
+        });
     }
     Ok(())
 }
@@ -127,7 +129,7 @@ impl ResnetUnimodalConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         check(
             self.input_size,
             &self.backbone,
@@ -135,7 +137,10 @@ impl ResnetUnimodalConfig {
             "resnet_unimodal",
         )?;
         if self.hidden == 0 {
-            return Err("resnet_unimodal: hidden width must be positive".into());
+            return Err(ModelConfigError::Hidden {
+                model: "resnet_unimodal",
+                what: "hidden width",
+            });
         }
         Ok(())
     }
@@ -178,7 +183,7 @@ impl ResnetMultimodalConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         check(
             self.input_size,
             &self.backbone,
@@ -186,7 +191,10 @@ impl ResnetMultimodalConfig {
             "resnet_multimodal",
         )?;
         if self.hidden.contains(&0) {
-            return Err("resnet_multimodal: hidden widths must be positive".into());
+            return Err(ModelConfigError::Hidden {
+                model: "resnet_multimodal",
+                what: "hidden widths",
+            });
         }
         Ok(())
     }

@@ -1,9 +1,10 @@
-use super::{ChannelStats, CropWarp, PlanarImage, PreparedFrame};
+use super::{ChannelStats, CropWarp, PlanarImage, PreparedFrame, StatsError};
 use crate::geometry::GraspRect;
 use rand::seq::SliceRandom;
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 /// The first paper's on-line augmentation (section III-C), defaults as published.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,7 +50,7 @@ impl AugmentConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), AugmentError> {
         let ok = self.max_rotation_deg.is_finite()
             && self.max_rotation_deg >= 0.0
             && self.crop_size.is_finite()
@@ -64,9 +65,18 @@ impl AugmentConfig {
         if ok {
             Ok(())
         } else {
-            Err(format!("invalid augmentation settings: {self:?}"))
+            Err(AugmentError::Settings(Box::new(self.clone())))
         }
     }
+}
+
+/// Augmentation settings or input statistics an [`Augmenter`] cannot use.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AugmentError {
+    #[error("invalid augmentation settings: {0:?}")]
+    Settings(Box<AugmentConfig>),
+    #[error(transparent)]
+    Stats(#[from] StatsError),
 }
 
 /// One augmented training input and its rectangles in input pixels.
@@ -88,7 +98,7 @@ pub struct Augmenter {
 }
 
 impl Augmenter {
-    pub fn new(config: AugmentConfig, stats: ChannelStats) -> Result<Self, String> {
+    pub fn new(config: AugmentConfig, stats: ChannelStats) -> Result<Self, AugmentError> {
         config.validate()?;
         stats.validate()?;
         Ok(Self { config, stats })

@@ -10,10 +10,10 @@ mod normals;
 mod standardise;
 mod warp;
 
-pub use augment::{AugmentConfig, Augmenter};
+pub use augment::{AugmentConfig, AugmentError, Augmenter};
 pub use holes::{fill_holes, has_holes};
 pub use normals::surface_normals;
-pub use standardise::{ChannelStats, StatsAccumulator};
+pub use standardise::{ChannelStats, StatsAccumulator, StatsError};
 pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, PreparedFrame};
 
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};

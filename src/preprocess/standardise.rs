@@ -2,6 +2,22 @@ use super::PlanarImage;
 use multiversion::multiversion;
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Channel statistics whose shapes or values cannot standardise an input.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum StatsError {
+    #[error("channel statistics disagree on the channel count: mean {mean}, std {std}, eigenvalues {eigenvalues}")]
+    ChannelCounts {
+        mean: usize,
+        std: usize,
+        eigenvalues: usize,
+    },
+    #[error("PCA eigenvectors must be {channels}x{channels}")]
+    Eigenvectors { channels: usize },
+    #[error("channel statistics hold a non-finite mean or a non-positive std")]
+    Values,
+}
 
 /// Per-channel mean and standard deviation of a training set, and the principal components of its
 /// standardised channels (for Fancy-PCA lighting). Kept with a model so inference standardises
@@ -133,23 +149,22 @@ impl ChannelStats {
     }
 
     /// Checks the shapes and values, as read from a file.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), StatsError> {
         let k = self.mean.len();
         if k == 0 || self.std.len() != k || self.pca_eigenvalues.len() != k {
-            return Err(format!(
-                "channel statistics disagree on the channel count: mean {}, std {}, eigenvalues {}",
-                k,
-                self.std.len(),
-                self.pca_eigenvalues.len()
-            ));
+            return Err(StatsError::ChannelCounts {
+                mean: k,
+                std: self.std.len(),
+                eigenvalues: self.pca_eigenvalues.len(),
+            });
         }
         if self.pca_eigenvectors.len() != k || self.pca_eigenvectors.iter().any(|v| v.len() != k) {
-            return Err(format!("PCA eigenvectors must be {k}x{k}"));
+            return Err(StatsError::Eigenvectors { channels: k });
         }
         if self.std.iter().any(|s| !(s.is_finite() && *s > 0.0))
             || self.mean.iter().any(|m| !m.is_finite())
         {
-            return Err("channel statistics hold a non-finite mean or a non-positive std".into());
+            return Err(StatsError::Values);
         }
         Ok(())
     }

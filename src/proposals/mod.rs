@@ -12,6 +12,7 @@ pub use segment::{segment_objects, SegmentConfig};
 use crate::frame::RgbdFrame;
 use crate::preprocess::CropWarp;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -66,13 +67,27 @@ impl Default for ProposalConfig {
     }
 }
 
+/// Proposal or segmentation settings that cannot be used; the message names the field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ProposalError {
+    #[error("crop_size must be at least 8 px, not {0}")]
+    CropSize(f64),
+    #[error("{name} must be a positive number, not {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("{name} must be in {range}, not {value}")]
+    OutOfRange {
+        name: &'static str,
+        range: &'static str,
+        value: f64,
+    },
+    #[error("{0} must be at least 1")]
+    Zero(&'static str),
+}
+
 impl ProposalConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ProposalError> {
         if !(self.crop_size.is_finite() && self.crop_size >= 8.0) {
-            return Err(format!(
-                "crop_size must be at least 8 px, not {}",
-                self.crop_size
-            ));
+            return Err(ProposalError::CropSize(self.crop_size));
         }
         self.segment.validate()
     }

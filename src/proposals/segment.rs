@@ -5,6 +5,7 @@
 //! intrinsics. Pixels nearer than the plane by `min_height` form the object mask; its connected
 //! regions, largest first, are the objects.
 
+use super::ProposalError;
 use crate::frame::DepthImage;
 use image::{GrayImage, Luma};
 use imageproc::region_labelling::{connected_components, Connectivity};
@@ -43,27 +44,35 @@ impl Default for SegmentConfig {
 }
 
 impl SegmentConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        let positive = |name: &str, v: f64| {
+    pub fn validate(&self) -> Result<(), ProposalError> {
+        let positive = |name: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("{name} must be a positive number, not {v}"))
+                Err(ProposalError::NotPositive { name, value: v })
             }
         };
         positive("min_height", self.min_height)?;
         positive("plane_tolerance", self.plane_tolerance)?;
         if !(self.min_area.is_finite() && (0.0..1.0).contains(&self.min_area)) {
-            return Err(format!("min_area must be in [0, 1), not {}", self.min_area));
+            return Err(ProposalError::OutOfRange {
+                name: "min_area",
+                range: "[0, 1)",
+                value: self.min_area,
+            });
         }
         if !(self.margin.is_finite() && (0.0..=2.0).contains(&self.margin)) {
-            return Err(format!("margin must be in [0, 2], not {}", self.margin));
+            return Err(ProposalError::OutOfRange {
+                name: "margin",
+                range: "[0, 2]",
+                value: self.margin,
+            });
         }
         if self.max_objects == 0 {
-            return Err("max_objects must be at least 1".into());
+            return Err(ProposalError::Zero("max_objects"));
         }
         if self.ransac_iterations == 0 {
-            return Err("ransac_iterations must be at least 1".into());
+            return Err(ProposalError::Zero("ransac_iterations"));
         }
         Ok(())
     }

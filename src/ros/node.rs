@@ -133,6 +133,7 @@ fn load_detector(params: &NodeParams) -> Result<Detector, String> {
     let bundle = ModelBundle::load_for_inference(&path, Some(params.model), &device)
         .map_err(|e| e.to_string())?;
     Detector::with_backend(bundle, params.backend, params.detector_config())
+        .map_err(|e| e.to_string())
 }
 
 impl Shared {
@@ -179,7 +180,9 @@ impl Shared {
                 next.bundle_path().display()
             );
         } else {
-            lock(&self.detector).set_config(next.detector_config())?;
+            lock(&self.detector)
+                .set_config(next.detector_config())
+                .map_err(|e| e.to_string())?;
         }
         {
             let mut pairer = lock(&self.pairer);

@@ -203,7 +203,9 @@ impl NodeParams {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        self.detector_config().validate()?;
+        self.detector_config()
+            .validate()
+            .map_err(|e| e.to_string())?;
         if !(self.sync_slop_ms.is_finite() && self.sync_slop_ms >= 0.0) {
             return Err(format!(
                 "`sync_slop_ms` must be >= 0, not {}",

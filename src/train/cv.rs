@@ -100,7 +100,7 @@ pub fn cross_validate(
                     ..DetectorConfig::default()
                 },
             )
-            .map_err(TrainError::Config)?;
+            .map_err(|e| TrainError::Config(e.to_string()))?;
             let report = evaluate(&detector, data, &test, &options, |_| {})
                 .map_err(|e| TrainError::Config(e.to_string()))?;
             let successes: Vec<usize> = report

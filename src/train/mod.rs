@@ -22,11 +22,12 @@ use crate::files::write_atomic;
 use crate::frame::RgbdFrame;
 use crate::geometry::{GraspRect, RectangleMetric};
 use crate::models::{
-    GraspModel, ModelBundle, ModelConfig, ModelError, ModelTensors, INPUT_CHANNELS,
+    GraspModel, ModelBundle, ModelConfig, ModelConfigError, ModelError, ModelTensors,
+    INPUT_CHANNELS,
 };
 use crate::preprocess::{
-    blank_depth_channels, channel, AugmentConfig, Augmenter, ChannelStats, CropWarp, PlanarImage,
-    PreparedFrame, StatsAccumulator,
+    blank_depth_channels, channel, AugmentConfig, AugmentError, Augmenter, ChannelStats, CropWarp,
+    PlanarImage, PreparedFrame, StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 use crate::tta::TtaConfig;
@@ -52,6 +53,8 @@ pub enum TrainError {
     Io { path: PathBuf, reason: String },
     #[error("bad training config: {0}")]
     Config(String),
+    #[error("bad training config: {0}")]
+    Invalid(#[from] TrainConfigError),
     #[error("training diverged: the loss became {loss} at epoch {epoch}, batch {batch}; lower learning_rate (now {lr})")]
     Diverged {
         epoch: usize,
@@ -61,6 +64,27 @@ pub enum TrainError {
     },
     #[error("cannot resume from {path}: {reason}")]
     Resume { path: PathBuf, reason: String },
+}
+
+/// A training config that cannot be used; the message names the field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TrainConfigError {
+    #[error(transparent)]
+    Model(#[from] ModelConfigError),
+    #[error(transparent)]
+    Augment(#[from] AugmentError),
+    #[error("augment.output_size {output_size} must equal the model's input_size {input_size}")]
+    OutputSize { output_size: u32, input_size: usize },
+    #[error("epochs, batch_size and regression_truths must be at least 1")]
+    Counts,
+    #[error("learning_rate and lr_divisor must be positive")]
+    Rates,
+    #[error("gradient_clip_norm must be positive")]
+    GradientClip,
+    #[error("depth_dropout must be in [0, 1], not {0}")]
+    DepthDropout(f64),
+    #[error("momentum must be in [0, 1) and weight_decay >= 0")]
+    Momentum,
 }
 
 /// Everything that decides a training run.
@@ -143,40 +167,36 @@ impl TrainConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TrainConfigError> {
         self.model.validate()?;
         self.augment.validate()?;
         if self.augment.output_size as usize != self.model.input_size() {
-            return Err(format!(
-                "augment.output_size {} must equal the model's input_size {}",
-                self.augment.output_size,
-                self.model.input_size()
-            ));
+            return Err(TrainConfigError::OutputSize {
+                output_size: self.augment.output_size,
+                input_size: self.model.input_size(),
+            });
         }
         if self.epochs == 0 || self.batch_size == 0 || self.regression_truths == 0 {
-            return Err("epochs, batch_size and regression_truths must be at least 1".into());
+            return Err(TrainConfigError::Counts);
         }
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !ok(self.learning_rate) || !ok(self.lr_divisor) {
-            return Err("learning_rate and lr_divisor must be positive".into());
+            return Err(TrainConfigError::Rates);
         }
         if self
             .gradient_clip_norm
             .is_some_and(|c| !(c.is_finite() && c > 0.0))
         {
-            return Err("gradient_clip_norm must be positive".into());
+            return Err(TrainConfigError::GradientClip);
         }
         if !(0.0..=1.0).contains(&self.depth_dropout) {
-            return Err(format!(
-                "depth_dropout must be in [0, 1], not {}",
-                self.depth_dropout
-            ));
+            return Err(TrainConfigError::DepthDropout(self.depth_dropout));
         }
         if !(0.0..1.0).contains(&self.momentum)
             || self.weight_decay.is_nan()
             || self.weight_decay < 0.0
         {
-            return Err("momentum must be in [0, 1) and weight_decay >= 0".into());
+            return Err(TrainConfigError::Momentum);
         }
         Ok(())
     }
@@ -197,7 +217,7 @@ impl TrainConfig {
             path: path.into(),
             reason: format!("not a training config: {e}"),
         })?;
-        config.validate().map_err(TrainError::Config)?;
+        config.validate()?;
         Ok(config)
     }
 }
@@ -558,7 +578,7 @@ impl Trainer<'_> {
         mut progress: impl FnMut(Progress),
     ) -> Result<TrainOutcome, TrainError> {
         let config = &self.config;
-        config.validate().map_err(TrainError::Config)?;
+        config.validate()?;
         if self.train.is_empty() {
             return Err(TrainError::Config(
                 "no training image has a positive rectangle".into(),
@@ -584,7 +604,7 @@ impl Trainer<'_> {
                 None => {
                     let stats = input_statistics(self.train, &config.augment);
                     ModelBundle::new(config.model.clone(), stats, &device)
-                        .map_err(TrainError::Config)?
+                        .map_err(|e| TrainError::Config(e.to_string()))?
                 }
             };
             b.header.description = match &config.init_from {
@@ -603,7 +623,7 @@ impl Trainer<'_> {
             (b, optimizer(config), state)
         };
         let augmenter = Augmenter::new(config.augment.clone(), bundle.header.stats.clone())
-            .map_err(TrainError::Config)?;
+            .map_err(|e| TrainError::Config(e.to_string()))?;
         let side = config.model.input_size();
         // Training accuracy is scored on a fixed, evenly spread subset: a curve, not a result.
         let n = self.train.len();
@@ -688,7 +708,7 @@ impl Trainer<'_> {
             }
             let train_loss = loss_sum / self.train.len() as f64;
             let snapshot = |b: &ModelBundle| -> Result<ModelBundle, TrainError> {
-                let bytes = b.to_bytes().map_err(TrainError::Config)?;
+                let bytes = b.to_bytes()?;
                 Ok(ModelBundle::from_bytes(
                     &bytes,
                     "snapshot",

@@ -7,6 +7,24 @@ use crate::files::save_png_atomic;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::OnceLock;
+use thiserror::Error;
+
+/// Why the curves could not be drawn or written.
+#[derive(Debug, Error)]
+pub enum PlotError {
+    /// plotters' drawing errors, as text (their type is generic over the backend).
+    #[error("{0}")]
+    Draw(String),
+    #[error("plot buffer size")]
+    Buffer,
+    #[error(transparent)]
+    Save(#[from] std::io::Error),
+}
+
+/// A plotters error as a [`PlotError::Draw`].
+fn draw(e: impl std::fmt::Display) -> PlotError {
+    PlotError::Draw(e.to_string())
+}
 
 const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -38,7 +56,7 @@ fn panel(
     series: &[Series],
     epochs: f64,
     fixed_max: Option<f64>,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     let ymax = fixed_max.unwrap_or_else(|| {
         series
             .iter()
@@ -54,12 +72,12 @@ fn panel(
         .x_label_area_size(36)
         .y_label_area_size(56)
         .build_cartesian_2d(0.0..epochs.max(1.0), 0.0..ymax)
-        .map_err(|e| e.to_string())?;
+        .map_err(draw)?;
     chart
         .configure_mesh()
         .x_desc("epoch")
         .draw()
-        .map_err(|e| e.to_string())?;
+        .map_err(draw)?;
     for (name, colour, points) in series {
         if points.is_empty() {
             continue;
@@ -67,7 +85,7 @@ fn panel(
         let c = *colour;
         chart
             .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
-            .map_err(|e| e.to_string())?
+            .map_err(draw)?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
@@ -76,11 +94,11 @@ fn panel(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| e.to_string())
+        .map_err(draw)
 }
 
 /// Draws the curves into a PNG at `path` (atomically). `Ok(false)`: no font, nothing drawn.
-pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<bool, String> {
+pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<bool, PlotError> {
     if !font_ready() {
         return Ok(false);
     }
@@ -88,7 +106,7 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<bool, String>
     let mut buffer = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        root.fill(&WHITE).map_err(draw)?;
         let (left, right) = root.split_horizontally(w / 2);
         let x = |r: &EpochRecord| (r.epoch + 1) as f64;
         let epochs = history.len() as f64;
@@ -118,9 +136,9 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<bool, String>
             epochs,
             Some(1.0),
         )?;
-        root.present().map_err(|e| e.to_string())?;
+        root.present().map_err(draw)?;
     }
-    let img = image::RgbImage::from_raw(w, h, buffer).ok_or("plot buffer size")?;
-    save_png_atomic(&img, path).map_err(|e| e.to_string())?;
+    let img = image::RgbImage::from_raw(w, h, buffer).ok_or(PlotError::Buffer)?;
+    save_png_atomic(&img, path)?;
     Ok(true)
 }

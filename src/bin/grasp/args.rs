@@ -82,7 +82,7 @@ impl DetectorArgs {
             },
             ..DetectorConfig::default()
         };
-        Detector::with_backend(bundle, self.backend, config).map_err(anyhow::Error::msg)
+        Ok(Detector::with_backend(bundle, self.backend, config)?)
     }
 }
 
@@ -186,7 +186,7 @@ impl TrainConfigArgs {
         if let Some(s) = self.seed {
             config.seed = s;
         }
-        config.validate().map_err(anyhow::Error::msg)?;
+        config.validate()?;
         Ok(config)
     }
 }

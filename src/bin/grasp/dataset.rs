@@ -70,8 +70,7 @@ pub fn show(args: ShowArgs) -> Result<()> {
     };
     let (mut negatives, mut positives) = (sample.negatives.clone(), sample.positives.clone());
     if let Some(seed) = args.augment {
-        let augmenter = Augmenter::new(AugmentConfig::default(), ChannelStats::identity(7))
-            .map_err(anyhow::Error::msg)?;
+        let augmenter = Augmenter::new(AugmentConfig::default(), ChannelStats::identity(7))?;
         let warp = augmenter.sample_warp(
             img.width(),
             img.height(),

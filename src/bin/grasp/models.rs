@@ -67,8 +67,7 @@ pub fn init(args: InitArgs) -> Result<()> {
         ModelConfig::preset(args.model, args.preset),
         ChannelStats::identity(channel::COUNT),
         &device,
-    )
-    .map_err(anyhow::Error::msg)?;
+    )?;
     bundle.header.description = format!(
         "{} {} with random weights (seed {}), untrained",
         args.model,

@@ -37,6 +37,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
+use thiserror::Error;
 
 /// Cornell numbers its images from 100 (`pcd0100`); names have four digits.
 pub const FIRST_NUMBER: usize = 100;
@@ -165,69 +166,98 @@ const DEPTH_SIGMA: Bounds = bounds("depth_sigma_1m", 0.0, 0.05);
 /// Most depth models to draw from.
 const MAX_DEPTH_MODELS: usize = 8;
 
-fn check_range(name: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), String> {
+/// A synthetic data config that cannot be rendered; the message starts with the field's name.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SynthError {
+    #[error("{name} must be 1..={max}, got {value}")]
+    Count {
+        name: &'static str,
+        max: usize,
+        value: usize,
+    },
+    #[error("catalogue_size must be at least 1")]
+    CatalogueSize,
+    #[error("{name} must satisfy {lo} <= min <= max <= {hi}, got {value:?}")]
+    Range {
+        name: &'static str,
+        lo: f64,
+        hi: f64,
+        value: [f64; 2],
+    },
+    #[error("{name} must be 0..={hi}, got {value}")]
+    Bound {
+        name: &'static str,
+        hi: f64,
+        value: f64,
+    },
+    #[error("distractors must satisfy 0 <= min <= max <= {max}, got {value:?}")]
+    Distractors { max: usize, value: [usize; 2] },
+    #[error("depth_models must name 1..={max} models, got {count}")]
+    DepthModels { max: usize, count: usize },
+}
+
+fn check_range(name: &'static str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), SynthError> {
     if r.iter().all(|v| v.is_finite()) && lo <= r[0] && r[0] <= r[1] && r[1] <= hi {
         Ok(())
     } else {
-        Err(format!(
-            "{name} must satisfy {lo} <= min <= max <= {hi}, got {r:?}"
-        ))
+        Err(SynthError::Range {
+            name,
+            lo,
+            hi,
+            value: r,
+        })
+    }
+}
+
+/// `value` inside `0..=hi`, else the error naming `name`.
+fn check_bound(name: &'static str, value: f64, hi: f64) -> Result<(), SynthError> {
+    if (0.0..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(SynthError::Bound { name, hi, value })
     }
 }
 
 impl SynthConfig {
     /// Checks every field; the message names the first bad one.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SynthError> {
         if self.images == 0 || self.images > MAX_IMAGES {
-            return Err(format!(
-                "images must be 1..={MAX_IMAGES}, got {}",
-                self.images
-            ));
+            return Err(SynthError::Count {
+                name: "images",
+                max: MAX_IMAGES,
+                value: self.images,
+            });
         }
         if self.max_objects == 0 || self.max_objects > MAX_OBJECTS {
-            return Err(format!(
-                "max_objects must be 1..={MAX_OBJECTS}, got {}",
-                self.max_objects
-            ));
+            return Err(SynthError::Count {
+                name: "max_objects",
+                max: MAX_OBJECTS,
+                value: self.max_objects,
+            });
         }
         if self.catalogue_size == Some(0) {
-            return Err("catalogue_size must be at least 1".into());
+            return Err(SynthError::CatalogueSize);
         }
         check_range("camera_distance_m", self.camera_distance_m, 0.3, 3.0)?;
         check_range("tilt_deg", self.tilt_deg, 0.0, 60.0)?;
-        if !(0.0..=30.0).contains(&self.max_roll_deg) {
-            return Err(format!(
-                "max_roll_deg must be 0..=30, got {}",
-                self.max_roll_deg
-            ));
-        }
-        if !(0.0..=200.0).contains(&self.centre_offset_px) {
-            return Err(format!(
-                "centre_offset_px must be 0..=200, got {}",
-                self.centre_offset_px
-            ));
-        }
-        if !(0.0..=10.0).contains(&self.depth_noise) {
-            return Err(format!(
-                "depth_noise must be 0..=10, got {}",
-                self.depth_noise
-            ));
-        }
+        check_bound("max_roll_deg", self.max_roll_deg, 30.0)?;
+        check_bound("centre_offset_px", self.centre_offset_px, 200.0)?;
+        check_bound("depth_noise", self.depth_noise, 10.0)?;
         for (b, r) in self.variety_ranges() {
             check_range(b.name, r, b.lo, b.hi)?;
         }
         let [d0, d1] = self.distractors;
         if d0 > d1 || d1 > MAX_DISTRACTORS {
-            return Err(format!(
-                "distractors must satisfy 0 <= min <= max <= {MAX_DISTRACTORS}, got {:?}",
-                self.distractors
-            ));
+            return Err(SynthError::Distractors {
+                max: MAX_DISTRACTORS,
+                value: self.distractors,
+            });
         }
         if self.depth_models.is_empty() || self.depth_models.len() > MAX_DEPTH_MODELS {
-            return Err(format!(
-                "depth_models must name 1..={MAX_DEPTH_MODELS} models, got {}",
-                self.depth_models.len()
-            ));
+            return Err(SynthError::DepthModels {
+                max: MAX_DEPTH_MODELS,
+                count: self.depth_models.len(),
+            });
         }
         Ok(())
     }

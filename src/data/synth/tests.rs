@@ -572,7 +572,7 @@ fn bad_variety_ranges_are_rejected_by_name() {
             },
         ),
     ] {
-        let err = bad.validate().unwrap_err();
+        let err = bad.validate().unwrap_err().to_string();
         assert!(err.starts_with(field), "{field}: {err}");
         // Rendering forces it into range instead.
         assert!(bad.sanitized().validate().is_ok(), "{field}");
