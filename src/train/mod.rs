@@ -11,35 +11,36 @@
 //! `optimizer.bpk` (momentum buffers), `state.json` (epochs done and the curves), `curves.csv`, and
 //! `curves.png` (where a system font is found), and `model.bpk` once training ends. Every file is
 //! written atomically.
+//!
+//! This file holds the epoch loop ([`Trainer::run`]) and the optimizer step; the config is in
+//! `config.rs`, the frames and their unaugmented views in `frames.rs`, per-epoch scoring in
+//! `score.rs`, the folder's files and resuming in `checkpoint.rs`, the losses in [`loss`], the
+//! curves' picture in [`plot`] and cross-validation in [`cv`].
 
+mod checkpoint;
+mod config;
 pub mod cv;
+mod frames;
 pub mod loss;
 pub mod plot;
+mod score;
 
-use crate::data::{DataError, GraspDataset};
-use crate::detector::{Detector, DetectorConfig};
-use crate::files::write_atomic;
-use crate::frame::RgbdFrame;
-use crate::geometry::{GraspRect, RectangleMetric};
-use crate::models::{
-    GraspModel, ModelBundle, ModelConfig, ModelConfigError, ModelError, ModelTensors,
-    INPUT_CHANNELS,
-};
-use crate::preprocess::{
-    blank_depth_channels, channel, AugmentConfig, AugmentError, Augmenter, ChannelStats, CropWarp,
-    PlanarImage, PreparedFrame, StatsAccumulator,
-};
-use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
-use crate::tta::TtaConfig;
+pub use config::{TrainConfig, TrainConfigError};
+pub use frames::{centre_proposals, input_statistics, view_proposal, Frames};
+pub use score::score;
+
+use crate::data::DataError;
+use crate::models::{GraspModel, ModelBundle, ModelError, ModelTensors, INPUT_CHANNELS};
+use crate::preprocess::{blank_depth_channels, Augmenter};
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{decay::WeightDecayConfig, GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::prelude::*;
-use burn::tensor::Bytes;
+use checkpoint::TrainState;
+use frames::view_warp;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -66,338 +67,6 @@ pub enum TrainError {
     Resume { path: PathBuf, reason: String },
 }
 
-/// A training config that cannot be used; the message names the field.
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum TrainConfigError {
-    #[error(transparent)]
-    Model(#[from] ModelConfigError),
-    #[error(transparent)]
-    Augment(#[from] AugmentError),
-    #[error("augment.output_size {output_size} must equal the model's input_size {input_size}")]
-    OutputSize { output_size: u32, input_size: usize },
-    #[error("epochs, batch_size and regression_truths must be at least 1")]
-    Counts,
-    #[error("learning_rate and lr_divisor must be positive")]
-    Rates,
-    #[error("gradient_clip_norm must be positive")]
-    GradientClip,
-    #[error("depth_dropout must be in [0, 1], not {0}")]
-    DepthDropout(f64),
-    #[error("momentum must be in [0, 1) and weight_decay >= 0")]
-    Momentum,
-}
-
-/// Everything that decides a training run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainConfig {
-    pub model: ModelConfig,
-    pub epochs: usize,
-    pub batch_size: usize,
-    pub learning_rate: f64,
-    /// Epochs at whose start the learning rate is divided by `lr_divisor`.
-    #[serde(default)]
-    pub lr_steps: Vec<usize>,
-    #[serde(default = "default_divisor")]
-    pub lr_divisor: f64,
-    #[serde(default = "default_momentum")]
-    pub momentum: f64,
-    #[serde(default = "default_true")]
-    pub nesterov: bool,
-    #[serde(default)]
-    pub weight_decay: f32,
-    /// Largest gradient norm per parameter tensor (none: no clipping, as in the papers).
-    #[serde(default)]
-    pub gradient_clip_norm: Option<f32>,
-    /// On-line augmentation; its output size must be the model's input size.
-    pub augment: AugmentConfig,
-    #[serde(default)]
-    pub seed: u64,
-    /// Share of the training samples with depth shown without it (depth and normals blanked),
-    /// so that the network also serves colour-only frames.
-    #[serde(default)]
-    pub depth_dropout: f64,
-    /// A bundle whose weights and input statistics the run starts from (fine-tuning), instead
-    /// of random weights; its network must have this config's kind and shape.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub init_from: Option<PathBuf>,
-    /// Regressors: ground truths drawn per image, the loss taken against the closest (1: the
-    /// papers' one random truth).
-    #[serde(default = "default_one")]
-    pub regression_truths: usize,
-}
-
-fn default_divisor() -> f64 {
-    5.0
-}
-fn default_momentum() -> f64 {
-    0.9
-}
-fn default_true() -> bool {
-    true
-}
-fn default_one() -> usize {
-    1
-}
-
-impl TrainConfig {
-    /// The first paper's schedule: lr 0.1 divided by 5 at epochs 60, 120 and 160 of 200, batch 64,
-    /// Nesterov momentum 0.9, on-line augmentation as published.
-    pub fn paper(model: ModelConfig) -> Self {
-        let augment = AugmentConfig {
-            output_size: model.input_size() as u32,
-            ..AugmentConfig::default()
-        };
-        Self {
-            model,
-            epochs: 200,
-            batch_size: 64,
-            learning_rate: 0.1,
-            lr_steps: vec![60, 120, 160],
-            lr_divisor: 5.0,
-            momentum: 0.9,
-            nesterov: true,
-            weight_decay: 1e-4,
-            gradient_clip_norm: None,
-            augment,
-            seed: 0,
-            depth_dropout: 0.0,
-            init_from: None,
-            regression_truths: 1,
-        }
-    }
-
-    pub fn validate(&self) -> Result<(), TrainConfigError> {
-        self.model.validate()?;
-        self.augment.validate()?;
-        if self.augment.output_size as usize != self.model.input_size() {
-            return Err(TrainConfigError::OutputSize {
-                output_size: self.augment.output_size,
-                input_size: self.model.input_size(),
-            });
-        }
-        if self.epochs == 0 || self.batch_size == 0 || self.regression_truths == 0 {
-            return Err(TrainConfigError::Counts);
-        }
-        let ok = |v: f64| v.is_finite() && v > 0.0;
-        if !ok(self.learning_rate) || !ok(self.lr_divisor) {
-            return Err(TrainConfigError::Rates);
-        }
-        if self
-            .gradient_clip_norm
-            .is_some_and(|c| !(c.is_finite() && c > 0.0))
-        {
-            return Err(TrainConfigError::GradientClip);
-        }
-        if !(0.0..=1.0).contains(&self.depth_dropout) {
-            return Err(TrainConfigError::DepthDropout(self.depth_dropout));
-        }
-        if !(0.0..1.0).contains(&self.momentum)
-            || self.weight_decay.is_nan()
-            || self.weight_decay < 0.0
-        {
-            return Err(TrainConfigError::Momentum);
-        }
-        Ok(())
-    }
-
-    /// Learning rate during `epoch` (0-based).
-    pub fn learning_rate_at(&self, epoch: usize) -> f64 {
-        let drops = self.lr_steps.iter().filter(|&&s| epoch >= s).count();
-        self.learning_rate / self.lr_divisor.powi(drops as i32)
-    }
-
-    /// Reads a JSON config file.
-    pub fn read(path: &Path) -> Result<Self, TrainError> {
-        let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io {
-            path: path.into(),
-            reason: e.to_string(),
-        })?;
-        let config: Self = serde_json::from_str(&text).map_err(|e| TrainError::Io {
-            path: path.into(),
-            reason: format!("not a training config: {e}"),
-        })?;
-        config.validate()?;
-        Ok(config)
-    }
-}
-
-/// Labelled frames held in memory for training or validation, each prepared once (depth holes
-/// filled) so that epochs only warp them.
-#[derive(Default)]
-pub struct Frames {
-    names: Vec<String>,
-    frames: Vec<RgbdFrame>,
-    prepared: Vec<PreparedFrame<'static>>,
-    positives: Vec<Vec<GraspRect>>,
-    /// How each frame is viewed (its data set's [`GraspDataset::view`]).
-    views: Vec<ProposalMode>,
-}
-
-impl Frames {
-    /// No frames yet.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Adds one labelled camera frame (seen through its centre crop), preparing it.
-    pub fn push(&mut self, name: String, frame: RgbdFrame, positives: Vec<GraspRect>) {
-        self.push_viewed(name, frame, positives, ProposalMode::Center);
-    }
-
-    /// Adds one labelled frame seen through `view`, preparing it.
-    pub fn push_viewed(
-        &mut self,
-        name: String,
-        frame: RgbdFrame,
-        positives: Vec<GraspRect>,
-        view: ProposalMode,
-    ) {
-        self.prepared.push(PreparedFrame::new(&frame).into_owned());
-        self.names.push(name);
-        self.frames.push(frame);
-        self.positives.push(positives);
-        self.views.push(view);
-    }
-
-    /// Loads images `indices` of a data set; images without a positive rectangle are left out.
-    pub fn load(data: &dyn GraspDataset, indices: &[usize]) -> Result<Self, DataError> {
-        let mut out = Self::new();
-        for &i in indices {
-            let s = data.load(i)?;
-            if s.positives.is_empty() {
-                tracing::warn!("{}: no positive rectangle, left out", s.name);
-                continue;
-            }
-            out.push_viewed(s.name, s.frame, s.positives, data.view());
-        }
-        Ok(out)
-    }
-
-    /// Moves every frame of `other` to the end of these.
-    pub fn append(&mut self, mut other: Frames) {
-        self.names.append(&mut other.names);
-        self.frames.append(&mut other.frames);
-        self.prepared.append(&mut other.prepared);
-        self.positives.append(&mut other.positives);
-        self.views.append(&mut other.views);
-    }
-
-    /// How many frames have depth.
-    pub fn with_depth(&self) -> usize {
-        self.prepared.iter().filter(|p| p.has_depth()).count()
-    }
-
-    pub fn names(&self) -> &[String] {
-        &self.names
-    }
-
-    pub fn frames(&self) -> &[RgbdFrame] {
-        &self.frames
-    }
-
-    pub fn positives(&self) -> &[Vec<GraspRect>] {
-        &self.positives
-    }
-
-    /// The frames at `indices`, sharing nothing with `self` (copies).
-    pub fn subset(&self, indices: &[usize]) -> Self {
-        let mut out = Self::new();
-        for &i in indices {
-            out.names.push(self.names[i].clone());
-            out.frames.push(self.frames[i].clone());
-            out.prepared.push(self.prepared[i].clone());
-            out.positives.push(self.positives[i].clone());
-            out.views.push(self.views[i]);
-        }
-        out
-    }
-
-    pub fn len(&self) -> usize {
-        self.frames.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
-    }
-}
-
-/// The proposals training scores and standardises with: the centre crop the augmentation is built
-/// around, taken exactly as the detector takes it at inference.
-pub fn centre_proposals(augment: &AugmentConfig) -> ProposalConfig {
-    ProposalConfig {
-        mode: ProposalMode::Center,
-        crop_size: augment.crop_size,
-        ..ProposalConfig::default()
-    }
-}
-
-/// The square a frame is seen through unaugmented, as the detector takes it at inference.
-pub fn view_proposal(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentConfig) -> Proposal {
-    let config = ProposalConfig {
-        mode: view,
-        ..centre_proposals(augment)
-    };
-    propose(frame, &config)[0]
-}
-
-fn view_warp(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentConfig) -> CropWarp {
-    view_proposal(frame, view, augment).warp(augment.output_size)
-}
-
-/// Per-channel statistics of the training frames as the network sees them (unaugmented views):
-/// every channel over the frames with depth, colour over all of them; with no frame of depth,
-/// the depth channels pass unscaled (they are blanked for colour-only frames anyway).
-pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStats {
-    let mut all = StatsAccumulator::new(channel::COUNT);
-    let mut colour = StatsAccumulator::new(3);
-    let mut seen_depth = false;
-    for ((f, p), &view) in frames
-        .frames
-        .iter()
-        .zip(&frames.prepared)
-        .zip(&frames.views)
-    {
-        let input = p.warp(&view_warp(f, view, augment));
-        let n = input.width * input.height;
-        colour.add(&PlanarImage {
-            channels: 3,
-            width: input.width,
-            height: input.height,
-            data: input.data[..3 * n].to_vec(),
-        });
-        if p.has_depth() {
-            all.add(&input);
-            seen_depth = true;
-        }
-    }
-    let rgb = colour.finish();
-    let mut stats = if seen_depth {
-        all.finish()
-    } else {
-        ChannelStats::identity(channel::COUNT)
-    };
-    stats.mean[..3].copy_from_slice(&rgb.mean);
-    stats.std[..3].copy_from_slice(&rgb.std);
-    if !seen_depth {
-        stats.pca_eigenvalues = rgb.pca_eigenvalues.clone();
-        stats.pca_eigenvectors = rgb
-            .pca_eigenvectors
-            .iter()
-            .map(|v| {
-                let mut row = v.clone();
-                row.resize(channel::COUNT, 0.0);
-                row
-            })
-            .collect();
-        stats.pca_eigenvalues.resize(channel::COUNT, 0.0);
-        stats
-            .pca_eigenvectors
-            .resize(channel::COUNT, vec![0.0; channel::COUNT]);
-    }
-    stats
-}
-
 /// One epoch's figures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochRecord {
@@ -408,13 +77,6 @@ pub struct EpochRecord {
     pub val_loss: Option<f64>,
     pub val_accuracy: Option<f64>,
     pub seconds: f64,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct TrainState {
-    epochs_done: usize,
-    history: Vec<EpochRecord>,
-    config: TrainConfig,
 }
 
 /// Reported after every batch and epoch.
@@ -478,64 +140,6 @@ fn step(model: GraspModel, optim: &mut ModuleOptimizer, lr: f64, loss: Tensor<1>
             GraspModel::Graspnet(optim.step(lr, m, g))
         }
     }
-}
-
-/// Rectangle-metric accuracy and mean loss of `bundle` on `frames` (centre crops, no augmentation).
-pub fn score(
-    bundle: ModelBundle,
-    frames: &Frames,
-    augment: &AugmentConfig,
-    seed: u64,
-) -> (f64, f64) {
-    let device = burn::tensor::Device::flex();
-    let config = bundle.header.config.clone();
-    let stats = bundle.header.stats.clone();
-    let detector = Detector::new(
-        bundle,
-        device.clone(),
-        DetectorConfig {
-            proposals: centre_proposals(augment),
-            top_k: 1,
-            // One view: validation every epoch stays cheap.
-            tta: TtaConfig {
-                enabled: false,
-                ..TtaConfig::default()
-            },
-            ..DetectorConfig::default()
-        },
-    )
-    .expect("valid detector config");
-    let mut metric = RectangleMetric::default();
-    let mut loss_sum = 0.0;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for (((frame, prepared), truths), &view) in frames
-        .frames
-        .iter()
-        .zip(&frames.prepared)
-        .zip(&frames.positives)
-        .zip(&frames.views)
-    {
-        let proposal = view_proposal(frame, view, augment);
-        let d = detector.detect_prepared(frame, prepared, Some(proposal));
-        metric.add(d.grasps.first().map(|g| &g.rect), truths);
-        let warp = proposal.warp(augment.output_size);
-        let input = prepared.standardised_input(&warp, &stats);
-        let side = config.input_size();
-        let rects: Vec<GraspRect> = truths
-            .iter()
-            .map(|r| warp.rect_to_output(r))
-            .filter(|r| (0.0..side as f64).contains(&r.x) && (0.0..side as f64).contains(&r.y))
-            .collect();
-        let t = loss::targets(&config, &[rects], &mut rng);
-        let x = Tensor::<4>::from_data(
-            TensorData::new(input.data, [1, INPUT_CHANNELS, side, side]),
-            &device,
-        );
-        let l = loss::loss(detector.bundle().model.forward_tensor(x), &t, &device);
-        loss_sum += f64::from(l.into_scalar::<f32>());
-    }
-    let acc = metric.report().thresholds[0].accuracy;
-    (acc, loss_sum / frames.len().max(1) as f64)
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
@@ -755,82 +359,5 @@ impl Trainer<'_> {
             history: state.history,
             model,
         })
-    }
-
-    fn checkpoint(
-        &self,
-        bundle: &ModelBundle,
-        optim: &ModuleOptimizer,
-        state: &TrainState,
-    ) -> Result<(), TrainError> {
-        bundle.save(&self.file("checkpoint.bpk"))?;
-        let bytes = optim
-            .into_bytes()
-            .map_err(|e| io_err(&self.file("optimizer.bpk"), format!("{e:?}")))?;
-        let path = self.file("optimizer.bpk");
-        write_atomic(&path, |w| w.write_all(&bytes)).map_err(|e| io_err(&path, e))?;
-        let path = self.file("state.json");
-        let json = serde_json::to_vec_pretty(state).map_err(|e| io_err(&path, e))?;
-        write_atomic(&path, |w| w.write_all(&json)).map_err(|e| io_err(&path, e))?;
-        let path = self.file("curves.csv");
-        write_atomic(&path, |w| {
-            writeln!(
-                w,
-                "epoch,learning_rate,train_loss,train_accuracy,val_loss,val_accuracy,seconds"
-            )?;
-            for r in &state.history {
-                let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
-                writeln!(
-                    w,
-                    "{},{},{:.6},{:.4},{},{},{:.1}",
-                    r.epoch,
-                    r.learning_rate,
-                    r.train_loss,
-                    r.train_accuracy,
-                    opt(r.val_loss),
-                    opt(r.val_accuracy),
-                    r.seconds
-                )?;
-            }
-            Ok(())
-        })
-        .map_err(|e| io_err(&path, e))?;
-        let path = self.file("curves.png");
-        match plot::plot_curves(&state.history, &path) {
-            Ok(true) => {}
-            Ok(false) => tracing::debug!("no font found: {} not drawn", path.display()),
-            Err(e) => tracing::warn!("{}: {e}", path.display()),
-        }
-        Ok(())
-    }
-
-    fn resume_from(
-        &self,
-        device: &Device,
-    ) -> Result<(ModelBundle, ModuleOptimizer, TrainState), TrainError> {
-        let path = self.file("state.json");
-        let err = |reason: String| TrainError::Resume {
-            path: self.out.clone(),
-            reason,
-        };
-        let text = std::fs::read_to_string(&path).map_err(|e| err(format!("state.json: {e}")))?;
-        let state: TrainState =
-            serde_json::from_str(&text).map_err(|e| err(format!("state.json: {e}")))?;
-        if state.config != self.config {
-            return Err(err(
-                "the checkpoint was made with another training config".into()
-            ));
-        }
-        let bundle = ModelBundle::load(
-            &self.file("checkpoint.bpk"),
-            Some(self.config.model.kind()),
-            device,
-        )?;
-        let bytes = std::fs::read(self.file("optimizer.bpk"))
-            .map_err(|e| err(format!("optimizer.bpk: {e}")))?;
-        let optim = optimizer(&self.config)
-            .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| err(format!("optimizer.bpk: {e:?}")))?;
-        Ok((bundle, optim, state))
     }
 }

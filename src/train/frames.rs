@@ -1,0 +1,190 @@
+//! The labelled frames a run trains and validates on, prepared once, and how the network sees
+//! them unaugmented: the centre proposal of each frame's view and the input statistics.
+
+use crate::data::{DataError, GraspDataset};
+use crate::frame::RgbdFrame;
+use crate::geometry::GraspRect;
+use crate::preprocess::{
+    channel, AugmentConfig, ChannelStats, CropWarp, PlanarImage, PreparedFrame, StatsAccumulator,
+};
+use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
+
+/// Labelled frames held in memory for training or validation, each prepared once (depth holes
+/// filled) so that epochs only warp them.
+#[derive(Default)]
+pub struct Frames {
+    pub(super) names: Vec<String>,
+    pub(super) frames: Vec<RgbdFrame>,
+    pub(super) prepared: Vec<PreparedFrame<'static>>,
+    pub(super) positives: Vec<Vec<GraspRect>>,
+    /// How each frame is viewed (its data set's [`GraspDataset::view`]).
+    pub(super) views: Vec<ProposalMode>,
+}
+
+impl Frames {
+    /// No frames yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one labelled camera frame (seen through its centre crop), preparing it.
+    pub fn push(&mut self, name: String, frame: RgbdFrame, positives: Vec<GraspRect>) {
+        self.push_viewed(name, frame, positives, ProposalMode::Center);
+    }
+
+    /// Adds one labelled frame seen through `view`, preparing it.
+    pub fn push_viewed(
+        &mut self,
+        name: String,
+        frame: RgbdFrame,
+        positives: Vec<GraspRect>,
+        view: ProposalMode,
+    ) {
+        self.prepared.push(PreparedFrame::new(&frame).into_owned());
+        self.names.push(name);
+        self.frames.push(frame);
+        self.positives.push(positives);
+        self.views.push(view);
+    }
+
+    /// Loads images `indices` of a data set; images without a positive rectangle are left out.
+    pub fn load(data: &dyn GraspDataset, indices: &[usize]) -> Result<Self, DataError> {
+        let mut out = Self::new();
+        for &i in indices {
+            let s = data.load(i)?;
+            if s.positives.is_empty() {
+                tracing::warn!("{}: no positive rectangle, left out", s.name);
+                continue;
+            }
+            out.push_viewed(s.name, s.frame, s.positives, data.view());
+        }
+        Ok(out)
+    }
+
+    /// Moves every frame of `other` to the end of these.
+    pub fn append(&mut self, mut other: Frames) {
+        self.names.append(&mut other.names);
+        self.frames.append(&mut other.frames);
+        self.prepared.append(&mut other.prepared);
+        self.positives.append(&mut other.positives);
+        self.views.append(&mut other.views);
+    }
+
+    /// How many frames have depth.
+    pub fn with_depth(&self) -> usize {
+        self.prepared.iter().filter(|p| p.has_depth()).count()
+    }
+
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    pub fn frames(&self) -> &[RgbdFrame] {
+        &self.frames
+    }
+
+    pub fn positives(&self) -> &[Vec<GraspRect>] {
+        &self.positives
+    }
+
+    /// The frames at `indices`, sharing nothing with `self` (copies).
+    pub fn subset(&self, indices: &[usize]) -> Self {
+        let mut out = Self::new();
+        for &i in indices {
+            out.names.push(self.names[i].clone());
+            out.frames.push(self.frames[i].clone());
+            out.prepared.push(self.prepared[i].clone());
+            out.positives.push(self.positives[i].clone());
+            out.views.push(self.views[i]);
+        }
+        out
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
+/// The proposals training scores and standardises with: the centre crop the augmentation is built
+/// around, taken exactly as the detector takes it at inference.
+pub fn centre_proposals(augment: &AugmentConfig) -> ProposalConfig {
+    ProposalConfig {
+        mode: ProposalMode::Center,
+        crop_size: augment.crop_size,
+        ..ProposalConfig::default()
+    }
+}
+
+/// The square a frame is seen through unaugmented, as the detector takes it at inference.
+pub fn view_proposal(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentConfig) -> Proposal {
+    let config = ProposalConfig {
+        mode: view,
+        ..centre_proposals(augment)
+    };
+    propose(frame, &config)[0]
+}
+
+pub(super) fn view_warp(
+    frame: &RgbdFrame,
+    view: ProposalMode,
+    augment: &AugmentConfig,
+) -> CropWarp {
+    view_proposal(frame, view, augment).warp(augment.output_size)
+}
+
+/// Per-channel statistics of the training frames as the network sees them (unaugmented views):
+/// every channel over the frames with depth, colour over all of them; with no frame of depth,
+/// the depth channels pass unscaled (they are blanked for colour-only frames anyway).
+pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStats {
+    let mut all = StatsAccumulator::new(channel::COUNT);
+    let mut colour = StatsAccumulator::new(3);
+    let mut seen_depth = false;
+    for ((f, p), &view) in frames
+        .frames
+        .iter()
+        .zip(&frames.prepared)
+        .zip(&frames.views)
+    {
+        let input = p.warp(&view_warp(f, view, augment));
+        let n = input.width * input.height;
+        colour.add(&PlanarImage {
+            channels: 3,
+            width: input.width,
+            height: input.height,
+            data: input.data[..3 * n].to_vec(),
+        });
+        if p.has_depth() {
+            all.add(&input);
+            seen_depth = true;
+        }
+    }
+    let rgb = colour.finish();
+    let mut stats = if seen_depth {
+        all.finish()
+    } else {
+        ChannelStats::identity(channel::COUNT)
+    };
+    stats.mean[..3].copy_from_slice(&rgb.mean);
+    stats.std[..3].copy_from_slice(&rgb.std);
+    if !seen_depth {
+        stats.pca_eigenvalues = rgb.pca_eigenvalues.clone();
+        stats.pca_eigenvectors = rgb
+            .pca_eigenvectors
+            .iter()
+            .map(|v| {
+                let mut row = v.clone();
+                row.resize(channel::COUNT, 0.0);
+                row
+            })
+            .collect();
+        stats.pca_eigenvalues.resize(channel::COUNT, 0.0);
+        stats
+            .pca_eigenvectors
+            .resize(channel::COUNT, vec![0.0; channel::COUNT]);
+    }
+    stats
+}
