@@ -30,7 +30,8 @@
 //!   (`parallel`, `team`).
 //!
 //! `GRASP_KERNEL_PROFILE` prints every layer's shape and time; `GRASP_NO_WINOGRAD` turns the
-//! Winograd path off.
+//! Winograd path off. Why each of these choices, with the measurements behind them: the
+//! repository's `docs/kernels.md`.
 
 mod conv;
 mod deconv;
