@@ -144,9 +144,7 @@ impl GraspNetConfig {
             .all(positive)
             || !g.opening_margin_px.is_finite()
         {
-            return Err(format!(
-                "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {g:?}"
-            ));
+            return Err(ModelConfigError::GraspnetDecoder(Box::new(g.clone())));
         }
         Ok(())
     }

@@ -136,6 +136,10 @@ pub enum ModelConfigError {
         "graspnet: need 0 < alpha <= 4 and dilation >= 1 (alpha {alpha}, dilation {dilation})"
     )]
     GraspnetShape { alpha: f64, dilation: usize },
+    #[error(
+        "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {0:?}"
+    )]
+    GraspnetDecoder(Box<BlobGraspConfig>),
 }
 
 /// A network's kind and shape, as kept in a bundle.
@@ -149,6 +153,20 @@ pub enum ModelConfig {
 }
 
 impl ModelConfig {
+    /// Whether both build the same network (the same weights fit it), whatever their decoding
+    /// settings.
+    pub fn same_network(&self, other: &Self) -> bool {
+        match (self, other) {
+            (Self::Graspnet(a), Self::Graspnet(b)) => {
+                GraspNetConfig {
+                    grasp: b.grasp.clone(),
+                    ..a.clone()
+                } == *b
+            }
+            _ => self == other,
+        }
+    }
+
     pub fn preset(kind: ModelKind, preset: Preset) -> Self {
         use Preset::*;
         match kind {
@@ -432,5 +450,27 @@ impl std::str::FromStr for BackendKind {
                 "unknown backend `{s}` (expected fused, flex or ndarray)"
             )),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decoding_settings_leave_the_network_the_same() {
+        let a = ModelConfig::preset(ModelKind::Graspnet, Preset::Small);
+        let mut b = a.clone();
+        if let ModelConfig::Graspnet(g) = &mut b {
+            g.grasp.opening_scale = 0.7;
+            g.grasp.plate_px = 18.0;
+        }
+        assert!(a.same_network(&b) && a != b);
+        if let ModelConfig::Graspnet(g) = &mut b {
+            g.conv1 += 8;
+        }
+        assert!(!a.same_network(&b));
+        let grid = ModelConfig::preset(ModelKind::ResnetGrid, Preset::Small);
+        assert!(grid.same_network(&grid.clone()) && !grid.same_network(&a));
     }
 }

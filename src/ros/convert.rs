@@ -6,7 +6,7 @@ use super::msgs::{
     Quaternion, RegionOfInterest,
 };
 use crate::detector::{Detections, Grasp};
-use crate::frame::{is_valid_depth, DepthImage, Intrinsics};
+use crate::frame::{is_valid_depth, DepthImage, FrameError, Intrinsics};
 use crate::overlay::{draw_rect, RectStyle};
 use image::{GrayImage, RgbImage};
 use multiversion::multiversion;
@@ -59,6 +59,20 @@ pub enum InputError {
         format: String,
         reason: String,
     },
+}
+
+/// Why a CameraInfo gives no intrinsics for an image.
+#[derive(Debug, Error)]
+pub enum CameraInfoError {
+    #[error("camera_info is for {info_width}x{info_height}, the image is {width}x{height}")]
+    Size {
+        info_width: u32,
+        info_height: u32,
+        width: u32,
+        height: u32,
+    },
+    #[error("camera_info: {0}")]
+    Intrinsics(FrameError),
 }
 
 impl InputError {
@@ -376,12 +390,14 @@ pub fn intrinsics_from_camera_info(
     info: &CameraInfo,
     width: u32,
     height: u32,
-) -> Result<Intrinsics, String> {
+) -> Result<Intrinsics, CameraInfoError> {
     if (info.width, info.height) != (width, height) {
-        return Err(format!(
-            "camera_info is for {}x{}, the image is {width}x{height}",
-            info.width, info.height
-        ));
+        return Err(CameraInfoError::Size {
+            info_width: info.width,
+            info_height: info.height,
+            width,
+            height,
+        });
     }
     let k = Intrinsics {
         fx: info.k[0],
@@ -389,7 +405,7 @@ pub fn intrinsics_from_camera_info(
         cx: info.k[2],
         cy: info.k[5],
     };
-    k.validate().map_err(|e| format!("camera_info: {e}"))?;
+    k.validate().map_err(CameraInfoError::Intrinsics)?;
     Ok(k)
 }
 

@@ -210,7 +210,7 @@ impl Shared {
     ) -> Result<(NodeParams, NodeParams), String> {
         let current = lock(&self.params).clone();
         let mut next = current.clone();
-        next.set(name, value)?;
+        next.set(name, value).map_err(|e| e.to_string())?;
         if next != current && STARTUP_ONLY.contains(&name) {
             return Err(format!(
                 "`{name}` is read at start-up only; restart the node"
@@ -302,15 +302,17 @@ pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParam
                 .set(&name, &value)
                 .map_err(|e| RosError::ParamsFile {
                     path: file.display().to_string(),
-                    reason: e,
+                    reason: e.to_string(),
                 })?;
         }
     }
     for (name, text) in &args.params {
         let yaml: serde_yaml::Value =
             serde_yaml::from_str(text).map_err(|e| bad(name, e.to_string()))?;
-        let value = yaml_to_value(&yaml).map_err(|e| bad(name, e))?;
-        params.set(name, &value).map_err(|e| bad(name, e))?;
+        let value = yaml_to_value(&yaml).map_err(|e| bad(name, e.to_string()))?;
+        params
+            .set(name, &value)
+            .map_err(|e| bad(name, e.to_string()))?;
     }
     Ok(params)
 }
@@ -382,7 +384,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let params = resolve_params(&args, &fully_qualified)?;
     params.validate().map_err(|e| RosError::Param {
         name: "(all)".into(),
-        reason: e,
+        reason: e.to_string(),
     })?;
     if params.threads > 0 {
         if let Err(e) = rayon::ThreadPoolBuilder::new()
@@ -401,7 +403,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     let network = params.dds_network().map_err(|e| RosError::Param {
         name: "dds_interfaces".into(),
-        reason: e,
+        reason: e.to_string(),
     })?;
     let context = dds_context(network.as_deref())?;
 

@@ -2,7 +2,7 @@
 //! (`grasp_detector: ros__parameters: ...`), then `-p name:=value`, then set at run time.
 
 use super::RosError;
-use crate::detector::DetectorConfig;
+use crate::detector::{DetectorConfig, DetectorError};
 use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
 use crate::refine::RefineConfig;
@@ -113,34 +113,73 @@ pub const STARTUP_ONLY: &[&str] = &[
     "dds_interfaces",
 ];
 
-fn as_f64(name: &str, v: &ParameterValue) -> Result<f64, String> {
-    match v {
-        ParameterValue::Double(x) => Ok(*x),
-        ParameterValue::Integer(i) => Ok(*i as f64),
-        other => Err(format!("`{name}` must be a number, not {other:?}")),
+/// Why a parameter (or a parameter file's value) is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamError {
+    /// A value of the wrong type, out of range, or not one of the choices.
+    #[error("{message}")]
+    Value { name: String, message: String },
+    #[error("unknown parameter `{0}`")]
+    Unknown(String),
+    #[error(transparent)]
+    Detector(#[from] DetectorError),
+    /// A YAML value that no ROS parameter type holds.
+    #[error("unsupported {0}")]
+    Yaml(String),
+}
+
+impl ParamError {
+    /// The parameter refused, where one is named.
+    pub fn name(&self) -> Option<&str> {
+        match self {
+            Self::Value { name, .. } | Self::Unknown(name) => Some(name),
+            _ => None,
+        }
     }
 }
 
-fn as_count(name: &str, v: &ParameterValue) -> Result<usize, String> {
+fn bad(name: &str, message: String) -> ParamError {
+    ParamError::Value {
+        name: name.into(),
+        message,
+    }
+}
+
+fn as_f64(name: &str, v: &ParameterValue) -> Result<f64, ParamError> {
     match v {
-        ParameterValue::Integer(i) if *i >= 0 => Ok(*i as usize),
-        other => Err(format!(
-            "`{name}` must be a non-negative integer, not {other:?}"
+        ParameterValue::Double(x) => Ok(*x),
+        ParameterValue::Integer(i) => Ok(*i as f64),
+        other => Err(bad(
+            name,
+            format!("`{name}` must be a number, not {other:?}"),
         )),
     }
 }
 
-fn as_str<'a>(name: &str, v: &'a ParameterValue) -> Result<&'a str, String> {
+fn as_count(name: &str, v: &ParameterValue) -> Result<usize, ParamError> {
     match v {
-        ParameterValue::String(s) => Ok(s),
-        other => Err(format!("`{name}` must be a string, not {other:?}")),
+        ParameterValue::Integer(i) if *i >= 0 => Ok(*i as usize),
+        other => Err(bad(
+            name,
+            format!("`{name}` must be a non-negative integer, not {other:?}"),
+        )),
     }
 }
 
-fn as_bool(name: &str, v: &ParameterValue) -> Result<bool, String> {
+fn as_str<'a>(name: &str, v: &'a ParameterValue) -> Result<&'a str, ParamError> {
+    match v {
+        ParameterValue::String(s) => Ok(s),
+        other => Err(bad(
+            name,
+            format!("`{name}` must be a string, not {other:?}"),
+        )),
+    }
+}
+
+fn as_bool(name: &str, v: &ParameterValue) -> Result<bool, ParamError> {
     match v {
         ParameterValue::Boolean(b) => Ok(*b),
-        other => Err(format!("`{name}` must be a bool, not {other:?}")),
+        other => Err(bad(name, format!("`{name}` must be a bool, not {other:?}"))),
     }
 }
 
@@ -188,13 +227,15 @@ impl NodeParams {
     }
 
     /// Sets one parameter, checking its type and range; the struct is unchanged on error.
-    pub fn set(&mut self, name: &str, v: &ParameterValue) -> Result<(), String> {
+    pub fn set(&mut self, name: &str, v: &ParameterValue) -> Result<(), ParamError> {
         let mut next = self.clone();
         match name {
-            "model" => next.model = as_str(name, v)?.parse()?,
+            "model" => next.model = as_str(name, v)?.parse().map_err(|e| bad(name, e))?,
             "weights" => next.weights = as_str(name, v)?.into(),
-            "backend" => next.backend = as_str(name, v)?.parse()?,
-            "proposal_mode" => next.proposal_mode = as_str(name, v)?.parse()?,
+            "backend" => next.backend = as_str(name, v)?.parse().map_err(|e| bad(name, e))?,
+            "proposal_mode" => {
+                next.proposal_mode = as_str(name, v)?.parse().map_err(|e| bad(name, e))?
+            }
             "crop_size" => next.crop_size = as_f64(name, v)?,
             "max_proposals" => next.max_proposals = as_count(name, v)?,
             "segment_min_height" => next.segment_min_height = as_f64(name, v)?,
@@ -210,8 +251,9 @@ impl NodeParams {
                     "best_effort" | "sensor_data" => Reliability::BestEffort,
                     "reliable" => Reliability::Reliable,
                     other => {
-                        return Err(format!(
-                            "`qos_reliability` is best_effort or reliable, not `{other}`"
+                        return Err(bad(
+                            name,
+                            format!("`qos_reliability` is best_effort or reliable, not `{other}`"),
                         ))
                     }
                 }
@@ -222,8 +264,9 @@ impl NodeParams {
                     "raw" => ImageTransport::Raw,
                     "compressed" => ImageTransport::Compressed,
                     other => {
-                        return Err(format!(
-                            "`image_transport` is raw or compressed, not `{other}`"
+                        return Err(bad(
+                            name,
+                            format!("`image_transport` is raw or compressed, not `{other}`"),
                         ))
                     }
                 }
@@ -237,36 +280,38 @@ impl NodeParams {
                 ParameterValue::StringArray(a) => next.dds_interfaces = a.clone(),
                 ParameterValue::String(s) => next.dds_interfaces = vec![s.clone()],
                 other => {
-                    return Err(format!(
-                        "`dds_interfaces` must be a list of strings, not {other:?}"
+                    return Err(bad(
+                        name,
+                        format!("`dds_interfaces` must be a list of strings, not {other:?}"),
                     ))
                 }
             },
-            _ => return Err(format!("unknown parameter `{name}`")),
+            _ => return Err(ParamError::Unknown(name.into())),
         }
         next.validate()?;
         *self = next;
         Ok(())
     }
 
-    pub fn validate(&self) -> Result<(), String> {
-        self.detector_config()
-            .validate()
-            .map_err(|e| e.to_string())?;
+    pub fn validate(&self) -> Result<(), ParamError> {
+        self.detector_config().validate()?;
         if !(self.sync_slop_ms.is_finite() && self.sync_slop_ms >= 0.0) {
-            return Err(format!(
-                "`sync_slop_ms` must be >= 0, not {}",
-                self.sync_slop_ms
+            return Err(bad(
+                "sync_slop_ms",
+                format!("`sync_slop_ms` must be >= 0, not {}", self.sync_slop_ms),
             ));
         }
         if !self.depth_timeout.is_finite() {
-            return Err(format!(
-                "`depth_timeout` must be a number of seconds (<= 0: never without depth), not {}",
-                self.depth_timeout
+            return Err(bad(
+                "depth_timeout",
+                format!(
+                    "`depth_timeout` must be a number of seconds (<= 0: never without depth), not {}",
+                    self.depth_timeout
+                ),
             ));
         }
         if self.qos_depth == 0 {
-            return Err("`qos_depth` must be at least 1".into());
+            return Err(bad("qos_depth", "`qos_depth` must be at least 1".into()));
         }
         self.dds_network()?;
         Ok(())
@@ -325,26 +370,34 @@ impl NodeParams {
     }
 
     /// The interface addresses for DDS: `None` for all of them.
-    pub fn dds_network(&self) -> Result<Option<Vec<std::net::IpAddr>>, String> {
+    pub fn dds_network(&self) -> Result<Option<Vec<std::net::IpAddr>>, ParamError> {
         let mut out = Vec::new();
         for s in &self.dds_interfaces {
             match s.as_str() {
                 "all" => return Ok(None),
                 "loopback" | "localhost" => out.push(std::net::Ipv4Addr::LOCALHOST.into()),
                 ip => out.push(ip.parse().map_err(|_| {
-                    format!("`dds_interfaces`: `{ip}` is not an IP address, `loopback` or `all`")
+                    bad(
+                        "dds_interfaces",
+                        format!(
+                            "`dds_interfaces`: `{ip}` is not an IP address, `loopback` or `all`"
+                        ),
+                    )
                 })?),
             }
         }
         if out.is_empty() {
-            return Err("`dds_interfaces` is empty (use `all` for every interface)".into());
+            return Err(bad(
+                "dds_interfaces",
+                "`dds_interfaces` is empty (use `all` for every interface)".into(),
+            ));
         }
         Ok(Some(out))
     }
 }
 
 /// A YAML scalar or list as a ROS parameter value.
-pub fn yaml_to_value(v: &serde_yaml::Value) -> Result<ParameterValue, String> {
+pub fn yaml_to_value(v: &serde_yaml::Value) -> Result<ParameterValue, ParamError> {
     use serde_yaml::Value as Y;
     Ok(match v {
         Y::Bool(b) => ParameterValue::Boolean(*b),
@@ -373,11 +426,11 @@ pub fn yaml_to_value(v: &serde_yaml::Value) -> Result<ParameterValue, String> {
                         .collect(),
                 )
             } else {
-                return Err(format!("unsupported list {v:?}"));
+                return Err(ParamError::Yaml(format!("list {v:?}")));
             }
         }
         Y::Null => ParameterValue::NotSet,
-        other => return Err(format!("unsupported value {other:?}")),
+        other => return Err(ParamError::Yaml(format!("value {other:?}"))),
     })
 }
 

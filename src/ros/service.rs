@@ -37,11 +37,10 @@ fn detect(
     let intrinsics = if req.camera_info.width == 0 {
         None
     } else {
-        Some(convert::intrinsics_from_camera_info(
-            &req.camera_info,
-            w,
-            h,
-        )?)
+        Some(
+            convert::intrinsics_from_camera_info(&req.camera_info, w, h)
+                .map_err(|e| e.to_string())?,
+        )
     };
     let frame = if req.depth.width == 0 && req.depth.height == 0 && req.depth.data.is_empty() {
         RgbdFrame::rgb_only(rgb, intrinsics)

@@ -196,13 +196,15 @@ impl Trainer<'_> {
             device.seed(config.seed);
             let mut b = match &config.init_from {
                 Some(path) => {
-                    let b = ModelBundle::load(path, Some(config.model.kind()), &device)?;
-                    if b.header.config != config.model {
+                    let mut b = ModelBundle::load(path, Some(config.model.kind()), &device)?;
+                    if !b.header.config.same_network(&config.model) {
                         return Err(TrainError::Config(format!(
                             "init_from {}: its network's config differs from the model's",
                             path.display()
                         )));
                     }
+                    // The recipe's decoding settings (GraspNet's blob -> rectangle) apply.
+                    b.header.config = config.model.clone();
                     b
                 }
                 None => {
