@@ -39,7 +39,8 @@ if [ "$(cat "$VENV/.wheels-ok" 2>/dev/null)" != "$WANT" ]; then
   # The wheels' CMake exports name the include folders of the machine they were built on.
   PYINC="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
   NPINC="$("$VENV/bin/python" -c 'import numpy; print(numpy.get_include())')"
-  grep -rl --include='*.cmake' '/opt/python/cp' "$VENV" | while read -r f; do
+  # (none left to fix when wheels are added to a venv fixed before)
+  { grep -rl --include='*.cmake' '/opt/python/cp' "$VENV" || true; } | while read -r f; do
     sed -i -E "s#/opt/python/cp[0-9]+-cp[0-9]+/lib/python3\.[0-9]+/site-packages/numpy/_core/include#$NPINC#g; s#/opt/python/cp[0-9]+-cp[0-9]+/include/python3\.[0-9]+#$PYINC#g" "$f"
   done
   echo "$WANT" > "$VENV/.wheels-ok"
