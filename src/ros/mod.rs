@@ -5,12 +5,15 @@ pub mod args;
 pub mod compressed;
 pub mod convert;
 pub mod diagnostics;
+mod inference;
 pub mod logging;
 pub mod markers;
 pub mod msgs;
 pub mod node;
+pub mod outgoing;
 pub mod params;
 pub mod service;
+mod state;
 pub mod sync;
 
 pub use args::{split_ros_args, RosArgs};

@@ -1,35 +1,31 @@
-//! `grasp_node`: subscribes to RGB, depth and camera info, pairs them by stamp, runs the
-//! detector off the DDS thread on the newest pair, and publishes grasps, the affordance mask,
-//! the best grasp's pose, RViz gripper markers, `/diagnostics` once a second and (on request)
-//! an overlay. Without depth (no depth topic, depth
-//! stopped, or a depth image of holes only) frames are served colour only, with no 3D grasp.
+//! `grasp_node`'s start and DDS side: the context, names and QoS, the subscriptions (raw or
+//! compressed), the readers that pair RGB with depth by stamp, `/diagnostics` once a second,
+//! the `~/detect` service and the signals. The newest pair goes to the inference thread
+//! (`inference`), which publishes grasps, the mask, the pose, markers and the overlay; what the
+//! tasks share is in `state`. Without depth (no depth topic, depth stopped, or a depth image of
+//! holes only) frames are served colour only, with no 3D grasp.
 
 use super::compressed;
-use super::convert::{self, DepthMessage, InputError};
-use super::diagnostics::{self, Totals, Window};
+use super::convert::DepthMessage;
+use super::diagnostics::{self, Window};
+use super::inference::{inference_loop, Outputs};
 use super::msgs::{
     type_names, CameraInfo, CompressedImage, DetectGraspsRequest, DetectGraspsResponse,
-    DiagnosticArray, GraspDetections, Header, Image, MarkerArray, PoseStamped, Time,
+    DiagnosticArray, Image, Time,
 };
-use super::params::{
-    read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability, STARTUP_ONLY,
-};
-use super::sync::{LatestSlot, Paired, StampPairer, Stamped};
+use super::params::{read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability};
+use super::state::{load_detector, lock, log_stats, Counters, Shared, WarnLimiter};
+use super::sync::{LatestSlot, StampPairer};
 use super::{RosArgs, RosError};
-use crate::detector::{Detector, Inputs};
-use crate::frame::{FrameError, RgbdFrame};
-use crate::models::ModelBundle;
 use futures::StreamExt;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
-    Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile,
-    Server, ServiceMapping, ServiceTypeName, Subscription,
+    Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, Server,
+    ServiceMapping, ServiceTypeName, Subscription,
 };
-use std::collections::HashMap;
-use std::panic::AssertUnwindSafe;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
@@ -37,225 +33,15 @@ use tracing::{error, info, warn};
 pub const DEFAULT_NODE_NAME: &str = "grasp_detector";
 /// Kernel receive buffer asked for: a 640x480 RGB frame is 0.9 MB in ~15 fragments.
 const SOCKET_RECEIVE_BUFFER: usize = 8 * 1024 * 1024;
-/// Seconds between two warnings of one kind (the rest are counted and summarised).
-const WARN_INTERVAL: Duration = Duration::from_secs(5);
-/// Seconds between two statistics lines.
-const STATS_INTERVAL: Duration = Duration::from_secs(10);
 /// Seconds between two `/diagnostics` reports.
 const DIAGNOSTICS_INTERVAL: Duration = Duration::from_secs(1);
-/// Latencies kept for one diagnostics window at most (two minutes at 30 Hz).
-const LATENCY_WINDOW: usize = 4096;
 /// How often RGB images waiting for depth are checked against `depth_timeout`.
 const EXPIRE_INTERVAL: Duration = Duration::from_millis(5);
-
-impl Stamped for Image {
-    fn stamp_nanos(&self) -> i64 {
-        self.header.stamp.to_nanos()
-    }
-}
-
-impl Stamped for DepthMessage {
-    fn stamp_nanos(&self) -> i64 {
-        self.header.stamp.to_nanos()
-    }
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    // A panic elsewhere must not take the node down with a poisoned lock.
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Warnings of one kind at most every `WARN_INTERVAL`, with a count of those held back.
-#[derive(Default)]
-struct WarnLimiter {
-    last: Mutex<HashMap<&'static str, (Instant, u64)>>,
-}
-
-impl WarnLimiter {
-    fn warn(&self, kind: &'static str, message: &str) {
-        let mut last = lock(&self.last);
-        let now = Instant::now();
-        match last.get_mut(kind) {
-            Some((at, held)) if now.duration_since(*at) < WARN_INTERVAL => *held += 1,
-            Some((at, held)) => {
-                warn!(
-                    kind,
-                    "{message} (and {held} more like it since the last warning)"
-                );
-                *at = now;
-                *held = 0;
-            }
-            None => {
-                warn!(kind, "{message}");
-                last.insert(kind, (now, 0));
-            }
-        }
-    }
-}
-
-/// Counters of what happened to the frames.
-#[derive(Default)]
-struct Counters {
-    rgb: AtomicU64,
-    depth: AtomicU64,
-    processed: AtomicU64,
-    /// Processed without depth (none paired within `depth_timeout`, or no valid pixel).
-    colour_only: AtomicU64,
-    skipped: AtomicU64,
-    /// Frames handed to the detector (pairs, and RGB images that waited for depth in vain).
-    frames_in: AtomicU64,
-    /// Detections that panicked.
-    failed: AtomicU64,
-    /// Microseconds summed over processed frames, per stage: image conversion, proposals,
-    /// pre-processing, inference, decoding, publishing, and the whole.
-    stage_us: [AtomicU64; STAGES.len()],
-}
-
-const STAGES: [&str; 7] = [
-    "convert",
-    "proposals",
-    "preprocess",
-    "inference",
-    "decode",
-    "publish",
-    "total",
-];
-
-impl Counters {
-    fn add_stages(&self, times: [Duration; STAGES.len()]) {
-        for (sum, t) in self.stage_us.iter().zip(times) {
-            sum.fetch_add(t.as_micros() as u64, Ordering::Relaxed);
-        }
-    }
-}
-
-/// State shared by the DDS tasks, the inference thread and the parameter callbacks.
-struct Shared {
-    params: Mutex<NodeParams>,
-    detector: Mutex<Detector>,
-    pairer: Mutex<StampPairer<Image, DepthMessage>>,
-    camera_info: Mutex<Option<CameraInfo>>,
-    /// The newest RGB image with its depth, or alone when no depth came within `depth_timeout`.
-    frames: LatestSlot<Paired<Image, DepthMessage>>,
-    counters: Counters,
-    /// When the last frame reached the slot.
-    last_frame: Mutex<Option<Instant>>,
-    /// In-node milliseconds of the frames processed since the last diagnostics report.
-    latencies: Mutex<Vec<f64>>,
-    warnings: WarnLimiter,
-    shutdown: AtomicBool,
-}
-
-/// Loads the bundle `params` name and builds a detector with their settings.
-fn load_detector(params: &NodeParams) -> Result<Detector, String> {
-    let path = params.bundle_path();
-    let device = params.backend.device();
-    let bundle = ModelBundle::load_for_inference(&path, Some(params.model), &device)
-        .map_err(|e| e.to_string())?;
-    Detector::with_backend(bundle, params.backend, params.detector_config())
-        .map_err(|e| e.to_string())
-}
 
 /// The camera's two image subscriptions, raw or compressed.
 enum CameraSubscriptions {
     Raw(Subscription<Image>, Subscription<DepthMessage>),
     Compressed(Subscription<CompressedImage>, Subscription<CompressedImage>),
-}
-
-impl Shared {
-    fn take_rgb(&self, msg: Image) {
-        self.counters.rgb.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&self.pairer).push_a(msg, Instant::now());
-        if let Some(pair) = pair {
-            self.offer(pair);
-        }
-    }
-
-    fn take_depth(&self, msg: DepthMessage) {
-        self.counters.depth.fetch_add(1, Ordering::Relaxed);
-        let pair = lock(&self.pairer).push_b(msg, Instant::now());
-        if let Some(pair) = pair {
-            self.offer(pair);
-        }
-    }
-
-    /// Hands a frame to the inference thread (replacing one it has not taken yet).
-    fn offer(&self, frame: Paired<Image, DepthMessage>) {
-        self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
-        *lock(&self.last_frame) = Some(Instant::now());
-        self.frames.put(frame);
-    }
-
-    fn totals(&self) -> Totals {
-        let c = &self.counters;
-        let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        Totals {
-            rgb: get(&c.rgb),
-            depth: get(&c.depth),
-            frames: get(&c.frames_in),
-            processed: get(&c.processed),
-            colour_only: get(&c.colour_only),
-            dropped: self.frames.dropped(),
-            refused: get(&c.skipped) - get(&c.failed),
-            failed: get(&c.failed),
-        }
-    }
-
-    /// The parameters now and with `name` set to `value`; refused when the value is bad or the
-    /// parameter can only change at start-up.
-    fn changed_params(
-        &self,
-        name: &str,
-        value: &ParameterValue,
-    ) -> Result<(NodeParams, NodeParams), String> {
-        let current = lock(&self.params).clone();
-        let mut next = current.clone();
-        next.set(name, value).map_err(|e| e.to_string())?;
-        if next != current && STARTUP_ONLY.contains(&name) {
-            return Err(format!(
-                "`{name}` is read at start-up only; restart the node"
-            ));
-        }
-        Ok((current, next))
-    }
-
-    /// Applies one parameter change: a new network is loaded beside the old one and swapped in
-    /// only once it loaded; any failure leaves the node as it was and is reported to the caller.
-    fn apply(&self, name: &str, value: &ParameterValue) -> Result<(), String> {
-        let (current, next) = self.changed_params(name, value)?;
-        if next == current {
-            return Ok(());
-        }
-        let reload = next.model != current.model
-            || next.weights != current.weights
-            || next.backend != current.backend;
-        if reload {
-            let detector = load_detector(&next).map_err(|e| {
-                warn!(
-                    "refused {name} = {value:?}: {e}; {} keeps serving",
-                    current.model.name()
-                );
-                e
-            })?;
-            *lock(&self.detector) = detector;
-            info!(
-                "now serving {} from {}",
-                next.model.name(),
-                next.bundle_path().display()
-            );
-        } else {
-            lock(&self.detector)
-                .set_config(next.detector_config())
-                .map_err(|e| e.to_string())?;
-        }
-        {
-            let mut pairer = lock(&self.pairer);
-            pairer.set_slop(next.sync_slop());
-            pairer.set_alone_after(next.depth_timeout());
-        }
-        *lock(&self.params) = next;
-        Ok(())
-    }
 }
 
 /// The ROS domain from `ROS_DOMAIN_ID` (ros2-client's `Context::new()` ignores it).
@@ -364,14 +150,6 @@ fn service_qos() -> QosProfile {
 fn output_qos() -> QosProfile {
     // Reliable writers match reliable and best-effort readers alike; keep-last never blocks.
     QosProfile::publisher_default().history(History::KeepLast { depth: 5 })
-}
-
-struct Outputs {
-    grasps: Publisher<GraspDetections>,
-    affordance: Publisher<Image>,
-    pose: Publisher<PoseStamped>,
-    markers: Publisher<MarkerArray>,
-    overlay: Publisher<Image>,
 }
 
 /// Runs the node until SIGINT or SIGTERM.
@@ -742,211 +520,6 @@ async fn wait_for_signal() {
     {
         let _ = tokio::signal::ctrl_c().await;
     }
-}
-
-fn log_stats(s: &Shared) {
-    let c = &s.counters;
-    let processed = c.processed.load(Ordering::Relaxed);
-    let mean_ms = |i: usize| match processed {
-        0 => 0.0,
-        n => c.stage_us[i].load(Ordering::Relaxed) as f64 / n as f64 / 1000.0,
-    };
-    let stages: Vec<String> = STAGES
-        .iter()
-        .enumerate()
-        .take(STAGES.len() - 1)
-        .map(|(i, name)| format!("{name} {:.1}", mean_ms(i)))
-        .collect();
-    info!(
-        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} skipped {}; mean detection {:.1} ms ({} ms)",
-        c.rgb.load(Ordering::Relaxed),
-        c.depth.load(Ordering::Relaxed),
-        processed,
-        c.colour_only.load(Ordering::Relaxed),
-        s.frames.dropped(),
-        lock(&s.pairer).unmatched,
-        c.skipped.load(Ordering::Relaxed),
-        mean_ms(STAGES.len() - 1),
-        stages.join(", ")
-    );
-}
-
-fn inference_loop(s: &Shared, out: &Outputs) {
-    let mut last_stats = Instant::now();
-    while !s.shutdown.load(Ordering::SeqCst) {
-        if last_stats.elapsed() >= STATS_INTERVAL {
-            log_stats(s);
-            last_stats = Instant::now();
-        }
-        let Some((rgb, depth)) = s.frames.take(Duration::from_millis(200)) else {
-            continue;
-        };
-        // Whatever goes wrong with one frame, the node keeps serving the next.
-        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| process(s, out, rgb, depth)));
-        match outcome {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => {
-                s.counters.skipped.fetch_add(1, Ordering::Relaxed);
-                s.warnings.warn(e.kind(), &format!("frame skipped: {e}"));
-            }
-            Err(_) => {
-                s.counters.skipped.fetch_add(1, Ordering::Relaxed);
-                s.counters.failed.fetch_add(1, Ordering::Relaxed);
-                s.warnings
-                    .warn("panic", "frame skipped: detection panicked");
-            }
-        }
-    }
-}
-
-/// Why one frame produced no detections.
-enum FrameSkip {
-    Input(InputError),
-    Frame(FrameError),
-}
-
-impl FrameSkip {
-    fn kind(&self) -> &'static str {
-        match self {
-            Self::Input(e) => e.kind(),
-            Self::Frame(FrameError::Empty { .. }) => "empty",
-            Self::Frame(FrameError::SizeMismatch { .. }) => "size_mismatch",
-            Self::Frame(FrameError::NoValidDepth) => "no_valid_depth",
-            Self::Frame(FrameError::BadIntrinsics(_)) => "intrinsics",
-        }
-    }
-}
-
-impl std::fmt::Display for FrameSkip {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Input(e) => e.fmt(f),
-            Self::Frame(e) => e.fmt(f),
-        }
-    }
-}
-
-fn process(
-    s: &Shared,
-    out: &Outputs,
-    rgb_msg: Image,
-    depth_msg: Option<DepthMessage>,
-) -> Result<(), FrameSkip> {
-    let start = Instant::now();
-    // The depth was converted as it was deserialised, on the reader's thread: counted here.
-    let converted_earlier = depth_msg
-        .as_ref()
-        .map_or(Duration::ZERO, |d| d.converted_in);
-    let header: Header = rgb_msg.header.clone();
-    let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
-    // A depth image that is bad input is refused as before; only a missing one is not.
-    let depth = depth_msg
-        .map(|d| d.depth.map_err(FrameSkip::Input))
-        .transpose()?;
-    let paired = depth.is_some();
-    let (w, h) = rgb.dimensions();
-    let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
-        convert::intrinsics_from_camera_info(info, w, h)
-            .map_err(|e| {
-                s.warnings
-                    .warn("camera_info", &format!("{e}; no 3D grasps"))
-            })
-            .ok()
-    });
-    let intrinsics_known = intrinsics.is_some();
-    let converted = start.elapsed() + converted_earlier;
-    let (publish_overlay, publish_markers) = {
-        let p = lock(&s.params);
-        (p.publish_overlay, p.publish_markers)
-    };
-    let overlay_rgb = publish_overlay.then(|| rgb.clone());
-    let frame = match depth {
-        // A depth image of holes only makes a colour-only frame, as a missing one does.
-        Some(depth) => RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics),
-        None => RgbdFrame::rgb_only(rgb, intrinsics),
-    }
-    .map_err(FrameSkip::Frame)?;
-    let (mut detections, model) = {
-        let detector = lock(&s.detector);
-        (detector.detect(&frame, None), detector.kind().name())
-    };
-    if detections.inputs == Inputs::Rgb {
-        s.counters.colour_only.fetch_add(1, Ordering::Relaxed);
-        if paired {
-            s.warnings.warn(
-                "no_valid_depth",
-                "the depth image has no valid pixel: frame processed as colour only, no 3D grasp",
-            );
-        } else {
-            let timeout = lock(&s.params).depth_timeout;
-            s.warnings.warn(
-                "no_depth",
-                &format!(
-                    "no depth image within depth_timeout ({timeout} s): frame processed as \
-                     colour only, no 3D grasp"
-                ),
-            );
-        }
-    }
-    let publish_start = Instant::now();
-    let msg = convert::detections_msg(&detections, &header, model, w, h);
-    let publish = |r: Result<(), String>, topic: &'static str| {
-        if let Err(e) = r {
-            s.warnings.warn(topic, &format!("publishing {topic}: {e}"));
-        }
-    };
-    publish(
-        out.grasps.publish(msg).map_err(|e| format!("{e:?}")),
-        "grasps",
-    );
-    publish(
-        out.affordance
-            .publish(convert::mono8_msg(
-                std::mem::take(&mut detections.affordance),
-                &header,
-            ))
-            .map_err(|e| format!("{e:?}")),
-        "affordance",
-    );
-    if let Some(pose) = convert::best_pose_msg(&detections, &header) {
-        publish(
-            out.pose.publish(pose).map_err(|e| format!("{e:?}")),
-            "grasp_pose",
-        );
-    }
-    // Markers need metric poses: without intrinsics there is nothing to place.
-    if publish_markers && intrinsics_known {
-        publish(
-            out.markers
-                .publish(super::markers::gripper_markers(&detections, &header))
-                .map_err(|e| format!("{e:?}")),
-            "grasp_markers",
-        );
-    }
-    if let Some(img) = overlay_rgb {
-        publish(
-            out.overlay
-                .publish(convert::overlay_msg(&img, &detections, &header))
-                .map_err(|e| format!("{e:?}")),
-            "overlay",
-        );
-    }
-    let t = &detections.times;
-    s.counters.add_stages([
-        converted,
-        t.proposals,
-        t.preprocess,
-        t.inference,
-        t.decode,
-        publish_start.elapsed(),
-        start.elapsed() + converted_earlier,
-    ]);
-    s.counters.processed.fetch_add(1, Ordering::Relaxed);
-    let mut latencies = lock(&s.latencies);
-    if latencies.len() < LATENCY_WINDOW {
-        latencies.push((start.elapsed() + converted_earlier).as_secs_f64() * 1e3);
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -1,8 +1,9 @@
 //! The `~/detect` service (grasp_msgs/srv/DetectGrasps): one frame on demand through the node's
 //! current model; a bad request gets `success: false` and the reason.
 
-use super::convert::{self, detections_msg};
+use super::convert;
 use super::msgs::{DetectGraspsRequest, DetectGraspsResponse};
+use super::outgoing::detections_msg;
 use crate::detector::Detector;
 use crate::frame::RgbdFrame;
 use crate::proposals::Proposal;
