@@ -140,6 +140,15 @@ impl Inputs {
     }
 }
 
+/// The highest-scored candidate; on a tie the earliest (the plain view comes first).
+fn best_agreed(found: &[Candidate]) -> Option<Candidate> {
+    found
+        .iter()
+        .copied()
+        .rev()
+        .max_by(|a, b| a.score.total_cmp(&b.score))
+}
+
 /// What runs the network.
 enum Engine {
     Burn(Device),
@@ -308,11 +317,7 @@ impl Detector {
                 tta::pool(&mut found, &view_of, proposal_views.len());
                 // A regressor gives one grasp a crop: with several views, the best agreed one.
                 if matches!(out, ModelOutput::Regression { .. }) && proposal_views.len() > 1 {
-                    if let Some(best) = found
-                        .iter()
-                        .copied()
-                        .max_by(|a, b| a.score.total_cmp(&b.score))
-                    {
+                    if let Some(best) = best_agreed(&found) {
                         found = vec![best];
                     }
                 }
@@ -448,6 +453,19 @@ mod tests {
     use super::*;
     use crate::frame::DepthImage;
     use image::RgbImage;
+
+    #[test]
+    fn a_tie_between_views_goes_to_the_plain_view() {
+        let at = |x: f64, score: f32| Candidate {
+            rect: GraspRect::new(x, 0.0, 10.0, 5.0, 0.0),
+            score,
+        };
+        let tie = [at(1.0, 0.2), at(2.0, 0.2), at(3.0, 0.2)];
+        assert_eq!(best_agreed(&tie).unwrap().rect.x, 1.0);
+        let clear = [at(1.0, 0.2), at(2.0, 0.6), at(3.0, 0.2)];
+        assert_eq!(best_agreed(&clear).unwrap().rect.x, 2.0);
+        assert!(best_agreed(&[]).is_none());
+    }
 
     /// Every frame pixel looked up in the map, as the bounding box must reproduce.
     fn brute_force(frame: &RgbdFrame, warps: &[CropWarp], prob: &[f32], side: usize) -> GrayImage {
