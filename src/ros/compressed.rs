@@ -2,7 +2,9 @@
 //! colour (jpeg or png) and `compressedDepth` (a 12-byte header, then a 16-bit png holding
 //! millimetres for 16UC1 or quantised inverse depth for 32FC1).
 
-use super::convert::{millimetres_to_metres, DepthMessage, InputError, MAX_PIXELS};
+use super::convert::{
+    depth_in_millimetres, millimetres_to_metres, DepthMessage, InputError, MAX_PIXELS,
+};
 use super::msgs::{CompressedImage, Image};
 use crate::frame::DepthImage;
 use image::{DynamicImage, ImageReader, Limits};
@@ -93,17 +95,7 @@ fn depth_image(msg: &CompressedImage) -> Result<DepthImage, InputError> {
     if codec.contains("rvl") {
         return Err(fail("the rvl codec is not supported; use png"));
     }
-    let millimetres = match encoding {
-        "16UC1" | "mono16" => true,
-        "32FC1" => false,
-        other => {
-            return Err(InputError::Encoding {
-                topic: TOPIC,
-                encoding: other.into(),
-                expected: "16UC1 or 32FC1",
-            })
-        }
-    };
+    let millimetres = depth_in_millimetres(TOPIC, encoding)?;
     if msg.data.len() <= DEPTH_HEADER {
         return Err(fail("shorter than the 12-byte compressedDepth header"));
     }

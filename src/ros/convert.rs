@@ -193,20 +193,26 @@ pub fn depth_from_msg(msg: &Image) -> Result<DepthImage, InputError> {
     depth_from_view(&msg.view())
 }
 
+/// Whether a depth encoding holds millimetres (16UC1, mono16) rather than metres (32FC1).
+pub(crate) fn depth_in_millimetres(
+    topic: &'static str,
+    encoding: &str,
+) -> Result<bool, InputError> {
+    match encoding {
+        "16UC1" | "mono16" => Ok(true),
+        "32FC1" => Ok(false),
+        other => Err(InputError::Encoding {
+            topic,
+            encoding: other.into(),
+            expected: "16UC1 (millimetres) or 32FC1 (metres)",
+        }),
+    }
+}
+
 /// [`depth_from_msg`] of borrowed pixels.
 pub fn depth_from_view(msg: &ImageView<'_>) -> Result<DepthImage, InputError> {
     const TOPIC: &str = "depth/image";
-    let millimetres = match msg.encoding {
-        "16UC1" | "mono16" => true,
-        "32FC1" => false,
-        other => {
-            return Err(InputError::Encoding {
-                topic: TOPIC,
-                encoding: other.into(),
-                expected: "16UC1 (millimetres) or 32FC1 (metres)",
-            })
-        }
-    };
+    let millimetres = depth_in_millimetres(TOPIC, msg.encoding)?;
     let bpp = if millimetres { 2 } else { 4 };
     let step = check_layout(TOPIC, msg, bpp)?;
     let (w, h) = (msg.width as usize, msg.height as usize);
