@@ -24,6 +24,9 @@ pub struct Totals {
     pub refused: u64,
     /// Detections that failed inside the model (a panic caught by the node).
     pub failed: u64,
+    /// RGB images given up while pairing (no depth matched and none went on alone): with
+    /// those waiting to pair, rgb = processed + dropped + refused + failed + unpaired_rgb.
+    pub unpaired_rgb: u64,
 }
 
 /// What one report is made of.
@@ -106,6 +109,7 @@ pub fn report(node: &str, w: Window<'_>, stamp: Time) -> DiagnosticArray {
         kv("dropped", w.now.dropped.to_string()),
         kv("refused", w.now.refused.to_string()),
         kv("model failures", w.now.failed.to_string()),
+        kv("unpaired rgb", w.now.unpaired_rgb.to_string()),
         kv("model", w.model.into()),
         kv("backend", w.backend.into()),
     ];
@@ -153,6 +157,7 @@ mod tests {
             frames: 30,
             processed: 29,
             dropped: 1,
+            unpaired_rgb: 2,
             ..Default::default()
         };
         let mut lat: Vec<f64> = (1..=29).map(f64::from).collect();
@@ -167,6 +172,7 @@ mod tests {
         assert_eq!(value(&a, "latency p50 (ms)"), "15.00");
         assert_eq!(value(&a, "latency p99 (ms)"), "29.00");
         assert_eq!(value(&a, "dropped"), "1");
+        assert_eq!(value(&a, "unpaired rgb"), "2");
     }
 
     #[test]

@@ -460,7 +460,7 @@ async fn serve_detect(s: Arc<Shared>, server: Server<DetectGraspsRequest, Detect
         })
         .await
         .unwrap_or_else(|_| {
-            s.counters.failed.fetch_add(1, Ordering::Relaxed);
+            s.counters.detect_failed.fetch_add(1, Ordering::Relaxed);
             DetectGraspsResponse {
                 success: false,
                 message: "detection failed inside the model".into(),

@@ -74,8 +74,10 @@ pub(super) struct Counters {
     pub(super) skipped: AtomicU64,
     /// Frames handed to the detector (pairs, and RGB images that waited for depth in vain).
     pub(super) frames_in: AtomicU64,
-    /// Detections that panicked.
+    /// Frames whose detection panicked (counted in `skipped` too).
     pub(super) failed: AtomicU64,
+    /// `~/detect` requests whose detection panicked (no frame: not in `skipped`).
+    pub(super) detect_failed: AtomicU64,
     /// Microseconds summed over processed frames, per stage: image conversion, proposals,
     /// pre-processing, inference, decoding, publishing, and the whole.
     pub(super) stage_us: [AtomicU64; STAGES.len()],
@@ -92,6 +94,24 @@ pub(super) const STAGES: [&str; 7] = [
 ];
 
 impl Counters {
+    /// The counters as reported, with the frames dropped in the slot and the RGB images given
+    /// up by the pairer. Model failures are those of frames and of `~/detect` requests; bad
+    /// input refused is the frames skipped but for those that failed.
+    pub(super) fn totals(&self, dropped: u64, unpaired_rgb: u64) -> Totals {
+        let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        Totals {
+            rgb: get(&self.rgb),
+            depth: get(&self.depth),
+            frames: get(&self.frames_in),
+            processed: get(&self.processed),
+            colour_only: get(&self.colour_only),
+            dropped,
+            refused: get(&self.skipped).saturating_sub(get(&self.failed)),
+            failed: get(&self.failed) + get(&self.detect_failed),
+            unpaired_rgb,
+        }
+    }
+
     pub(super) fn add_stages(&self, times: [Duration; STAGES.len()]) {
         for (sum, t) in self.stage_us.iter().zip(times) {
             sum.fetch_add(t.as_micros() as u64, Ordering::Relaxed);
@@ -151,18 +171,8 @@ impl Shared {
     }
 
     pub(super) fn totals(&self) -> Totals {
-        let c = &self.counters;
-        let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        Totals {
-            rgb: get(&c.rgb),
-            depth: get(&c.depth),
-            frames: get(&c.frames_in),
-            processed: get(&c.processed),
-            colour_only: get(&c.colour_only),
-            dropped: self.frames.dropped(),
-            refused: get(&c.skipped) - get(&c.failed),
-            failed: get(&c.failed),
-        }
+        self.counters
+            .totals(self.frames.dropped(), lock(&self.pairer).unmatched_a)
     }
 
     /// The parameters now and with `name` set to `value`; refused when the value is bad or the
@@ -247,4 +257,25 @@ pub(super) fn log_stats(s: &Shared) {
         mean_ms(STAGES.len() - 1),
         stages.join(", ")
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_detect_request_is_a_model_failure_not_a_refused_frame() {
+        let c = Counters::default();
+        c.detect_failed.fetch_add(1, Ordering::Relaxed);
+        let t = c.totals(0, 0);
+        assert_eq!((t.refused, t.failed), (0, 1), "{t:?}");
+        // A frame that panicked is skipped and failed; a bad frame only skipped.
+        c.skipped.fetch_add(2, Ordering::Relaxed);
+        c.failed.fetch_add(1, Ordering::Relaxed);
+        let t = c.totals(3, 4);
+        assert_eq!(
+            (t.refused, t.failed, t.dropped, t.unpaired_rgb),
+            (1, 2, 3, 4)
+        );
+    }
 }

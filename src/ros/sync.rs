@@ -48,6 +48,8 @@ pub struct StampPairer<A, B> {
     b: VecDeque<B>,
     /// Messages that never found a partner (and were not handed on alone).
     pub unmatched: u64,
+    /// The A messages among them: each A is handed on (paired or alone), unmatched or waiting.
+    pub unmatched_a: u64,
     alone_after: Option<Duration>,
     /// Since when A messages have waited with no pair made (None: none waiting).
     waiting_since: Option<Instant>,
@@ -68,6 +70,7 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
             a: VecDeque::new(),
             b: VecDeque::new(),
             unmatched: 0,
+            unmatched_a: 0,
             alone_after,
             waiting_since: None,
             last_b: None,
@@ -94,16 +97,14 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
 
     /// An A arrived at `now`: its pair, or nothing (it waits).
     pub fn push_a(&mut self, a: A, now: Instant) -> Option<Paired<A, B>> {
-        if let Some(b) = take_closest(
-            &mut self.b,
-            a.stamp_nanos(),
-            self.slop_ns,
-            &mut self.unmatched,
-        ) {
+        let (b, older) = take_closest(&mut self.b, a.stamp_nanos(), self.slop_ns);
+        self.unmatched += older;
+        if let Some(b) = b {
             return Some(self.hand_on(a, Some(b), now));
         }
         let waiting = Waiting { msg: a, since: now };
-        push_bounded(&mut self.a, waiting, self.capacity, &mut self.unmatched);
+        let over = push_bounded(&mut self.a, waiting, self.capacity);
+        self.unmatched_a_by(over);
         self.waiting_since.get_or_insert(now);
         None
     }
@@ -112,18 +113,21 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     pub fn push_b(&mut self, b: B, now: Instant) -> Option<Paired<A, B>> {
         self.last_b = Some(now);
         self.b_missing = false;
-        match take_closest(
-            &mut self.a,
-            b.stamp_nanos(),
-            self.slop_ns,
-            &mut self.unmatched,
-        ) {
+        let (a, older) = take_closest(&mut self.a, b.stamp_nanos(), self.slop_ns);
+        self.unmatched_a_by(older);
+        match a {
             Some(a) => Some(self.hand_on(a.msg, Some(b), now)),
             None => {
-                push_bounded(&mut self.b, b, self.capacity, &mut self.unmatched);
+                self.unmatched += push_bounded(&mut self.b, b, self.capacity);
                 None
             }
         }
+    }
+
+    /// `n` A messages given up.
+    fn unmatched_a_by(&mut self, n: u64) {
+        self.unmatched += n;
+        self.unmatched_a += n;
     }
 
     /// The A that goes alone at `now`, if one does (older ones waiting with it are unmatched).
@@ -138,7 +142,7 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
                 .pop_front_if(|w| now.saturating_duration_since(w.since) >= grace)
             {
                 if newest.replace(w.msg).is_some() {
-                    self.unmatched += 1;
+                    self.unmatched_a_by(1);
                 }
             }
             self.waiting_since = self.a.front().map(|w| w.since);
@@ -153,7 +157,7 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
             .last_b
             .is_none_or(|t| now.saturating_duration_since(t) >= after);
         let newest = self.a.pop_back()?;
-        self.unmatched += self.a.len() as u64;
+        self.unmatched_a_by(self.a.len() as u64);
         self.a.clear();
         self.alone_if_newest(newest.msg)
     }
@@ -170,7 +174,7 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     fn alone_if_newest(&mut self, a: A) -> Option<Paired<A, B>> {
         let stamp = a.stamp_nanos();
         if self.newest_out.is_some_and(|s| stamp <= s) {
-            self.unmatched += 1;
+            self.unmatched_a_by(1);
             return None;
         }
         self.newest_out = Some(stamp);
@@ -178,34 +182,33 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     }
 }
 
-fn push_bounded<T>(q: &mut VecDeque<T>, item: T, capacity: usize, unmatched: &mut u64) {
+/// Appends `item`, dropping the oldest beyond `capacity`; how many were dropped.
+fn push_bounded<T>(q: &mut VecDeque<T>, item: T, capacity: usize) -> u64 {
     q.push_back(item);
+    let mut dropped = 0;
     while q.len() > capacity {
         q.pop_front();
-        *unmatched += 1;
+        dropped += 1;
     }
+    dropped
 }
 
-/// Removes and returns the message closest to `stamp` within `slop`, dropping older ones.
-fn take_closest<T: Stamped>(
-    q: &mut VecDeque<T>,
-    stamp: i64,
-    slop: i64,
-    unmatched: &mut u64,
-) -> Option<T> {
-    let (best, dist) = q
+/// Removes and returns the message closest to `stamp` within `slop`, dropping older ones;
+/// with how many were dropped.
+fn take_closest<T: Stamped>(q: &mut VecDeque<T>, stamp: i64, slop: i64) -> (Option<T>, u64) {
+    let Some((best, dist)) = q
         .iter()
         .enumerate()
         .map(|(i, m)| (i, (m.stamp_nanos() - stamp).saturating_abs()))
-        .min_by_key(|&(_, d)| d)?;
+        .min_by_key(|&(_, d)| d)
+    else {
+        return (None, 0);
+    };
     if dist > slop {
-        return None;
+        return (None, 0);
     }
-    for _ in 0..best {
-        q.pop_front();
-        *unmatched += 1;
-    }
-    q.pop_front()
+    q.drain(..best);
+    (q.pop_front(), best as u64)
 }
 
 /// A single-slot mailbox: `put` replaces what is waiting (counting it dropped), `take` waits.
@@ -302,6 +305,7 @@ mod tests {
         }
         assert_eq!(p.push_b(M(21 * MS), at(0)), pair(20, 21));
         assert_eq!(p.unmatched, 2, "0 and 10 ms are older than the match");
+        assert_eq!(p.unmatched_a, 2);
         assert_eq!(p.push_b(M(31 * MS), at(0)), pair(30, 31));
     }
 
@@ -311,7 +315,15 @@ mod tests {
         for t in 0..10 {
             p.push_a(M(t * 100 * MS), at(0));
         }
-        assert_eq!(p.unmatched, 7);
+        assert_eq!((p.unmatched, p.unmatched_a), (7, 7));
+        for t in 0..10 {
+            p.push_b(M(t * 100 * MS + 50 * MS), at(0));
+        }
+        assert_eq!(
+            (p.unmatched, p.unmatched_a),
+            (14, 7),
+            "depth given up is not colour"
+        );
     }
 
     #[test]
@@ -390,6 +402,46 @@ mod tests {
         assert_eq!(p.push_a(M(66 * MS), at(166)), None);
         assert_eq!(p.expire(at(10_000)), None);
         assert_eq!(p.push_b(M(66 * MS), at(10_001)), pair(66, 66));
+    }
+
+    #[test]
+    fn every_colour_image_is_handed_on_unmatched_or_waiting() {
+        // A camera that loses, repeats and reorders messages of both streams at random; the
+        // node's diagnostics rely on: pushed A == A handed on + unmatched_a + A waiting.
+        let timeout = Some(Duration::from_millis(50));
+        let mut p = StampPairer::<M, M>::new(Duration::from_millis(5), 4, timeout);
+        let (mut seed, mut pushed, mut out) = (12345u64, 0u64, 0u64);
+        let mut rand = |n: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % n
+        };
+        for step in 0..5000u64 {
+            let now = at(step);
+            let stamp = (step as i64 - rand(40) as i64) * MS;
+            let handed = match rand(5) {
+                0 | 1 => {
+                    pushed += 1;
+                    p.push_a(M(stamp), now)
+                }
+                2 | 3 => p.push_b(M(stamp), now),
+                _ => p.expire(now),
+            };
+            out += u64::from(handed.is_some());
+            assert_eq!(
+                pushed,
+                out + p.unmatched_a + p.a.len() as u64,
+                "step {step}"
+            );
+        }
+        out += u64::from(p.expire(at(10_000)).is_some());
+        assert!(p.a.is_empty(), "nothing waits once the time-out passed");
+        assert_eq!(pushed, out + p.unmatched_a);
+        assert!(
+            p.unmatched_a > 0 && p.unmatched > p.unmatched_a,
+            "both streams given up"
+        );
     }
 
     #[test]
