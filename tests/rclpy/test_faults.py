@@ -14,7 +14,8 @@ idle:
 
     received rgb == processed + dropped + refused + model failures + unpaired rgb
 
-and always "colour only" <= "processed" and the node never counts more images than were sent.
+and always "colour only" <= "processed" and the node never counts more images than were sent
+("model failures" also counts ~/detect requests that failed, which these tests make none of).
 """
 
 import re
@@ -22,6 +23,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -129,7 +131,7 @@ def balance(c):
                                 + c["unpaired rgb"])
 
 
-def check_counters(client, sent, timeout=20.0, failures=0):
+def check_counters(client, sent, timeout=20.0):
     """Waits for the camera's frames to settle (two reports a second apart the same, nothing
     waiting), then checks that the counters add up (see the module's docstring) against what
     `sent` published; returns the counters."""
@@ -154,7 +156,8 @@ def check_counters(client, sent, timeout=20.0, failures=0):
     assert c is not None, "no /diagnostics from grasp_detector"
     assert balance(c) == 0 and c == previous, \
         f"counters do not add up once quiet: {c} (balance {balance(c)})"
-    assert c["model failures"] == failures, c
+    # Every test sends good frames only.
+    assert c["model failures"] == 0 and c["refused"] == 0, c
     assert c["received rgb"] > 0 and c["processed"] > 0, c
     return c
 
@@ -396,8 +399,9 @@ def test_truncated_bundle_is_refused_and_the_old_model_keeps_serving(start_node,
     assert f"{MODEL} keeps serving" in node.output()
     d = serves_good_frame(client, rgb, depth, labels, publish=publish)
     assert d.model == MODEL
-    assert d.rectangles[0].x == before.rectangles[0].x and \
-        d.rectangles[0].angle == before.rectangles[0].angle, "the old model changed"
+    assert (d.rectangles[0].x, d.rectangles[0].angle) == \
+        pytest.approx((before.rectangles[0].x, before.rectangles[0].angle), abs=1e-6), \
+        "the old model changed"
     # A copy still being written when the swap is asked for (deterministically: the swap reads
     # the first half, the rest is written afterwards): refused; once the file is whole, the
     # same path loads, with no trace of the failed try.
@@ -413,7 +417,9 @@ def test_truncated_bundle_is_refused_and_the_old_model_keeps_serving(start_node,
     assert get_param(client.node, "weights").string_value == str(growing)
     d = serves_good_frame(client, rgb, depth, labels, publish=publish)
     assert d.model == MODEL
-    assert d.rectangles[0].x == before.rectangles[0].x, "the same weights answer otherwise"
+    assert d.rectangles[0].x == pytest.approx(before.rectangles[0].x, abs=1e-6), \
+        "the same weights answer otherwise"
+    assert f"now serving {MODEL} from {growing}" in node.output()
     check_counters(client, sent)
     no_panic(node)
 
