@@ -1,7 +1,9 @@
 """Faults around grasp_node seen through real rclpy: a camera that dies and comes back, a
 subscriber that joins late, camera_info late or of the wrong size, depth that stops, a bundle
 truncated under a model swap, SIGTERM mid-inference and a 300 Hz burst. After each the node
-serves the next good Cornell frame correctly and its /diagnostics counters add up.
+serves the next good Cornell frame correctly and its /diagnostics counters add up. The camera
+dies twice over: as an rclpy node destroyed in this process, and as a process of its own
+killed with SIGKILL (reliable topics), each time followed by a new camera.
 
 What "add up" means (src/ros/state.rs, sync.rs, inference.rs): every RGB image the node
 receives ("received rgb") ends in exactly one place: handed to the detector, or given up in
@@ -20,7 +22,10 @@ and always "colour only" <= "processed" and the node never counts more images th
 
 import re
 import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -247,6 +252,102 @@ def test_camera_killed_and_started_again(start_node, client):
         check_counters(client, sent)
     finally:
         cam.destroy()
+    no_panic(node)
+
+
+CAMERA_PROCESS = """
+import sys, time
+sys.path.insert(0, {here!r})
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image
+from harness import camera_info_msg, cornell_frame, image_msg, stamp_of
+rclpy.init()
+node = rclpy.create_node("fault_camera_process")
+qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+rgb_pub = node.create_publisher(Image, "rgb/image", qos)
+depth_pub = node.create_publisher(Image, "depth/image", qos)
+info_pub = node.create_publisher(CameraInfo, "rgb/camera_info", qos)
+rgb, depth, _ = cornell_frame({stem!r})
+h, w = depth.shape
+n = 0
+while True:
+    stamp = stamp_of(time.time_ns())
+    n += 1
+    print(n, flush=True)  # before publishing: never fewer counted than sent
+    info_pub.publish(camera_info_msg(w, h, stamp))
+    rgb_pub.publish(image_msg(rgb, "rgb8", stamp))
+    depth_pub.publish(image_msg(depth, "32FC1", stamp))
+    time.sleep(0.1)
+"""
+
+
+class CameraProcess:
+    """The camera as a process of its own (10 Hz), to be killed outright (SIGKILL: no DDS
+    goodbye, its writers linger in the node's discovery until their lease ends)."""
+
+    def __init__(self, tmp_path, name):
+        script = tmp_path / "camera.py"
+        script.write_text(CAMERA_PROCESS.format(here=str(Path(__file__).parent), stem=STEM))
+        self.out = tmp_path / f"{name}.out"
+        with open(self.out, "w") as f:
+            self.proc = subprocess.Popen([sys.executable, str(script)], stdout=f,
+                                         stderr=subprocess.STDOUT)
+
+    def sent(self):
+        lines = [line for line in self.out.read_text().splitlines() if line.strip().isdigit()]
+        return int(lines[-1]) if lines else 0
+
+    def stop(self, sig=signal.SIGINT):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def answer_after(client, node, ns, timeout=60.0):
+    """The first answer to a frame stamped after `ns` whose best grasp has a pose (the camera's
+    first camera_info may reach the node after its first image)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert node.alive(), node.output()
+        for d in client.detections:
+            t = d.header.stamp.sec * 1_000_000_000 + d.header.stamp.nanosec
+            if t > ns and d.rectangles and d.rectangles[0].has_pose:
+                return d
+        rclpy.spin_once(client.node, timeout_sec=0.05)
+    raise AssertionError("no answer to the camera's frames within %.0f s" % timeout)
+
+
+def test_camera_process_killed_and_started_again(start_node, client, tmp_path):
+    # Reliable camera topics: the node's readers keep state per writer (the dead one included).
+    rgb, depth, labels = cornell()
+    node = start_node("-p", "qos_reliability:=reliable")
+    client.wait_matched(node)
+    for p in (client.rgb, client.depth, client.info):
+        client.node.destroy_publisher(p)
+    cameras = []
+    try:
+        for round_ in range(2):
+            start_ns = time.time_ns()
+            cam = CameraProcess(tmp_path, f"camera{round_}")
+            cameras.append(cam)
+            d = answer_after(client, node, start_ns)
+            check_good_answer(client, d, depth, labels)
+            # A few more frames, then the camera dies mid-stream.
+            client.spin_for(0.5)
+            cam.stop(signal.SIGKILL)
+            client.detections.clear()
+            client.spin_for(1.0)
+        sent = Sent()
+        sent.rgb = sent.depth = sum(c.sent() for c in cameras)
+        check_counters(client, sent)
+    finally:
+        for cam in cameras:
+            cam.stop(signal.SIGKILL)
     no_panic(node)
 
 
