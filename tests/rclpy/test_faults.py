@@ -119,6 +119,18 @@ class Sent:
         return counted
 
 
+def serving(start_node, client, *ros_args):
+    """The node started with `ros_args`, matched, and answering a good Cornell frame:
+    (node, sent counts, the counting publish, (rgb, depth, labels), that first answer)."""
+    rgb, depth, labels = cornell()
+    node = start_node(*ros_args)
+    client.wait_matched(node)
+    sent = Sent()
+    publish = sent.wrap(client.publish_frame)
+    first = serves_good_frame(client, rgb, depth, labels, publish=publish)
+    return node, sent, publish, (rgb, depth, labels), first
+
+
 def our_counters(client):
     """The counters of grasp_detector's newest /diagnostics report, or None."""
     for arr in reversed(client.diagnostics):
@@ -355,12 +367,8 @@ def test_camera_process_killed_and_started_again(start_node, client, tmp_path):
 # 2. A subscriber that joins late.
 
 def test_subscriber_joining_late_gets_the_next_answers(start_node, client):
-    rgb, depth, labels = cornell()
-    node = start_node()
-    client.wait_matched(node)
-    sent = Sent()
-    publish = sent.wrap(client.publish_frame)
-    for _ in range(3):
+    node, sent, publish, (rgb, depth, labels), _ = serving(start_node, client)
+    for _ in range(2):
         serves_good_frame(client, rgb, depth, labels, publish=publish)
     late = Node("late_robot")
     got = []
@@ -449,13 +457,8 @@ def test_camera_info_late_and_of_another_size(start_node, client):
 # 4. Depth that stops while RGB goes on.
 
 def test_depth_stops_while_rgb_goes_on(start_node, client):
-    rgb, depth, labels = cornell()
+    node, sent, publish, (rgb, depth, labels), _ = serving(start_node, client)
     h, w = depth.shape
-    node = start_node()
-    client.wait_matched(node)
-    sent = Sent()
-    publish = sent.wrap(client.publish_frame)
-    serves_good_frame(client, rgb, depth, labels, publish=publish)
     before = our_counters(client) or {"colour only": 0}
     # Depth stops: the answers go on, colour only.
     colour_only = set()
@@ -482,13 +485,8 @@ MODEL = "resnet_grid"
 
 
 def test_truncated_bundle_is_refused_and_the_old_model_keeps_serving(start_node, client, tmp_path):
-    rgb, depth, labels = cornell()
     good = (REPO / "weights" / f"{MODEL}.bpk").read_bytes()
-    node = start_node("-p", f"model:={MODEL}")
-    client.wait_matched(node)
-    sent = Sent()
-    publish = sent.wrap(client.publish_frame)
-    before = serves_good_frame(client, rgb, depth, labels, publish=publish)
+    node, sent, publish, (rgb, depth, labels), before = serving(start_node, client, "-p", f"model:={MODEL}")
     for cut in [0, 8, 200, len(good) // 2, len(good) - 1]:
         path = tmp_path / f"cut{cut}.bpk"
         path.write_bytes(good[:cut])
@@ -533,12 +531,7 @@ STATS = re.compile(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only
 
 
 def test_sigterm_during_inference_exits_cleanly(start_node, client):
-    rgb, depth, labels = cornell()
-    node = start_node()
-    client.wait_matched(node)
-    sent = Sent()
-    publish = sent.wrap(client.publish_frame)
-    serves_good_frame(client, rgb, depth, labels, publish=publish)
+    node, sent, publish, (rgb, depth, labels), _ = serving(start_node, client)
     # A burst at 30 Hz: the detector is busy with one frame and another waits in the slot.
     make = maker(rgb, depth)
     answered = len(client.detections)
@@ -579,12 +572,7 @@ def test_sigterm_during_inference_exits_cleanly(start_node, client):
 # 7. A burst of 200 pairs at 300 Hz.
 
 def test_burst_of_200_pairs_at_300_hz(start_node, client):
-    rgb, depth, labels = cornell()
-    node = start_node()
-    client.wait_matched(node)
-    sent = Sent()
-    publish = sent.wrap(client.publish_frame)
-    serves_good_frame(client, rgb, depth, labels, publish=publish)
+    node, sent, publish, (rgb, depth, labels), _ = serving(start_node, client)
     make = maker(rgb, depth)
     before = sent.rgb
     # Stamps 1/300 s apart (as a 300 Hz camera's), published as fast as 300 Hz allows.
