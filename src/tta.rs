@@ -140,21 +140,32 @@ pub fn pool(candidates: &mut [Candidate], view_of: &[usize], views: usize) {
         return;
     }
     let max_angle = 30f64.to_radians();
+    // Each view's candidates best first: the first one that agrees is that view's best, so the
+    // rotated IoUs stop there (the same scores as trying every pair, in a fraction of the time).
+    let mut by_view: Vec<Vec<usize>> = vec![Vec::new(); views];
+    for (j, &v) in view_of.iter().enumerate() {
+        by_view[v].push(j);
+    }
+    for list in &mut by_view {
+        list.sort_by(|&a, &b| candidates[b].score.total_cmp(&candidates[a].score));
+    }
     let scores: Vec<f32> = (0..candidates.len())
         .map(|i| {
-            let mut best = vec![None::<f32>; views];
-            best[view_of[i]] = Some(candidates[i].score);
-            for j in 0..candidates.len() {
-                let v = view_of[j];
-                if v == view_of[i]
-                    || !agree(&candidates[i].rect, &candidates[j].rect, max_angle, 0.25)
-                {
-                    continue;
-                }
-                let s = candidates[j].score;
-                best[v] = Some(best[v].map_or(s, |b| b.max(s)));
-            }
-            best.iter().flatten().sum::<f32>() / views as f32
+            let own = view_of[i];
+            let sum: f32 = (0..views)
+                .filter_map(|v| {
+                    if v == own {
+                        return Some(candidates[i].score);
+                    }
+                    by_view[v]
+                        .iter()
+                        .find(|&&j| {
+                            agree(&candidates[i].rect, &candidates[j].rect, max_angle, 0.25)
+                        })
+                        .map(|&j| candidates[j].score)
+                })
+                .sum();
+            sum / views as f32
         })
         .collect();
     for (c, s) in candidates.iter_mut().zip(scores) {
@@ -235,5 +246,53 @@ mod tests {
         assert!(c[1].score > c[0].score, "{c:?}");
         assert!((c[0].score - 0.3).abs() < 1e-6);
         assert!((c[1].score - 0.55).abs() < 1e-6);
+    }
+
+    /// Every pair tried: the definition `pool` must match.
+    fn pool_every_pair(candidates: &[Candidate], view_of: &[usize], views: usize) -> Vec<f32> {
+        (0..candidates.len())
+            .map(|i| {
+                let mut best = vec![None::<f32>; views];
+                best[view_of[i]] = Some(candidates[i].score);
+                for (j, c) in candidates.iter().enumerate() {
+                    let v = view_of[j];
+                    if v != view_of[i]
+                        && agree(&candidates[i].rect, &c.rect, 30f64.to_radians(), 0.25)
+                    {
+                        best[v] = Some(best[v].map_or(c.score, |b| b.max(c.score)));
+                    }
+                }
+                best.iter().flatten().sum::<f32>() / views as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn pooling_matches_trying_every_pair() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..50 {
+            let views = rng.random_range(2..6);
+            let n = rng.random_range(1..60);
+            let c: Vec<Candidate> = (0..n)
+                .map(|_| Candidate {
+                    rect: GraspRect::new(
+                        rng.random_range(40.0..70.0),
+                        rng.random_range(40.0..70.0),
+                        rng.random_range(10.0..40.0),
+                        rng.random_range(5.0..20.0),
+                        rng.random_range(-1.6..1.6),
+                    ),
+                    score: rng.random_range(0.0..1.0),
+                })
+                .collect();
+            let view_of: Vec<usize> = (0..n).map(|_| rng.random_range(0..views)).collect();
+            let want = pool_every_pair(&c, &view_of, views);
+            let mut got = c.clone();
+            pool(&mut got, &view_of, views);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g.score - w).abs() < 1e-6, "{} vs {w}", g.score);
+            }
+        }
     }
 }

@@ -1,19 +1,64 @@
+//! Intersection over union of rotated rectangles and the difference of grasp angles.
+
 use super::GraspRect;
-use geo::{Area, BooleanOps, Coord, LineString, Polygon};
 use std::f64::consts::PI;
 
-fn polygon(r: &GraspRect) -> Polygon<f64> {
-    let ring: Vec<Coord<f64>> = r
-        .corners()
-        .iter()
-        .map(|p| Coord { x: p[0], y: p[1] })
-        .collect();
-    Polygon::new(LineString::new(ring), vec![])
+type Pt = [f64; 2];
+
+fn cross(o: Pt, a: Pt, b: Pt) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 }
 
-/// Exact intersection over union of two rotated rectangles, by polygon clipping (geo's boolean ops;
-/// they snap to a fine integer grid, so results agree with the exact value to about 1e-7, more
-/// than enough for thresholds of 0.25 and up).
+/// Twice the signed area of a polygon (positive counter-clockwise in x-right, y-up terms).
+fn twice_signed_area(p: &[Pt]) -> f64 {
+    (0..p.len())
+        .map(|i| {
+            let (a, b) = (p[i], p[(i + 1) % p.len()]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum()
+}
+
+/// Area of the intersection of two convex quadrilaterals (Sutherland-Hodgman: `subject` clipped
+/// by each edge of `clip`). Two convex quads meet in at most 8 vertices, so fixed buffers do.
+fn intersection_area(subject: &[Pt; 4], clip: &[Pt; 4]) -> f64 {
+    let orientation = twice_signed_area(clip).signum();
+    let mut poly = [[0.0; 2]; 8];
+    let mut len = 4;
+    poly[..4].copy_from_slice(subject);
+    for k in 0..4 {
+        let (p, q) = (clip[k], clip[(k + 1) % 4]);
+        let inside = |r: Pt| orientation * cross(p, q, r) >= 0.0;
+        let mut out = [[0.0; 2]; 8];
+        let mut n = 0;
+        for i in 0..len {
+            let (prev, cur) = (poly[(i + len - 1) % len], poly[i]);
+            let (pi, ci) = (inside(prev), inside(cur));
+            if pi != ci && n < 8 {
+                // Where prev -> cur crosses the line p -> q.
+                let (dp, dc) = (cross(p, q, prev), cross(p, q, cur));
+                let t = dp / (dp - dc);
+                out[n] = [
+                    prev[0] + t * (cur[0] - prev[0]),
+                    prev[1] + t * (cur[1] - prev[1]),
+                ];
+                n += 1;
+            }
+            if ci && n < 8 {
+                out[n] = cur;
+                n += 1;
+            }
+        }
+        if n < 3 {
+            return 0.0;
+        }
+        poly = out;
+        len = n;
+    }
+    twice_signed_area(&poly[..len]).abs() / 2.0
+}
+
+/// Exact intersection over union of two rotated rectangles, by convex polygon clipping.
 /// Degenerate (zero-area or non-finite) rectangles have IoU 0.
 pub fn iou(a: &GraspRect, b: &GraspRect) -> f64 {
     if !a.is_valid() || !b.is_valid() {
@@ -25,7 +70,7 @@ pub fn iou(a: &GraspRect, b: &GraspRect) -> f64 {
     if (a.x - b.x).hypot(a.y - b.y) >= ra + rb {
         return 0.0;
     }
-    let inter = polygon(a).intersection(&polygon(b)).unsigned_area();
+    let inter = intersection_area(&a.corners(), &b.corners());
     let union = a.area() + b.area() - inter;
     if union <= 0.0 {
         return 0.0;
@@ -55,6 +100,26 @@ mod tests {
             .prop_map(|(x, y, w, h, a)| GraspRect::new(x, y, w, h, a))
     }
 
+    /// The reference: geo's boolean ops (they snap to a fine grid: ~1e-7 of the exact value).
+    fn geo_iou(a: &GraspRect, b: &GraspRect) -> f64 {
+        use geo::{Area, BooleanOps, Coord, LineString, Polygon};
+        let polygon = |r: &GraspRect| {
+            let ring: Vec<Coord<f64>> = r
+                .corners()
+                .iter()
+                .map(|p| Coord { x: p[0], y: p[1] })
+                .collect();
+            Polygon::new(LineString::new(ring), vec![])
+        };
+        let inter = polygon(a).intersection(&polygon(b)).unsigned_area();
+        let union = a.area() + b.area() - inter;
+        if union <= 0.0 {
+            0.0
+        } else {
+            (inter / union).clamp(0.0, 1.0)
+        }
+    }
+
     #[test]
     fn known_overlaps() {
         let a = GraspRect::new(0.0, 0.0, 10.0, 10.0, 0.0);
@@ -70,6 +135,14 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn clipping_matches_geo(a in rect(), b in rect(), near in 0.0..1.0f64) {
+            // Half the cases moved close, so that most overlap.
+            let b = b.translated((a.x - b.x) * near, (a.y - b.y) * near);
+            let (ours, geo) = (iou(&a, &b), geo_iou(&a, &b));
+            prop_assert!((ours - geo).abs() < 1e-6, "{ours} vs {geo}: {a:?} {b:?}");
+        }
+
         #[test]
         fn symmetric(a in rect(), b in rect()) {
             prop_assert!((iou(&a, &b) - iou(&b, &a)).abs() < 1e-6);
