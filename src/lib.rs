@@ -14,6 +14,7 @@ pub mod files;
 pub mod frame;
 pub mod geometry;
 pub mod models;
+pub mod names;
 pub mod overlay;
 pub mod preprocess;
 pub mod proposals;

@@ -17,13 +17,15 @@ pub enum SplitKind {
 }
 
 impl std::str::FromStr for SplitKind {
-    type Err = String;
+    type Err = crate::names::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "image" => Ok(Self::Image),
             "object" => Ok(Self::Object),
-            _ => Err(format!(
-                "unknown split `{s}` (expected `image` or `object`)"
+            _ => Err(crate::names::UnknownName::new(
+                "split",
+                s,
+                "`image` or `object`",
             )),
         }
     }

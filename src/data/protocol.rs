@@ -36,12 +36,12 @@ impl Part {
 }
 
 impl std::str::FromStr for Part {
-    type Err = String;
+    type Err = crate::names::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown part `{s}` (expected train, val or test)"))
+            .ok_or_else(|| crate::names::UnknownName::new("part", s, "train, val or test"))
     }
 }
 

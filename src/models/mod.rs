@@ -19,6 +19,7 @@ pub use resnet_regress::{
     ResnetMultimodal, ResnetMultimodalConfig, ResnetUnimodal, ResnetUnimodalConfig, UnimodalInput,
 };
 
+use crate::names::UnknownName;
 use crate::preprocess::channel;
 use burn::module::Module;
 use burn::prelude::*;
@@ -65,14 +66,14 @@ impl std::fmt::Display for ModelKind {
 }
 
 impl std::str::FromStr for ModelKind {
-    type Err = String;
+    type Err = UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Self::ALL
             .into_iter()
             .find(|k| k.name() == s)
             .ok_or_else(|| {
                 let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
-                format!("unknown model `{s}` (expected one of {})", names.join(", "))
+                UnknownName::new("model", s, format!("one of {}", names.join(", ")))
             })
     }
 }
@@ -102,12 +103,12 @@ impl Preset {
 }
 
 impl std::str::FromStr for Preset {
-    type Err = String;
+    type Err = UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown preset `{s}` (expected full, small or tiny)"))
+            .ok_or_else(|| UnknownName::new("preset", s, "full, small or tiny"))
     }
 }
 
@@ -440,15 +441,13 @@ impl BackendKind {
 }
 
 impl std::str::FromStr for BackendKind {
-    type Err = String;
+    type Err = UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "fused" => Ok(Self::Fused),
             "flex" => Ok(Self::Flex),
             "ndarray" => Ok(Self::Ndarray),
-            _ => Err(format!(
-                "unknown backend `{s}` (expected fused, flex or ndarray)"
-            )),
+            _ => Err(UnknownName::new("backend", s, "fused, flex or ndarray")),
         }
     }
 }

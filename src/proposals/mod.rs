@@ -33,14 +33,16 @@ impl ProposalMode {
 }
 
 impl std::str::FromStr for ProposalMode {
-    type Err = String;
+    type Err = crate::names::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "center" => Ok(Self::Center),
             "full" => Ok(Self::Full),
             "depth_segment" => Ok(Self::DepthSegment),
-            _ => Err(format!(
-                "unknown proposal mode `{s}` (expected center, full or depth_segment)"
+            _ => Err(crate::names::UnknownName::new(
+                "proposal mode",
+                s,
+                "center, full or depth_segment",
             )),
         }
     }

@@ -4,6 +4,7 @@
 use super::RosError;
 use crate::detector::{DetectorConfig, DetectorError};
 use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
+use crate::names::UnknownName;
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
 use crate::refine::RefineConfig;
 use crate::tta::TtaConfig;
@@ -230,11 +231,21 @@ impl NodeParams {
     pub fn set(&mut self, name: &str, v: &ParameterValue) -> Result<(), ParamError> {
         let mut next = self.clone();
         match name {
-            "model" => next.model = as_str(name, v)?.parse().map_err(|e| bad(name, e))?,
+            "model" => {
+                next.model = as_str(name, v)?
+                    .parse()
+                    .map_err(|e: UnknownName| bad(name, e.to_string()))?
+            }
             "weights" => next.weights = as_str(name, v)?.into(),
-            "backend" => next.backend = as_str(name, v)?.parse().map_err(|e| bad(name, e))?,
+            "backend" => {
+                next.backend = as_str(name, v)?
+                    .parse()
+                    .map_err(|e: UnknownName| bad(name, e.to_string()))?
+            }
             "proposal_mode" => {
-                next.proposal_mode = as_str(name, v)?.parse().map_err(|e| bad(name, e))?
+                next.proposal_mode = as_str(name, v)?
+                    .parse()
+                    .map_err(|e: UnknownName| bad(name, e.to_string()))?
             }
             "crop_size" => next.crop_size = as_f64(name, v)?,
             "max_proposals" => next.max_proposals = as_count(name, v)?,
