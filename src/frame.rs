@@ -125,18 +125,18 @@ impl RgbdFrame {
     /// A colour-only frame (no depth sensor, or every depth pixel a hole): depth is all holes,
     /// models see RGB alone and no grasp gets a 3D pose.
     pub fn rgb_only(rgb: RgbImage, intrinsics: Option<Intrinsics>) -> Result<Self, FrameError> {
-        let (w, h) = rgb.dimensions();
-        let holes = DepthImage::from_pixel(w, h, Luma([f32::NAN]));
-        Self::checked(rgb, holes, intrinsics, false)
+        Self::new_or_rgb_only(rgb, None, intrinsics)
     }
 
-    /// [`RgbdFrame::new`], but a depth image of the right size without one valid pixel makes a
-    /// colour-only frame instead of an error.
+    /// [`RgbdFrame::new`], but no depth image, or one of the right size without one valid pixel,
+    /// makes a colour-only frame instead of an error.
     pub fn new_or_rgb_only(
         rgb: RgbImage,
-        depth: DepthImage,
+        depth: Option<DepthImage>,
         intrinsics: Option<Intrinsics>,
     ) -> Result<Self, FrameError> {
+        let (w, h) = rgb.dimensions();
+        let depth = depth.unwrap_or_else(|| DepthImage::from_pixel(w, h, Luma([f32::NAN])));
         Self::checked(rgb, depth, intrinsics, false)
     }
 
@@ -293,19 +293,19 @@ mod tests {
     fn colour_only_frames_have_no_depth_and_no_pose() {
         let holes = DepthImage::from_pixel(4, 3, Luma([f32::NAN]));
         let frame =
-            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), holes, Some(Intrinsics::KINECT))
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), Some(holes), Some(Intrinsics::KINECT))
                 .unwrap();
         assert!(!frame.has_depth());
         let r = GraspRect::new(2.0, 1.0, 2.0, 1.0, 0.0);
         assert!(frame.grasp_pose(&r).is_none());
         let wrong_size = DepthImage::from_pixel(2, 3, Luma([f32::NAN]));
         assert!(matches!(
-            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), wrong_size, None),
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), Some(wrong_size), None),
             Err(FrameError::SizeMismatch { .. })
         ));
         let with_depth = DepthImage::from_pixel(4, 3, Luma([0.7]));
         assert!(
-            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), with_depth, None)
+            RgbdFrame::new_or_rgb_only(RgbImage::new(4, 3), Some(with_depth), None)
                 .unwrap()
                 .has_depth()
         );

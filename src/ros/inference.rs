@@ -115,12 +115,8 @@ pub(super) fn process(
         (p.publish_overlay, p.publish_markers)
     };
     let overlay_rgb = publish_overlay.then(|| rgb.clone());
-    let frame = match depth {
-        // A depth image of holes only makes a colour-only frame, as a missing one does.
-        Some(depth) => RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics),
-        None => RgbdFrame::rgb_only(rgb, intrinsics),
-    }
-    .map_err(FrameSkip::Frame)?;
+    // No depth, or a depth image of holes only, makes a colour-only frame.
+    let frame = RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
     let (mut detections, model) = {
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())

@@ -43,13 +43,11 @@ fn detect(
                 .map_err(|e| e.to_string())?,
         )
     };
-    let frame = if req.depth.width == 0 && req.depth.height == 0 && req.depth.data.is_empty() {
-        RgbdFrame::rgb_only(rgb, intrinsics)
-    } else {
-        let depth = convert::depth_from_msg(&req.depth).map_err(|e| format!("depth: {e}"))?;
-        RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics)
-    }
-    .map_err(|e| e.to_string())?;
+    let colour_only = req.depth.width == 0 && req.depth.height == 0 && req.depth.data.is_empty();
+    let depth = (!colour_only)
+        .then(|| convert::depth_from_msg(&req.depth).map_err(|e| format!("depth: {e}")))
+        .transpose()?;
+    let frame = RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics).map_err(|e| e.to_string())?;
     let crop = match req.roi {
         r if r.width == 0 && r.height == 0 => None,
         r => {

@@ -83,7 +83,7 @@ pub fn run(args: DetectArgs) -> Result<()> {
         .map(parse_intrinsics)
         .transpose()?;
     let frame = match &args.depth {
-        Some(path) => RgbdFrame::new_or_rgb_only(rgb, read_depth(path)?, intrinsics)
+        Some(path) => RgbdFrame::new_or_rgb_only(rgb, Some(read_depth(path)?), intrinsics)
             .with_context(|| format!("{} + {}", args.rgb.display(), path.display()))?,
         None => {
             RgbdFrame::rgb_only(rgb, intrinsics).with_context(|| args.rgb.display().to_string())?
