@@ -4,6 +4,7 @@
 use super::msgs::{ColorRGBA, Header, Marker, MarkerArray, Point, Pose, Quaternion, Vector3};
 use crate::detector::Detections;
 use crate::frame::GraspPose;
+use nalgebra::{UnitQuaternion, Vector3 as NVector3};
 
 /// Marker namespace of the grippers.
 pub const NAMESPACE: &str = "grasps";
@@ -74,13 +75,13 @@ fn gripper_parts(pose: &GraspPose) -> [([f64; 3], Vector3); PARTS] {
 /// The grasp's pose moved by `offset`, given in the grasp's own frame.
 fn placed(pose: &GraspPose, offset: [f64; 3]) -> Pose {
     let [qx, qy, qz, qw] = pose.orientation;
-    let rotated = rotate([qx, qy, qz, qw], offset);
-    let [x, y, z] = pose.position;
+    let turn = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
+    let at = NVector3::from(pose.position) + turn * NVector3::from(offset);
     Pose {
         position: Point {
-            x: x + rotated[0],
-            y: y + rotated[1],
-            z: z + rotated[2],
+            x: at.x,
+            y: at.y,
+            z: at.z,
         },
         orientation: Quaternion {
             x: qx,
@@ -89,27 +90,6 @@ fn placed(pose: &GraspPose, offset: [f64; 3]) -> Pose {
             w: qw,
         },
     }
-}
-
-/// `v` rotated by the unit quaternion `q` (x, y, z, w).
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let [x, y, z, w] = q;
-    let u = [x, y, z];
-    let cross = |a: [f64; 3], b: [f64; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    };
-    // v + 2w (u x v) + 2 u x (u x v)
-    let t = cross(u, v).map(|c| 2.0 * c);
-    let ut = cross(u, t);
-    [
-        v[0] + w * t[0] + ut[0],
-        v[1] + w * t[1] + ut[1],
-        v[2] + w * t[2] + ut[2],
-    ]
 }
 
 /// Red (score 0) through yellow to green (score 1 and above).
