@@ -9,9 +9,9 @@ const KNOWN_FAILURES: [(&str, &str); 0] = [];
 mod common;
 
 use common::real_cornell_dir;
-use grasp_detector::data::open_dataset;
+use grasp_detector::data::{open_dataset, GraspDataset};
 use grasp_detector::detector::{Detector, DetectorConfig};
-use grasp_detector::eval::{evaluate, EvalOptions};
+use grasp_detector::eval::{evaluate, EvalOptions, EvalReport};
 use grasp_detector::models::{shipped_bundle_path, ModelBundle, ModelKind};
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
 
@@ -31,6 +31,17 @@ fn shipped_detector(kind: ModelKind, mode: ProposalMode) -> Detector {
     Detector::new(bundle, device, config).unwrap()
 }
 
+/// The shipped model of `kind` scored on `indices` of `data` with proposals `mode`.
+fn shipped_report(
+    kind: ModelKind,
+    mode: ProposalMode,
+    data: &dyn GraspDataset,
+    indices: &[usize],
+) -> EvalReport {
+    let detector = shipped_detector(kind, mode);
+    evaluate(&detector, data, indices, &EvalOptions::default(), |_| {}).unwrap()
+}
+
 #[test]
 fn shipped_models_grasp_the_real_frames() {
     let data = open_dataset(&real_cornell_dir()).unwrap();
@@ -44,15 +55,7 @@ fn shipped_models_grasp_the_real_frames() {
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .len();
         // The centre proposal the models were trained with (as `grasp detect` runs by default).
-        let detector = shipped_detector(kind, ProposalMode::Center);
-        let report = evaluate(
-            &detector,
-            data.as_ref(),
-            &indices,
-            &EvalOptions::default(),
-            |_| {},
-        )
-        .unwrap();
+        let report = shipped_report(kind, ProposalMode::Center, data.as_ref(), &indices);
         for image in &report.images {
             let known = KNOWN_FAILURES.contains(&(kind.name(), image.name.as_str()));
             assert!(
@@ -84,15 +87,7 @@ fn shipped_models_grasp_real_colour_only_crops() {
     let data = open_dataset(&real_cornell_dir().join("../cornell-crops")).unwrap();
     let indices: Vec<usize> = (0..data.len()).collect();
     for kind in ModelKind::ALL {
-        let detector = shipped_detector(kind, ProposalMode::Full);
-        let report = evaluate(
-            &detector,
-            data.as_ref(),
-            &indices,
-            &EvalOptions::default(),
-            |_| {},
-        )
-        .unwrap();
+        let report = shipped_report(kind, ProposalMode::Full, data.as_ref(), &indices);
         let accuracy = report.metric.thresholds[0].accuracy;
         assert!(
             accuracy >= 0.6,
