@@ -245,14 +245,19 @@ pub(super) fn log_stats(s: &Shared) {
         .take(STAGES.len() - 1)
         .map(|(i, name)| format!("{name} {:.1}", mean_ms(i)))
         .collect();
+    let (unmatched, waiting) = {
+        let pairer = lock(&s.pairer);
+        (pairer.unmatched, pairer.waiting_a())
+    };
     info!(
-        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} skipped {}; mean detection {:.1} ms ({} ms)",
+        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} waiting {} skipped {}; mean detection {:.1} ms ({} ms)",
         c.rgb.load(Ordering::Relaxed),
         c.depth.load(Ordering::Relaxed),
         processed,
         c.colour_only.load(Ordering::Relaxed),
         s.frames.dropped(),
-        lock(&s.pairer).unmatched,
+        unmatched,
+        waiting,
         c.skipped.load(Ordering::Relaxed),
         mean_ms(STAGES.len() - 1),
         stages.join(", ")

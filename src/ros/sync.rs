@@ -91,6 +91,11 @@ impl<A: Stamped, B: Stamped> StampPairer<A, B> {
     }
 
     /// Whether B counts as missing (none for `alone_after`): each A then goes alone.
+    /// A messages waiting for a partner now.
+    pub fn waiting_a(&self) -> usize {
+        self.a.len()
+    }
+
     pub fn b_missing(&self) -> bool {
         self.b_missing
     }

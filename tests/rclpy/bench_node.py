@@ -87,14 +87,14 @@ def main():
         log = node.output()
         mean = re.findall(r"mean detection ([0-9.]+) ms", log)
         counts = re.findall(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
-                            r"dropped (\d+) unpaired (\d+) skipped (\d+)", log)
+                            r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)", log)
         print(f"published      {len(sent)} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
               f"({'all interfaces' if args.all_interfaces else 'loopback'})")
         if counts:
-            rgb_n, depth_n, processed, colour, dropped, unpaired, skipped = counts[-1]
+            rgb_n, depth_n, processed, colour, dropped, unpaired, waiting, skipped = counts[-1]
             print(f"node received  rgb {rgb_n}, depth {depth_n}; processed {processed} (colour only "
                   f"{colour}), dropped {dropped} (newer frame waiting), unpaired {unpaired}, "
-                  f"skipped {skipped}")
+                  f"waiting {waiting}, skipped {skipped}")
         print(f"detections     {len(lat)} received back ({len(sent) - len(lat)} frames without an answer, "
               f"{len(colour_only)} answered colour only)")
         if len(lat):

@@ -527,7 +527,7 @@ def test_truncated_bundle_is_refused_and_the_old_model_keeps_serving(start_node,
 # 6. SIGTERM during inference.
 
 STATS = re.compile(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
-                   r"dropped (\d+) unpaired (\d+) skipped (\d+)")
+                   r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)")
 
 
 def test_sigterm_during_inference_exits_cleanly(start_node, client):
@@ -562,10 +562,12 @@ def test_sigterm_during_inference_exits_cleanly(start_node, client):
     # After "shutting down" only the final statistics (and no error, no panic).
     assert len(after) == 1 and STATS.search(after[0]), after
     assert "panic" not in log.lower() and "ERROR" not in log, log
-    rgb_n, depth_n, processed, _, dropped, unpaired, skipped = map(int, STATS.search(after[0]).groups())
+    rgb_n, depth_n, processed, _, dropped, unpaired, waiting, skipped = map(
+        int, STATS.search(after[0]).groups())
     assert rgb_n <= sent.rgb and depth_n <= sent.depth
-    # A frame may still have been in the slot when the node stopped: at most one unaccounted.
-    assert 0 <= rgb_n - (processed + dropped + skipped) <= 1 + unpaired, after[0]
+    # A frame may still have been in the slot when the node stopped: at most one unaccounted
+    # (RGB images still waiting for their depth in the pairer are counted as waiting).
+    assert 0 <= rgb_n - (processed + dropped + skipped + waiting) <= 1 + unpaired, after[0]
 
 
 # ---------------------------------------------------------------------------------------------
