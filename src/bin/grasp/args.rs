@@ -40,6 +40,12 @@ pub struct DetectorArgs {
     /// `--tta off` runs one view.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     pub tta: String,
+    /// The turned views' angles, degrees, comma separated (with `--tta on`).
+    #[arg(long, value_delimiter = ',', default_values_t = TtaConfig::default().rotations_deg)]
+    pub tta_rotations: Vec<f64>,
+    /// The rescaled views' factors of the crop's side, comma separated (with `--tta on`).
+    #[arg(long, value_delimiter = ',', default_values_t = TtaConfig::default().scales)]
+    pub tta_scales: Vec<f64>,
     /// Backend to run the network on: fused (our kernels), flex or ndarray (burn).
     #[arg(long, default_value = "fused")]
     pub backend: BackendKind,
@@ -78,6 +84,8 @@ impl DetectorArgs {
             },
             tta: TtaConfig {
                 enabled: self.tta == "on",
+                rotations_deg: self.tta_rotations.clone(),
+                scales: self.tta_scales.clone(),
                 ..TtaConfig::default()
             },
             ..DetectorConfig::default()
