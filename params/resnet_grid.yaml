@@ -63,6 +63,7 @@ grasp_detector:
     # With depth: widen an opening that is narrower than the object under it, and demote grasps
     # whose centre is off the object.
     refine_openings: true
-    # Network interfaces DDS uses (start-up only): loopback (this host only: the safe default,
-    # see README "DDS and network interfaces"), all, or a list of interface addresses.
-    dds_interfaces: [loopback]
+    # Network interfaces DDS uses (start-up only): auto (the one discovery is routed out of;
+    # loopback without a route or with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), loopback (this
+    # host only), all, or a list of interface addresses (see README "Network interfaces").
+    dds_interfaces: [auto]

@@ -9,6 +9,7 @@ mod inference;
 pub mod logging;
 pub mod markers;
 pub mod msgs;
+pub mod network;
 pub mod node;
 pub mod outgoing;
 pub mod params;

@@ -57,10 +57,15 @@ pub fn domain_id_from_env() -> Result<u16, RosError> {
 }
 
 /// A DDS context in `ROS_DOMAIN_ID`, on the given interfaces only (`None`: all of them).
+/// User traffic is received by unicast only: with a multicast locator advertised, Fast DDS
+/// writers also send every sample to the group out of each of their interfaces, and on a host
+/// with several interfaces the copies of 640x480 images overran the receive socket and the
+/// link (see README, "Network interfaces").
 pub fn dds_context(interfaces: Option<&[std::net::IpAddr]>) -> Result<Context, RosError> {
     let domain = domain_id_from_env()?;
-    let mut builder =
-        DomainParticipantBuilder::new(domain).socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER);
+    let mut builder = DomainParticipantBuilder::new(domain)
+        .socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER)
+        .user_traffic_multicast(false);
     if let Some(addrs) = interfaces {
         builder = builder.with_only_networks(addrs.to_vec());
     }
@@ -183,6 +188,10 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         name: "dds_interfaces".into(),
         reason: e.to_string(),
     })?;
+    if params.dds_interfaces.iter().any(|s| s == "auto") {
+        let auto = super::network::auto_interface();
+        info!("dds_interfaces auto: {} ({})", auto.address, auto.reason);
+    }
     let context = dds_context(network.as_deref())?;
 
     let shared = Arc::new(Shared {

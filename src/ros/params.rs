@@ -69,7 +69,8 @@ pub struct NodeParams {
     pub tta: bool,
     /// Openings widened to span the object in depth, grasps off it demoted.
     pub refine_openings: bool,
-    /// Addresses of the interfaces DDS may use; `loopback` for this host only, `all` for every one.
+    /// Addresses of the interfaces DDS may use; `auto` for the one discovery is routed out of,
+    /// `loopback` for this host only, `all` for every one.
     pub dds_interfaces: Vec<String>,
 }
 
@@ -100,7 +101,7 @@ impl Default for NodeParams {
             publish_markers: true,
             tta: d.tta.enabled,
             refine_openings: d.refine.enabled,
-            dds_interfaces: vec!["loopback".into()],
+            dds_interfaces: vec!["auto".into()],
         }
     }
 }
@@ -380,21 +381,27 @@ impl NodeParams {
         }
     }
 
-    /// The interface addresses for DDS: `None` for all of them.
+    /// The interface addresses for DDS: `None` for all of them. Each address is one more
+    /// unicast locator, and a Fast DDS writer sends every sample to each of them.
     pub fn dds_network(&self) -> Result<Option<Vec<std::net::IpAddr>>, ParamError> {
         let mut out = Vec::new();
         for s in &self.dds_interfaces {
-            match s.as_str() {
+            let ip = match s.as_str() {
                 "all" => return Ok(None),
-                "loopback" | "localhost" => out.push(std::net::Ipv4Addr::LOCALHOST.into()),
-                ip => out.push(ip.parse().map_err(|_| {
+                "auto" => super::network::auto_interface().address,
+                "loopback" | "localhost" => std::net::Ipv4Addr::LOCALHOST.into(),
+                ip => ip.parse().map_err(|_| {
                     bad(
                         "dds_interfaces",
                         format!(
-                            "`dds_interfaces`: `{ip}` is not an IP address, `loopback` or `all`"
+                            "`dds_interfaces`: `{ip}` is not an IP address, `auto`, `loopback` \
+                             or `all`"
                         ),
                     )
-                })?),
+                })?,
+            };
+            if !out.contains(&ip) {
+                out.push(ip);
             }
         }
         if out.is_empty() {
@@ -561,6 +568,31 @@ mod tests {
         assert_eq!(p, before);
         p.set("crop_size", &ParameterValue::Integer(300)).unwrap();
         assert_eq!(p.crop_size, 300.0);
+    }
+
+    #[test]
+    fn dds_interfaces_auto_and_duplicates() {
+        let mut p = NodeParams::default();
+        let auto = p.dds_network().unwrap().unwrap();
+        assert_eq!(auto.len(), 1, "auto is one interface: {auto:?}");
+        assert!(auto[0].is_ipv4());
+        let list =
+            |a: &[&str]| ParameterValue::StringArray(a.iter().map(|s| s.to_string()).collect());
+        p.set(
+            "dds_interfaces",
+            &list(&["loopback", "127.0.0.1", "10.0.0.5"]),
+        )
+        .unwrap();
+        let ips: Vec<String> = p
+            .dds_network()
+            .unwrap()
+            .unwrap()
+            .iter()
+            .map(|i| i.to_string())
+            .collect();
+        assert_eq!(ips, ["127.0.0.1", "10.0.0.5"], "each address once");
+        assert!(p.set("dds_interfaces", &list(&[])).is_err());
+        assert!(p.set("dds_interfaces", &list(&["auto", "eth0"])).is_err());
     }
 
     #[test]

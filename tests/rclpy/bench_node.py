@@ -9,10 +9,14 @@ the node's own detection time, frames processed and dropped, and the node's resi
     python tests/rclpy/bench_node.py --seconds 60 --rate 30 [-- extra ROS args for the node]
 
 --all-interfaces runs both sides on every network interface instead of loopback only (the
-setting in which RustDDS was seen to stop receiving fragmented samples).
+node with `dds_interfaces: [all]`); --camera-all-interfaces only this side, the node keeps its
+own setting (its default `[auto]`, or what the node arguments say); --node-netns NAME starts the
+node in network namespace NAME (`tests/rclpy/netns.py` builds such hosts); --json PATH writes
+the counts.
 """
 
 import argparse
+import json
 import os
 import re
 import sys
@@ -28,11 +32,15 @@ def main():
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=30.0)
     ap.add_argument("--all-interfaces", action="store_true")
+    ap.add_argument("--camera-all-interfaces", action="store_true")
+    ap.add_argument("--node-netns")
+    ap.add_argument("--json")
     ap.add_argument("node_args", nargs="*", help="extra ROS arguments for grasp_node (after --)")
     args = ap.parse_args()
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
-    profile = "fastdds_all_interfaces.xml" if args.all_interfaces else "fastdds_loopback.xml"
+    wide = args.all_interfaces or args.camera_all_interfaces
+    profile = "fastdds_all_interfaces.xml" if wide else "fastdds_loopback.xml"
     os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(HERE / profile)
     import numpy as np
     import rclpy
@@ -42,7 +50,8 @@ def main():
     if args.all_interfaces and not any(a.startswith("dds_interfaces:=") for a in node_args):
         node_args += ["-p", "dds_interfaces:=[all]"]
     rclpy.init()
-    node = NodeProcess(*node_args)
+    prefix = ("ip", "netns", "exec", args.node_netns) if args.node_netns else ()
+    node = NodeProcess(*node_args, localhost_only=not wide, prefix=prefix)
     received = {}
     colour_only = []
 
@@ -88,10 +97,15 @@ def main():
         mean = re.findall(r"mean detection ([0-9.]+) ms", log)
         counts = re.findall(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
                             r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)", log)
+        where = ("all interfaces" if args.all_interfaces else
+                 "camera on all interfaces" if args.camera_all_interfaces else "loopback")
         print(f"published      {len(sent)} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
-              f"({'all interfaces' if args.all_interfaces else 'loopback'})")
+              f"({where})")
+        result = {"published": len(sent), "answered": len(lat), "colour_only": len(colour_only)}
         if counts:
             rgb_n, depth_n, processed, colour, dropped, unpaired, waiting, skipped = counts[-1]
+            result.update(rgb=int(rgb_n), depth=int(depth_n), processed=int(processed),
+                          dropped=int(dropped), unpaired=int(unpaired))
             print(f"node received  rgb {rgb_n}, depth {depth_n}; processed {processed} (colour only "
                   f"{colour}), dropped {dropped} (newer frame waiting), unpaired {unpaired}, "
                   f"waiting {waiting}, skipped {skipped}")
@@ -105,6 +119,8 @@ def main():
             print(f"detection      {float(mean[-1]):.1f} ms mean inside the node (conversion to publish)")
         if split:
             print(f"  per stage    {split[-1]} ms")
+        if args.json:
+            Path(args.json).write_text(json.dumps(result))
         if rss:
             print(f"node RSS       start {rss[0]:.0f} MiB, max {max(rss):.0f} MiB, end {rss[-1]:.0f} MiB")
     finally:

@@ -37,12 +37,18 @@ def node_binary():
 
 
 class NodeProcess:
-    """grasp_node started with ROS arguments; always stopped by `stop` (the fixture calls it)."""
+    """grasp_node started with ROS arguments; always stopped by `stop` (the fixture calls it).
+    `localhost_only` (the tests' loopback-only Fast DDS can reach nothing else) makes the
+    node's default `dds_interfaces: [auto]` mean loopback; `prefix` runs it under a command
+    (`ip netns exec NAME`)."""
 
-    def __init__(self, *ros_args, env=None, binary=None, cwd=None, inherit_env=True):
+    def __init__(self, *ros_args, env=None, binary=None, cwd=None, inherit_env=True,
+                 localhost_only=True, prefix=()):
         self.log = tempfile.NamedTemporaryFile("w+", prefix="grasp_node_", suffix=".log", delete=False)
-        cmd = [binary or node_binary(), "--ros-args", *ros_args]
+        cmd = [*prefix, binary or node_binary(), "--ros-args", *ros_args]
         base = dict(os.environ) if inherit_env else {}
+        if localhost_only:
+            base["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
                                      env={**base, **(env or {})}, cwd=cwd)
 

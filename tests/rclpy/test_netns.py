@@ -1,0 +1,38 @@
+"""The node over real, non-loopback interfaces on hosts with several of them (network namespaces
+and veth pairs, `netns.py`): 640x480 rgb8 + 32FC1 + camera_info at 30 Hz from a Fast DDS camera
+on another host. With the default `dds_interfaces: [auto]` no pair is lost; with `[all]` the
+camera's writers send every image to each of the node's addresses and the gigabit link cannot
+carry the copies. Skipped where namespaces cannot be made (not root, no `ip netns`, no `tc`)."""
+
+import pytest
+
+from netns import TwoHosts, unavailable
+
+WHY = unavailable()
+pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces: {WHY}")
+
+
+def describe(result, report):
+    return f"{result}\n{report}"
+
+
+def test_default_interfaces_lose_no_pair_over_a_lan():
+    pairs = 300
+    with TwoHosts() as hosts:
+        result, report = hosts.bench(pairs / 30.0)
+    info = describe(result, report)
+    assert result["published"] == pairs, info
+    # Every pair reached the node, and every pair it served came back to the camera host.
+    assert result["rgb"] == pairs and result["depth"] == pairs, info
+    assert result["unpaired"] == 0 and result["colour_only"] == 0, info
+    assert result["processed"] + result["dropped"] == pairs, info
+    assert result["answered"] == result["processed"], info
+    assert result["rcvbuf_errors"] == 0, info
+
+
+def test_all_interfaces_lose_pairs_on_such_a_host():
+    pairs = 150
+    with TwoHosts() as hosts:
+        result, report = hosts.bench(pairs / 30.0, node_args=["-p", "dds_interfaces:=[all]"])
+    # The camera could not even publish at 30 Hz, or frames were lost on the way.
+    assert result["answered"] < pairs, describe(result, report)
