@@ -31,7 +31,7 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
 
 
 def test_all_interfaces_lose_pairs_on_such_a_host():
-    pairs = 150
+    pairs = 300
     with TwoHosts() as hosts:
         result, report = hosts.bench(pairs / 30.0, node_args=["-p", "dds_interfaces:=[all]"])
     # The camera could not even publish at 30 Hz, or frames were lost on the way.
