@@ -224,14 +224,18 @@ class ResnetGrid(nn.Module):
         self.cells = c["grid"] ** 2
         self.final_bn = nn.BatchNorm2d(channels)
         self.confidence = nn.Linear(channels * side * side, self.cells)
-        self.rectangles = nn.Linear(channels, self.cells * 6)
+        # `rectangles_from: flat` reads the flattened features too.
+        self.rect_flat = c.get("rectangles_from", "pooled") == "flat"
+        self.rectangles = nn.Linear(channels * side * side if self.rect_flat else channels,
+                                    self.cells * 6)
 
     def forward(self, x):
         h = self.pool(F.relu(self.stem(x)))
         h = self.blocks(h)
         h = F.relu(self.final_bn(h))
         confidence = self.confidence(h.flatten(1))
-        rects = self.rectangles(h.mean(dim=(2, 3))).reshape(x.shape[0], self.cells, 6)
+        features = h.flatten(1) if self.rect_flat else h.mean(dim=(2, 3))
+        rects = self.rectangles(features).reshape(x.shape[0], self.cells, 6)
         return confidence, rects
 
     def fold(self):
@@ -353,6 +357,8 @@ class GraspNet(nn.Module):
         self.up4 = nn.ConvTranspose2d(2, 2, 4, stride=2, padding=1)
         self.up2 = nn.ConvTranspose2d(2, 2, 4, stride=2, padding=1)
         self.up1 = nn.ConvTranspose2d(2, 2, 8, stride=4, padding=2)
+        # Training takes the logits (`GraspModel::forward_tensor`), inference the class-1 softmax.
+        self.logits = False
 
     def forward(self, x):
         x = x[:, R : R + 4]
@@ -366,7 +372,7 @@ class GraspNet(nn.Module):
         s = self.up2(fuse(s, self.score2(d2)))
         s = self.up1(fuse(s, self.score1(d1)))
         logits = crop_to(s, n, m)
-        return torch.softmax(logits, 1)[:, 1:2]
+        return logits if self.logits else torch.softmax(logits, 1)[:, 1:2]
 
     def fold(self):
         self.conv1.fold()
@@ -553,6 +559,191 @@ def run_grasp(grasp, kind, preset, threads, warmup, runs, max_seconds, backend,
     return row
 
 
+# ----------------------------------------------------------------------------- training (--train)
+def train_loss(out, t):
+    """src/train/loss.rs `loss`, ported: grid Euclidean losses, regression MSE against the closest
+    of the truths, GraspNet's two-class cross-entropy."""
+    if "t_confidence" in t:
+        conf, rects = out
+        conf_loss = (conf - t["t_confidence"]).pow(2).sum(1).mean()
+        rect_loss = ((rects - t["t_rects"]) * t["t_mask"]).pow(2).sum((1, 2)).mean()
+        return conf_loss + rect_loss
+    if "t_values" in t:
+        v, tv = out, t["t_values"]
+        if tv.shape[1] == 1:
+            return (v - tv[:, 0]).pow(2).mean()
+        return (v.unsqueeze(1) - tv).pow(2).mean(2).min(1).values.mean()
+    return -(F.log_softmax(out, 1) * t["t_onehot"]).sum(1).mean()
+
+
+def load_dump(row):
+    """The arrays `grasp bench --train --dump` wrote: the batch, its targets, our outputs at init."""
+    return {d["name"]: torch.from_numpy(np.fromfile(d["path"], dtype="<f4").reshape(d["shape"]))
+            for d in row["dump"]}
+
+
+class TrainSide:
+    """One network in PyTorch in training mode with the optimiser of `grasp train` (the row's
+    `train` settings): SGD, Nesterov momentum, weight decay on every parameter, each gradient
+    tensor clipped to its own norm (burn's `GradientClipping::Norm`)."""
+
+    def __init__(self, row, threads, seed):
+        torch.manual_seed(seed)
+        torch.set_num_threads(threads)
+        model = build(row["config"])
+        if isinstance(model, GraspNet):
+            model.logits = True
+        model.train()
+        self.model = model
+        self.parameters = burn_param_count(model)
+        self.parameters_torch = sum(p.numel() for p in model.parameters())
+        arrays = load_dump(row)
+        self.x = arrays["input"]
+        self.targets = {k: v for k, v in arrays.items() if k.startswith("t_")}
+        ours_out = ([arrays["out_confidence"], arrays["out_rects"]] if "out_confidence" in arrays
+                    else arrays.get("out_values", arrays.get("out_logits")))
+        # The ported loss on our own outputs: it must give our loss.
+        self.loss_on_ours = float(train_loss(ours_out, self.targets))
+        cfg = row["train"]
+        self.lr = row["learning_rate"]
+        self.clip = cfg.get("gradient_clip_norm")
+        self.params = [p for p in model.parameters()]
+        self.opt = torch.optim.SGD(
+            self.params, lr=self.lr, momentum=cfg["momentum"], dampening=0.0,
+            nesterov=cfg["nesterov"] and cfg["momentum"] > 0, weight_decay=cfg["weight_decay"],
+        )
+        with torch.no_grad():
+            self.initial_loss = float(train_loss(model(self.x), self.targets))
+        self.macs = count_macs(model, self.x)
+        model.train()
+        self.last_loss = float("nan")
+
+    def step(self):
+        self.opt.zero_grad(set_to_none=True)
+        loss = train_loss(self.model(self.x), self.targets)
+        self.last_loss = loss.item()  # ours reads the loss before the update too
+        loss.backward()
+        if self.clip is not None:
+            grads = [p.grad for p in self.params if p.grad is not None]
+            norms = torch._foreach_norm(grads)
+            tiny = torch.finfo(torch.float32).tiny  # burn adds the smallest positive float
+            scales = [torch.clamp(self.clip / (n + tiny), max=1.0) for n in norms]
+            torch._foreach_mul_(grads, scales)
+        self.opt.step()
+
+
+def run_grasp_train(a, kind, preset, per_round, budget, dump_dir, pipeline):
+    cmd = [
+        a.grasp, "bench", "--train", "--model", kind, "--preset", preset,
+        "--threads", str(a.threads), "--warmup", str(a.warmup), "--runs", str(per_round),
+        "--warmup-seconds", str(a.warmup_seconds), "--max-seconds", str(budget),
+        "--batch-size", str(a.batch_size), "--seed", str(a.seed), "--json",
+    ]
+    if a.input_size:
+        cmd += ["--input-size", str(a.input_size)]
+    if a.recipe:
+        cmd += ["--recipe", a.recipe]
+    if dump_dir:
+        cmd += ["--dump", dump_dir]
+    if pipeline:
+        cmd += ["--pipeline"]
+    env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads), RUST_LOG="warn")
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    (row,) = json.loads(out)
+    return row
+
+
+def measure_train(a, kind, preset):
+    """One training step, ours (`grasp bench --train`) and PyTorch's, in `a.rounds` interleaved
+    rounds; the first of ours also dumps the batch both train on and times the data pipeline."""
+    per_round = max(1, math.ceil(a.runs / a.rounds))
+    budget = a.max_seconds / a.rounds if a.max_seconds > 0 else 0.0
+    dump_dir = tempfile.mkdtemp(prefix="grasp-train-bench-")
+    ours_samples, torch_samples = [], []
+    first = side = None
+    for r in range(a.rounds):
+        row = run_grasp_train(a, kind, preset, per_round, budget,
+                              dump_dir if r == 0 else None, r == 0)
+        ours_samples += row["samples_ms"]
+        if first is None:
+            first = row
+            side = TrainSide(row, a.threads, a.seed)
+        time.sleep(SETTLE_S)
+        torch_samples += time_samples(side.step, a.warmup, per_round, budget, a.warmup_seconds)
+        time.sleep(SETTLE_S)
+    return first, side, summarise(ours_samples), summarise(torch_samples)
+
+
+def main_train(a, info):
+    rows, failures = [], 0
+    for preset in a.presets.split(","):
+        for kind in a.models.split(","):
+            ours, side, ours_s, torch_s = measure_train(a, kind, preset)
+            match = side.parameters == ours["parameters"]
+            # The port of the loss, on our outputs at initialisation, against our loss.
+            loss_rel = abs(side.loss_on_ours - ours["initial_loss"]) / max(
+                abs(ours["initial_loss"]), 1e-12)
+            loss_ok = loss_rel < 1e-4
+            failures += (not match) + (not loss_ok)
+            pipe = ours.get("pipeline") or {}
+            row = {
+                "model": kind, "preset": preset, "input_size": ours["input_size"],
+                "batch_size": ours["batch_size"], "threads": ours["threads"],
+                "parameters_ours": ours["parameters"], "parameters_python": side.parameters,
+                "parameters_torch_nn": side.parameters_torch, "parameters_match": match,
+                "recipe": ours["recipe"], "learning_rate": ours["learning_rate"],
+                "train": {k: ours["train"][k] for k in (
+                    "momentum", "nesterov", "weight_decay", "gradient_clip_norm",
+                    "regression_truths")},
+                "loss_ours_initial": ours["initial_loss"],
+                "loss_port_on_our_outputs": side.loss_on_ours,
+                "loss_port_rel_err": loss_rel, "loss_port_ok": loss_ok,
+                "loss_torch_initial": side.initial_loss,
+                "loss_ours_after": ours["final_loss"], "loss_torch_after": side.last_loss,
+                "ours": ours_s, "torch": torch_s,
+                "ours_over_torch": ours_s["median_ms"] / torch_s["median_ms"],
+                "ours_over_torch_min": ours_s["min_ms"] / torch_s["min_ms"],
+                "gmacs_forward": side.macs / 1e9,
+                "pipeline_batch_ms": (pipe.get("batch") or {}).get("median_ms"),
+                "pipeline_prepare_frame_ms": pipe.get("prepare_frame_ms"),
+                "pipeline": pipe or None,
+                "config": ours["config"],
+            }
+            for k in ("ours", "torch"):
+                # forward + backward (input and weight gradients): about 3x the forward's work
+                row[k]["gflops_per_s"] = 3 * 2 * side.macs / 1e9 / (row[k]["median_ms"] / 1e3)
+            rows.append(row)
+            if not a.json:
+                print_train_row(row, first=len(rows) == 1)
+    info["loadavg_after"] = os.getloadavg()
+    result = {"mode": "train", "conditions": info, "rows": rows}
+    if a.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"conditions: {json.dumps(info)}")
+    if a.out:
+        Path(a.out).write_text(json.dumps(result, indent=2))
+    if failures:
+        print(f"error: {failures} check(s) failed (parameter count or loss port)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def print_train_row(r, first):
+    if first:
+        print(f"{'network/preset':<26} {'size':>4} {'ours ms':>9} {'torch ms':>9} "
+              f"{'ours/torch':>10} {'min ratio':>9} {'pipeline ms':>11} {'loss ours':>9} "
+              f"{'torch':>8} {'port err':>9} params")
+    name = f"{r['model']}/{r['preset']}"
+    pipe = r["pipeline_batch_ms"]
+    print(f"{name:<26} {r['input_size']:>4} {r['ours']['median_ms']:>9.1f} "
+          f"{r['torch']['median_ms']:>9.1f} {r['ours_over_torch']:>10.2f} "
+          f"{r['ours_over_torch_min']:>9.2f} {pipe if pipe is not None else float('nan'):>11.2f} "
+          f"{r['loss_ours_initial']:>9.4f} {r['loss_torch_initial']:>8.4f} "
+          f"{r['loss_port_rel_err']:>9.1e} {'yes' if r['parameters_match'] else 'NO'}")
+    sys.stdout.flush()
+
+
 def measure(a, kind, preset, onnx_dir):
     """Times the three sides in `a.rounds` interleaved rounds (ours, torch, ort, ours, ...), so a
     change in the machine's load hits all three alike; each round warms up again."""
@@ -659,12 +850,14 @@ def profile_layers(a):
     return 0
 
 
-def conditions():
-    info = {"python": platform.python_version(), "torch": torch.__version__}
+def conditions(onnx=True):
+    info = {"python": platform.python_version(), "torch": torch.__version__,
+            "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     try:
-        import onnxruntime
+        if onnx:
+            import onnxruntime
 
-        info["onnxruntime"] = onnxruntime.__version__
+            info["onnxruntime"] = onnxruntime.__version__
     except ImportError:
         pass
     info["cpus"] = os.cpu_count()
@@ -720,9 +913,23 @@ def main(argv=None):
         str(Path(default_grasp).parent / "examples" / "layer_latency")),
         help="the layer_latency example binary (env GRASP_LAYER_BIN)")
     ap.add_argument("--top", type=int, default=15, help="layers listed with --layers")
+    ap.add_argument("--train", action="store_true",
+                    help="instead: one training step (forward in training mode, loss, backward, "
+                         "SGD update), ours against PyTorch eager")
+    ap.add_argument("--batch-size", type=int, default=8, help="--train: images per batch")
+    ap.add_argument("--input-size", type=int, default=0,
+                    help="--train: the networks' input side (0: each preset's)")
+    ap.add_argument("--recipe", default=str(here.parent / "weights" / "recipes"),
+                    help="--train: training settings: a training config, or a folder of "
+                         "<model>.stage1.json ('' for the first paper's)")
     a = ap.parse_args(argv)
     if a.layers:
         return profile_layers(a)
+    if a.train:
+        info = conditions(onnx=False)
+        info["threads"] = a.threads
+        info["command"] = " ".join(sys.argv)
+        return main_train(a, info)
 
     onnx_dir = a.onnx_dir or tempfile.mkdtemp(prefix="grasp-bench-onnx-")
     Path(onnx_dir).mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,8 @@
 //! `curves.png` (where a system font is found), and `model.bpk` once training ends. Every file is
 //! written atomically.
 //!
-//! This file holds the epoch loop ([`Trainer::run`]) and the optimizer step; the config is in
+//! This file holds the epoch loop ([`Trainer::run`]), the batch it feeds ([`prepare_batch`]) and the
+//! step it takes ([`train_step`], which `grasp bench --train` times too); the config is in
 //! `config.rs`, the frames and their unaugmented views in `frames.rs`, per-epoch scoring in
 //! `score.rs`, the folder's files and resuming in `checkpoint.rs`, the losses in [`loss`], the
 //! curves' picture in [`plot`] and cross-validation in [`cv`].
@@ -103,7 +104,9 @@ fn key(seed: u64, parts: &[u64]) -> u64 {
     h
 }
 
-fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
+/// The optimiser `grasp train` steps with: SGD with the config's (Nesterov) momentum, weight decay
+/// and per-tensor gradient clipping.
+pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
     let momentum = (config.momentum > 0.0).then_some(MomentumConfig {
         momentum: config.momentum,
         dampening: 0.0,
@@ -140,6 +143,81 @@ fn step(model: GraspModel, optim: &mut ModuleOptimizer, lr: f64, loss: Tensor<1>
             GraspModel::Graspnet(optim.step(lr, m, g))
         }
     }
+}
+
+/// One batch as the network is fed it: standardised seven-channel inputs and the loss's targets.
+pub struct Batch {
+    /// `[len, 7, side, side]`, row-major.
+    pub input: Vec<f32>,
+    pub len: usize,
+    pub side: usize,
+    pub targets: loss::Targets,
+}
+
+/// Batch `b` of `epoch`, built from `frames` at `chunk` as every epoch builds it: each frame
+/// augmented (rotation, crop, resize, colour, standardisation, lighting), depth dropped at the
+/// config's rate, and the targets drawn; seeded by (seed, epoch, frame or batch).
+pub fn prepare_batch(
+    config: &TrainConfig,
+    augmenter: &Augmenter,
+    frames: &Frames,
+    chunk: &[usize],
+    epoch: usize,
+    b: usize,
+) -> Batch {
+    let side = config.model.input_size();
+    let mut input = Vec::with_capacity(chunk.len() * INPUT_CHANNELS * side * side);
+    let mut rects = Vec::with_capacity(chunk.len());
+    for &i in chunk {
+        let mut rng = ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
+        let view = view_warp(&frames.frames[i], frames.views[i], &config.augment);
+        let mut a =
+            augmenter.augment_in(&frames.prepared[i], &frames.positives[i], &view, &mut rng);
+        // Depth dropout: an RGB-D sample shown as colour only, so that one network serves
+        // frames with and without depth.
+        let mut dropout_rng =
+            ChaCha8Rng::seed_from_u64(key(config.seed, &[5, epoch as u64, i as u64]));
+        if config.depth_dropout > 0.0
+            && rand::Rng::random_bool(&mut dropout_rng, config.depth_dropout)
+        {
+            blank_depth_channels(&mut a.input);
+        }
+        input.extend_from_slice(&a.input.data);
+        rects.push(a.rects);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(key(config.seed, &[4, epoch as u64, b as u64]));
+    let targets = loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
+    Batch {
+        input,
+        len: chunk.len(),
+        side,
+        targets,
+    }
+}
+
+/// The loss of a step was not finite; no update was made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NonFiniteLoss(pub f64);
+
+/// One training step, the one `grasp train` takes per batch: the forward pass on the autodiff
+/// device `device` (batch norm and dropout in training mode), the papers' loss, backward, and
+/// the optimiser's update at `lr`. Returns the updated model and the batch's loss.
+pub fn train_step(
+    model: GraspModel,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    batch: Batch,
+    device: &Device,
+) -> Result<(GraspModel, f64), NonFiniteLoss> {
+    let shape = [batch.len, INPUT_CHANNELS, batch.side, batch.side];
+    let x = Tensor::<4>::from_data(TensorData::new(batch.input, shape), device);
+    let outputs: ModelTensors = model.forward_tensor(x);
+    let l = loss::loss(outputs, &batch.targets, device);
+    let value = f64::from(l.clone().into_scalar::<f32>());
+    if !value.is_finite() {
+        return Err(NonFiniteLoss(value));
+    }
+    Ok((step(model, optim, lr, l), value))
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
@@ -230,7 +308,6 @@ impl Trainer<'_> {
         };
         let augmenter = Augmenter::new(config.augment.clone(), bundle.header.stats.clone())
             .map_err(|e| TrainError::Config(e.to_string()))?;
-        let side = config.model.input_size();
         // Training accuracy is scored on a fixed, evenly spread subset: a curve, not a result.
         let n = self.train.len();
         let picked: Vec<usize> = if n <= TRAIN_SCORE_IMAGES {
@@ -258,53 +335,22 @@ impl Trainer<'_> {
             let batches: Vec<&[usize]> = order.chunks(config.batch_size).collect();
             let mut loss_sum = 0.0;
             for (b, chunk) in batches.iter().enumerate() {
-                let mut data = Vec::with_capacity(chunk.len() * INPUT_CHANNELS * side * side);
-                let mut rects = Vec::with_capacity(chunk.len());
-                for &i in chunk.iter() {
-                    let mut rng =
-                        ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
-                    let view =
-                        view_warp(&self.train.frames[i], self.train.views[i], &config.augment);
-                    let mut a = augmenter.augment_in(
-                        &self.train.prepared[i],
-                        &self.train.positives[i],
-                        &view,
-                        &mut rng,
-                    );
-                    // Depth dropout: an RGB-D sample shown as colour only, so that one network
-                    // serves frames with and without depth.
-                    let mut dropout_rng =
-                        ChaCha8Rng::seed_from_u64(key(config.seed, &[5, epoch as u64, i as u64]));
-                    if config.depth_dropout > 0.0
-                        && rand::Rng::random_bool(&mut dropout_rng, config.depth_dropout)
-                    {
-                        blank_depth_channels(&mut a.input);
+                let batch = prepare_batch(config, &augmenter, self.train, chunk, epoch, b);
+                let (model, value) = match train_step(bundle.model, &mut optim, lr, batch, &device)
+                {
+                    Ok(done) => done,
+                    // Stopped before a non-finite step ruins the weights; the last checkpoint stays.
+                    Err(NonFiniteLoss(loss)) => {
+                        return Err(TrainError::Diverged {
+                            epoch,
+                            batch: b,
+                            loss,
+                            lr,
+                        })
                     }
-                    data.extend_from_slice(&a.input.data);
-                    rects.push(a.rects);
-                }
-                let mut rng =
-                    ChaCha8Rng::seed_from_u64(key(config.seed, &[4, epoch as u64, b as u64]));
-                let targets =
-                    loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
-                let x = Tensor::<4>::from_data(
-                    TensorData::new(data, [chunk.len(), INPUT_CHANNELS, side, side]),
-                    &device,
-                );
-                let outputs: ModelTensors = bundle.model.forward_tensor(x);
-                let l = loss::loss(outputs, &targets, &device);
-                let value = f64::from(l.clone().into_scalar::<f32>());
-                if !value.is_finite() {
-                    // Stop before a non-finite step ruins the weights; the last checkpoint stays.
-                    return Err(TrainError::Diverged {
-                        epoch,
-                        batch: b,
-                        loss: value,
-                        lr,
-                    });
-                }
+                };
+                bundle.model = model;
                 loss_sum += value * chunk.len() as f64;
-                bundle.model = step(bundle.model, &mut optim, lr, l);
                 progress(Progress::Batch {
                     epoch,
                     batch: b,

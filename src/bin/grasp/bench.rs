@@ -1,7 +1,9 @@
 //! `grasp bench`: single-frame latency of a network preset (random weights, batch norms folded,
 //! batch 1, a seven-channel `input_size`² input) on a CPU backend, with the config JSON so that
-//! `bench/compare.py` can build the identical network in PyTorch and onnxruntime.
+//! `bench/compare.py` can build the identical network in PyTorch and onnxruntime. With `--train`,
+//! one training step instead (`bench_train.rs`).
 
+use crate::bench_train::{self, TrainSetup};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use grasp_detector::models::fused::FusedModel;
@@ -54,6 +56,29 @@ pub struct BenchArgs {
     /// Also write the JSON to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Time one training step (what `grasp train` runs per batch: forward in training mode, the
+    /// loss, backward, the SGD update) on a random batch, on burn-flex with autodiff.
+    #[arg(long)]
+    pub train: bool,
+    /// `--train`: images per batch.
+    #[arg(long, default_value_t = 8)]
+    pub batch_size: usize,
+    /// `--train`: the network's input side instead of the preset's.
+    #[arg(long)]
+    pub input_size: Option<usize>,
+    /// `--train`: a training config whose optimiser, clipping, ground truths and augmentation
+    /// apply (its network is replaced by the preset), or a folder of `<model>.stage1.json`
+    /// (e.g. weights/recipes); without it, the first paper's settings.
+    #[arg(long)]
+    pub recipe: Option<PathBuf>,
+    /// `--train`: also time the data pipeline's batch (augmentation, crop, resize, targets) on
+    /// synthetic frames, apart from the step.
+    #[arg(long)]
+    pub pipeline: bool,
+    /// `--train`: write the batch, its targets and the outputs at initialisation (raw f32) into
+    /// this folder, one subfolder per network, for `bench/compare.py --train`.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
 }
 
 /// Latency of one network preset.
@@ -225,6 +250,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         runs: args.runs,
         max_seconds: args.max_seconds,
     };
+    if args.train {
+        return run_train(&args, &jobs, &timing);
+    }
     let mut rows = Vec::new();
     for (kind, preset) in jobs {
         let row = measure(kind, preset, args.backend, &timing, args.seed);
@@ -241,6 +269,52 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 row.p90_ms,
                 row.runs,
                 row.parameters
+            );
+        }
+        rows.push(row);
+    }
+    let json = serde_json::to_string_pretty(&rows)?;
+    if args.json {
+        println!("{json}");
+    }
+    if let Some(out) = &args.out {
+        std::fs::write(out, &json).with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
+}
+
+fn run_train(args: &BenchArgs, jobs: &[(ModelKind, Preset)], timing: &Timing) -> Result<()> {
+    let mut rows = Vec::new();
+    for &(kind, preset) in jobs {
+        let dump = args
+            .dump
+            .as_ref()
+            .map(|d| d.join(format!("{}_{}", kind.name(), preset.name())));
+        let setup = TrainSetup {
+            batch_size: args.batch_size,
+            input_size: args.input_size,
+            recipe: args.recipe.as_deref(),
+            dump: dump.as_deref(),
+            pipeline: args.pipeline,
+        };
+        let row = bench_train::measure(kind, preset, &setup, timing, args.seed)?;
+        if !args.json {
+            let pipeline = row.pipeline.as_ref().map_or(String::new(), |p| {
+                format!("  data pipeline {:.2} ms/batch", p.batch.median_ms)
+            });
+            println!(
+                "{:<18} {:<6} train {} threads  batch {} x {:>3}²  step median {:>8.1} ms  p10 {:>8.1}  p90 {:>8.1}  ({} runs, loss {:.4} -> {:.4}){pipeline}",
+                row.model,
+                row.preset,
+                row.threads,
+                row.batch_size,
+                row.input_size,
+                row.median_ms,
+                row.p10_ms,
+                row.p90_ms,
+                row.runs,
+                row.initial_loss,
+                row.final_loss,
             );
         }
         rows.push(row);

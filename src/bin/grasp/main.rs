@@ -2,6 +2,7 @@
 
 mod args;
 mod bench;
+mod bench_train;
 mod cv;
 mod dataset;
 mod detect;
@@ -44,7 +45,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Cross-validate: train and score every fold, report mean, median and best (Table I).
     Cv(cv::CvArgs),
-    /// Single-frame latency of network presets (random weights, folded), with their configs.
+    /// Single-frame latency of network presets (random weights, folded), with their configs;
+    /// `--train`: one training step's time.
     Bench(bench::BenchArgs),
 }
 
