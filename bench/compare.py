@@ -8,7 +8,8 @@ channels, strides, paddings, dilations, blocks, heads), checks that the paramete
 ours, folds the same batch norms that `GraspModel::fold` folds, and times one frame of batch 1 on a
 seven-channel input (each net narrows to the channels it reads, as `GraspModel::forward_tensor`
 does; GraspNet ends in the softmax that `GraspModel::forward` applies). Every side gets the same
-thread count. See bench/README.md.
+thread count. `--train` times one training step instead, ours (`grasp bench --train`) against
+PyTorch's on the same batch. See bench/README.md.
 """
 
 from __future__ import annotations
