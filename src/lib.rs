@@ -12,6 +12,8 @@ pub mod detector;
 pub mod eval;
 pub mod files;
 pub mod frame;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
 pub mod models;
 pub mod names;

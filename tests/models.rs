@@ -183,6 +183,43 @@ fn bad_bundles_are_refused_with_the_reason() {
 }
 
 #[test]
+fn a_header_claiming_a_huge_network_is_refused_before_it_is_built() {
+    // The header describes the network that is built before the weights are read: one claiming
+    // a billion blocks, or channels beyond any model, must be refused, not built (it hung the
+    // loader building blocks, and a parameter change naming such a file would take the node).
+    let device = BackendKind::Flex.device();
+    fn grid(c: &mut ModelConfig) -> &mut grasp_detector::models::ResnetGridConfig {
+        match c {
+            ModelConfig::ResnetGrid(g) => g,
+            _ => unreachable!("a resnet_grid bundle"),
+        }
+    }
+    type Edit = fn(&mut ModelConfig);
+    let cases: [(&str, Edit); 4] = [
+        ("blocks", |c| grid(c).blocks[2] = 1_000_000_000),
+        ("width", |c| grid(c).widths[4] = 1 << 40),
+        ("grid", |c| grid(c).grid = 1 << 20),
+        ("input", |c| c.set_input_size(1 << 30)),
+    ];
+    for (what, edit) in cases {
+        let mut b = tiny_bundle(ModelKind::ResnetGrid, 3);
+        edit(&mut b.header.config);
+        let bytes = b.to_bytes().unwrap();
+        let err = ModelBundle::from_bytes(&bytes, "huge.bpk", None, &device).unwrap_err();
+        assert!(
+            matches!(err, ModelError::BadConfig { .. }) && err.to_string().contains("largest"),
+            "{what}: {err}"
+        );
+    }
+    // Every preset is within the bounds.
+    for kind in ModelKind::ALL {
+        for preset in Preset::ALL {
+            ModelConfig::preset(kind, preset).validate().unwrap();
+        }
+    }
+}
+
+#[test]
 fn flex_and_ndarray_agree() {
     let dir = tempfile::tempdir().unwrap();
     for kind in ModelKind::ALL {

@@ -40,12 +40,8 @@ fn main() -> std::process::ExitCode {
         }
     };
     let cli = Cli::parse_from(own);
-    let level = ros_args.log_level.clone().unwrap_or_else(|| "info".into());
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        EnvFilter::new(format!(
-            "{level},ros2_client=warn,ros2_client::rosout=off,rustdds=error,rustdds::network::udp_listener=off"
-        ))
-    });
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| ros::logging::default_filter(ros_args.log_level.as_deref()));
     tracing_subscriber::registry()
         .with(filter)
         .with(tracing_subscriber::fmt::layer())

@@ -8,7 +8,7 @@
 //! the reader converts with the Kinect intrinsics and the writer converts back.
 
 use super::pcd::{read_pcd_range, write_pcd};
-use super::{read_depth_tiff, write_depth_tiff, DataError, GraspDataset, Sample};
+use super::{read_depth_tiff, read_rgb, write_depth_tiff, DataError, GraspDataset, Sample};
 use crate::files::{save_png_atomic, write_atomic};
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
@@ -128,9 +128,7 @@ impl GraspDataset for CornellDataset {
     fn load(&self, index: usize) -> Result<Sample, DataError> {
         let e = &self.entries[index];
         let rgb_path = e.file("r.png");
-        let rgb = image::open(&rgb_path)
-            .map_err(|err| DataError::format(&rgb_path, err))?
-            .to_rgb8();
+        let rgb = read_rgb(&rgb_path)?;
         let (w, h) = rgb.dimensions();
         let tiff = e.file("d.tiff");
         let cloud = e.file(".txt");
@@ -178,6 +176,11 @@ impl GraspDataset for CornellDataset {
 /// Reads a Cornell rectangle file. Returns the rectangles and how many were skipped for NaN corners.
 pub fn read_rectangles(path: &Path) -> Result<(Vec<GraspRect>, usize), DataError> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_rectangles(&text, path)
+}
+
+/// [`read_rectangles`] of a file's text (`path` names it in errors).
+pub fn parse_rectangles(text: &str, path: &Path) -> Result<(Vec<GraspRect>, usize), DataError> {
     let mut corners: Vec<[f64; 2]> = Vec::with_capacity(4);
     let mut first_line = 0;
     let mut rects = Vec::new();
@@ -244,6 +247,11 @@ pub fn write_rectangles(path: &Path, rects: &[GraspRect]) -> Result<(), DataErro
 /// Reads `<image number> <object id> ...` lines; one line per rectangle, so images repeat.
 pub fn read_object_map(path: &Path) -> Result<HashMap<u32, String>, DataError> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_object_map(&text, path)
+}
+
+/// [`read_object_map`] of a file's text.
+pub fn parse_object_map(text: &str, path: &Path) -> Result<HashMap<u32, String>, DataError> {
     let mut map = HashMap::new();
     for (n, line) in text.lines().enumerate() {
         let mut words = line.split_whitespace();

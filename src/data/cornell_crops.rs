@@ -11,7 +11,7 @@
 //! A frame's object is its id in Cornell's `cgd_objects.txt`: one found in the root (or its
 //! parent) is used, else the map built in here, which holds all of Cornell's 1,035 images.
 
-use super::{DataError, GraspDataset, Sample};
+use super::{read_rgb, DataError, GraspDataset, Sample};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use crate::proposals::ProposalMode;
@@ -111,6 +111,11 @@ impl CornellCropsDataset {
 /// Reads a crop's label file; an empty file is a crop without positives.
 pub fn read_crop_labels(path: &Path) -> Result<Vec<GraspRect>, DataError> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_crop_labels(&text, path)
+}
+
+/// [`read_crop_labels`] of a file's text (`path` names it in errors).
+pub fn parse_crop_labels(text: &str, path: &Path) -> Result<Vec<GraspRect>, DataError> {
     let mut rects = Vec::new();
     for (n, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -178,9 +183,7 @@ impl GraspDataset for CornellCropsDataset {
 
     fn load(&self, index: usize) -> Result<Sample, DataError> {
         let c = &self.crops[index];
-        let rgb = image::open(&c.image)
-            .map_err(|e| DataError::format(&c.image, e))?
-            .to_rgb8();
+        let rgb = read_rgb(&c.image)?;
         let frame = RgbdFrame::rgb_only(rgb, None).map_err(|source| DataError::Frame {
             path: c.image.clone(),
             source,

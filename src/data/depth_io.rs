@@ -3,7 +3,7 @@
 use super::DataError;
 use crate::files::write_atomic;
 use crate::frame::{is_valid_depth, DepthImage};
-use std::io::BufReader;
+use std::io::{BufReader, Read, Seek};
 use std::path::Path;
 use tiff::decoder::{Decoder, DecodingResult};
 use tiff::encoder::{colortype::Gray32Float, TiffEncoder};
@@ -12,8 +12,14 @@ use tiff::encoder::{colortype::Gray32Float, TiffEncoder};
 /// and non-finite values become NaN holes.
 pub fn read_depth_tiff(path: &Path) -> Result<DepthImage, DataError> {
     let file = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+    decode_depth_tiff(BufReader::new(file), path)
+}
+
+/// [`read_depth_tiff`] of a reader (`path` names it in errors). The `tiff` crate's default limits
+/// hold: a header claiming more than 256 MiB of pixels is refused before anything is allocated.
+pub fn decode_depth_tiff<R: Read + Seek>(reader: R, path: &Path) -> Result<DepthImage, DataError> {
     let tiff_err = |e: tiff::TiffError| DataError::format(path, format!("bad TIFF: {e}"));
-    let mut decoder = Decoder::new(BufReader::new(file)).map_err(tiff_err)?;
+    let mut decoder = Decoder::new(reader).map_err(tiff_err)?;
     let (width, height) = decoder.dimensions().map_err(tiff_err)?;
     let values: Vec<f32> = match decoder.read_image().map_err(tiff_err)? {
         DecodingResult::F32(v) => v,

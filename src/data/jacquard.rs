@@ -3,7 +3,7 @@
 //! `x;y;theta_deg;opening;jaw_size` per line. Jacquard's angle is measured in image coordinates,
 //! the same convention as [`GraspRect`].
 
-use super::{read_depth_tiff, DataError, GraspDataset, Sample};
+use super::{read_depth_tiff, read_rgb, DataError, GraspDataset, Sample};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use std::path::{Path, PathBuf};
@@ -74,9 +74,7 @@ impl GraspDataset for JacquardDataset {
         let e = &self.entries[index];
         let file = |suffix: &str| e.dir.join(format!("{}_{suffix}", e.name));
         let rgb_path = file("RGB.png");
-        let rgb = image::open(&rgb_path)
-            .map_err(|err| DataError::format(&rgb_path, err))?
-            .to_rgb8();
+        let rgb = read_rgb(&rgb_path)?;
         let depth_path = file("perfect_depth.tiff");
         let depth = read_depth_tiff(&depth_path)?;
         let frame = RgbdFrame::new(rgb, depth, None).map_err(|source| DataError::Frame {
@@ -97,6 +95,11 @@ impl GraspDataset for JacquardDataset {
 /// Reads Jacquard's `x;y;theta_deg;opening;jaw_size` lines; non-finite ones are skipped and counted.
 pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRect>, usize), DataError> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_grasps(&text, path)
+}
+
+/// [`read_grasps`] of a file's text (`path` names it in errors).
+pub fn parse_grasps(text: &str, path: &Path) -> Result<(Vec<GraspRect>, usize), DataError> {
     let mut rects = Vec::new();
     let mut skipped = 0;
     for (n, line) in text.lines().enumerate() {

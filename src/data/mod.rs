@@ -7,13 +7,15 @@ pub mod cornell_crops;
 mod depth_io;
 pub mod folds;
 pub mod jacquard;
-mod pcd;
+pub(crate) mod pcd;
 pub mod protocol;
+mod rgb_io;
 pub mod synth;
 
-pub use depth_io::{read_depth_tiff, write_depth_tiff};
+pub use depth_io::{decode_depth_tiff, read_depth_tiff, write_depth_tiff};
 pub use folds::{Folds, SplitKind};
 pub use protocol::{part_indices, Part};
+pub use rgb_io::{decode_rgb, read_rgb};
 
 use crate::frame::{FrameError, RgbdFrame};
 use crate::geometry::GraspRect;

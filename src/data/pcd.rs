@@ -13,11 +13,21 @@ use std::path::Path;
 /// the `pcdXXXXd.tiff` files in circulation were made with.
 pub fn read_pcd_range(path: &Path, width: u32, height: u32) -> Result<DepthImage, DataError> {
     let file = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
+    parse_pcd_range(BufReader::new(file), path, width, height)
+}
+
+/// [`read_pcd_range`] of a reader (`path` names it in errors).
+pub fn parse_pcd_range(
+    reader: impl BufRead,
+    path: &Path,
+    width: u32,
+    height: u32,
+) -> Result<DepthImage, DataError> {
     let mut range = DepthImage::from_pixel(width, height, Luma([f32::NAN]));
     let mut fields: Option<[usize; 4]> = None;
     let mut in_data = false;
     let pixels = width as usize * height as usize;
-    for (n, line) in BufReader::new(file).lines().enumerate() {
+    for (n, line) in reader.lines().enumerate() {
         let line_no = n + 1;
         let line = line.map_err(|e| DataError::io(path, e))?;
         let line = line.trim();

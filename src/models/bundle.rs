@@ -252,11 +252,15 @@ impl ModelBundle {
         expected: Option<ModelKind>,
         device: &Device,
     ) -> Result<Self, ModelError> {
-        let b = Self::load(path, expected, device)?;
-        Ok(Self {
-            header: b.header,
-            model: b.model.fold(),
-        })
+        Ok(Self::load(path, expected, device)?.for_inference())
+    }
+
+    /// The bundle as inference runs it: batch norms folded into the convolutions.
+    pub fn for_inference(self) -> Self {
+        Self {
+            header: self.header,
+            model: self.model.fold(),
+        }
     }
 
     pub fn from_bytes(

@@ -141,7 +141,26 @@ pub enum ModelConfigError {
         "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {0:?}"
     )]
     GraspnetDecoder(Box<BlobGraspConfig>),
+    #[error("{what} {value} is beyond the largest supported ({max})")]
+    TooLarge {
+        what: &'static str,
+        value: usize,
+        max: usize,
+    },
 }
+
+/// Largest sizes a config may name. Above every preset (the full ResNet-152 has 36 blocks in a
+/// stage and 512 channels before its 4x expansion) with room to spare, and small enough that
+/// building a network a bundle's header describes stays cheap whatever it claims: burn allocates
+/// weights lazily, but blocks, layers and running statistics are built at once.
+pub const MAX_CHANNELS: usize = 4096;
+/// Most residual blocks (or Fire pairs) in one stage.
+pub const MAX_BLOCKS: usize = 64;
+/// Largest input side.
+pub const MAX_INPUT: usize = 2048;
+/// Most grid cells per side, and largest hidden layer of a regression head.
+pub const MAX_GRID: usize = 64;
+pub const MAX_HIDDEN: usize = 16384;
 
 /// A network's kind and shape, as kept in a bundle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -224,12 +243,51 @@ impl ModelConfig {
     }
 
     pub fn validate(&self) -> Result<(), ModelConfigError> {
+        for (what, value, max) in self.sizes() {
+            if value > max {
+                return Err(ModelConfigError::TooLarge { what, value, max });
+            }
+        }
         match self {
             Self::ResnetGrid(c) => c.validate(),
             Self::ResnetUnimodal(c) => c.validate(),
             Self::ResnetMultimodal(c) => c.validate(),
             Self::Graspnet(c) => c.validate(),
         }
+    }
+
+    /// Every size the config names, with its bound.
+    fn sizes(&self) -> Vec<(&'static str, usize, usize)> {
+        let backbone = |b: &blocks::BackboneConfig| {
+            let mut v = vec![("stem channels", b.stem, MAX_CHANNELS)];
+            v.extend(b.widths.map(|w| ("stage width", w, MAX_CHANNELS)));
+            v.extend(b.layers.map(|n| ("blocks in a stage", n, MAX_BLOCKS)));
+            v
+        };
+        let mut v = vec![("input size", self.input_size(), MAX_INPUT)];
+        match self {
+            Self::ResnetGrid(c) => {
+                v.push(("stem channels", c.stem, MAX_CHANNELS));
+                v.extend(c.widths.map(|w| ("stage width", w, MAX_CHANNELS)));
+                v.extend(c.blocks.map(|n| ("blocks in a stage", n, MAX_BLOCKS)));
+                v.push(("grid cells a side", c.grid, MAX_GRID));
+            }
+            Self::ResnetUnimodal(c) => {
+                v.extend(backbone(&c.backbone));
+                v.push(("hidden width", c.hidden, MAX_HIDDEN));
+            }
+            Self::ResnetMultimodal(c) => {
+                v.extend(backbone(&c.backbone));
+                v.extend(c.hidden.map(|h| ("hidden width", h, MAX_HIDDEN)));
+            }
+            Self::Graspnet(c) => {
+                v.push(("conv1 channels", c.conv1, MAX_CHANNELS));
+                v.extend(c.depths.map(|d| ("Fire depth", d, MAX_CHANNELS)));
+                v.push(("squeeze ratio", c.squeeze_ratio, MAX_CHANNELS));
+                v.push(("dilation", c.dilation, MAX_INPUT));
+            }
+        }
+        v
     }
 
     /// A network with fresh random weights.

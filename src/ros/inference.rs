@@ -1,9 +1,9 @@
 //! The inference thread: takes the newest frame, runs the detector on it and publishes what it
 //! found (grasps, mask, pose, markers, overlay); a bad frame is refused and counted, never fatal.
 
-use super::convert::{self, DepthMessage, InputError};
+use super::convert::{self, CameraInfoError, DepthMessage, InputError};
 use super::markers;
-use super::msgs::{GraspDetections, Header, Image, MarkerArray, PoseStamped};
+use super::msgs::{CameraInfo, GraspDetections, Header, Image, MarkerArray, PoseStamped};
 use super::outgoing;
 use super::state::{lock, log_stats, Shared};
 use crate::detector::Inputs;
@@ -55,7 +55,7 @@ pub(super) fn inference_loop(s: &Shared, out: &Outputs) {
 }
 
 /// Why one frame produced no detections.
-pub(super) enum FrameSkip {
+pub(crate) enum FrameSkip {
     Input(InputError),
     Frame(FrameError),
 }
@@ -81,6 +81,36 @@ impl std::fmt::Display for FrameSkip {
     }
 }
 
+/// A received frame, and why the camera info gave it no intrinsics (if it did not).
+pub(crate) struct IncomingFrame {
+    pub(crate) frame: RgbdFrame,
+    pub(crate) camera_info: Option<CameraInfoError>,
+}
+
+/// The frame the detector takes from an RGB image, its depth (converted as it was deserialised;
+/// none: colour only) and the camera info received last.
+pub(crate) fn frame_from_messages(
+    rgb_msg: Image,
+    depth_msg: Option<DepthMessage>,
+    info: Option<&CameraInfo>,
+) -> Result<IncomingFrame, FrameSkip> {
+    let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
+    // A depth image that is bad input is refused as before; only a missing one is not.
+    let depth = depth_msg
+        .map(|d| d.depth.map_err(FrameSkip::Input))
+        .transpose()?;
+    let (w, h) = rgb.dimensions();
+    let (intrinsics, camera_info) =
+        match info.map(|info| convert::intrinsics_from_camera_info(info, w, h)) {
+            Some(Ok(k)) => (Some(k), None),
+            Some(Err(e)) => (None, Some(e)),
+            None => (None, None),
+        };
+    // No depth, or a depth image of holes only, makes a colour-only frame.
+    let frame = RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
+    Ok(IncomingFrame { frame, camera_info })
+}
+
 pub(super) fn process(
     s: &Shared,
     out: &Outputs,
@@ -93,30 +123,21 @@ pub(super) fn process(
         .as_ref()
         .map_or(Duration::ZERO, |d| d.converted_in);
     let header: Header = rgb_msg.header.clone();
-    let rgb = convert::rgb_from_msg(rgb_msg).map_err(FrameSkip::Input)?;
-    // A depth image that is bad input is refused as before; only a missing one is not.
-    let depth = depth_msg
-        .map(|d| d.depth.map_err(FrameSkip::Input))
-        .transpose()?;
-    let paired = depth.is_some();
-    let (w, h) = rgb.dimensions();
-    let intrinsics = lock(&s.camera_info).as_ref().and_then(|info| {
-        convert::intrinsics_from_camera_info(info, w, h)
-            .map_err(|e| {
-                s.warnings
-                    .warn("camera_info", &format!("{e}; no 3D grasps"))
-            })
-            .ok()
-    });
-    let intrinsics_known = intrinsics.is_some();
+    let paired = depth_msg.is_some();
+    let IncomingFrame { frame, camera_info } =
+        frame_from_messages(rgb_msg, depth_msg, lock(&s.camera_info).as_ref())?;
+    if let Some(e) = camera_info {
+        s.warnings
+            .warn("camera_info", &format!("{e}; no 3D grasps"));
+    }
+    let (w, h) = frame.rgb.dimensions();
+    let intrinsics_known = frame.intrinsics.is_some();
     let converted = start.elapsed() + converted_earlier;
     let (publish_overlay, publish_markers) = {
         let p = lock(&s.params);
         (p.publish_overlay, p.publish_markers)
     };
-    let overlay_rgb = publish_overlay.then(|| rgb.clone());
-    // No depth, or a depth image of holes only, makes a colour-only frame.
-    let frame = RgbdFrame::new_or_rgb_only(rgb, depth, intrinsics).map_err(FrameSkip::Frame)?;
+    let overlay_rgb = publish_overlay.then(|| frame.rgb.clone());
     let (mut detections, model) = {
         let detector = lock(&s.detector);
         (detector.detect(&frame, None), detector.kind().name())

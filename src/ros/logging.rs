@@ -17,6 +17,15 @@ pub fn attach_rosout(handle: NodeLoggingHandle) {
     let _ = ROSOUT.set(handle);
 }
 
+/// The log filter of `--log-level LEVEL` (default `info`) when `RUST_LOG` is unset: our level,
+/// and the DDS crates kept quiet. Invalid directives are ignored (with a note on stderr).
+pub fn default_filter(level: Option<&str>) -> tracing_subscriber::EnvFilter {
+    let level = level.unwrap_or("info");
+    tracing_subscriber::EnvFilter::new(format!(
+        "{level},ros2_client=warn,ros2_client::rosout=off,rustdds=error,rustdds::network::udp_listener=off"
+    ))
+}
+
 /// Forwards events of targets under `grasp_detector` to `/rosout`.
 pub struct RosoutLayer;
 

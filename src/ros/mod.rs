@@ -5,7 +5,7 @@ pub mod args;
 pub mod compressed;
 pub mod convert;
 pub mod diagnostics;
-mod inference;
+pub(crate) mod inference;
 pub mod logging;
 pub mod markers;
 pub mod msgs;

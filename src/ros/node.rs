@@ -21,8 +21,8 @@ use futures::StreamExt;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
-    Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, Server,
-    ServiceMapping, ServiceTypeName, Subscription,
+    Context, MessageTypeName, Name, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile,
+    Server, ServiceMapping, ServiceTypeName, Subscription,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -74,25 +74,42 @@ pub fn dds_context(interfaces: Option<&[std::net::IpAddr]>) -> Result<Context, R
 
 /// Parameters from defaults, then the files, then `-p` overrides.
 pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParams, RosError> {
+    let files = args
+        .params_files
+        .iter()
+        .map(|file| {
+            let values = read_params_file(file, fully_qualified)?;
+            Ok((file.display().to_string(), values))
+        })
+        .collect::<Result<Vec<_>, RosError>>()?;
+    params_from(files, &args.params)
+}
+
+/// Parameters from defaults, then each file's values (with its name), then `-p` overrides
+/// (`name`, YAML text).
+pub(crate) fn params_from(
+    files: Vec<(String, Vec<(String, ParameterValue)>)>,
+    overrides: &[(String, String)],
+) -> Result<NodeParams, RosError> {
     let mut params = NodeParams::default();
     let bad = |name: &str, reason: String| RosError::Param {
         name: name.into(),
         reason,
     };
-    for file in &args.params_files {
-        for (name, value) in read_params_file(file, fully_qualified)? {
+    for (file, values) in files {
+        for (name, value) in values {
             if name == "use_sim_time" {
                 continue;
             }
             params
                 .set(&name, &value)
                 .map_err(|e| RosError::ParamsFile {
-                    path: file.display().to_string(),
+                    path: file.clone(),
                     reason: e.to_string(),
                 })?;
         }
     }
-    for (name, text) in &args.params {
+    for (name, text) in overrides {
         let yaml: serde_yaml::Value =
             serde_yaml::from_str(text).map_err(|e| bad(name, e.to_string()))?;
         let value = yaml_to_value(&yaml).map_err(|e| bad(name, e.to_string()))?;
@@ -105,7 +122,7 @@ pub fn resolve_params(args: &RosArgs, fully_qualified: &str) -> Result<NodeParam
 
 /// The fully qualified name of topic `name` after remapping. Names are resolved here because
 /// ros2-client joins a relative name to the root namespace as `//name`.
-fn resolve_topic(args: &RosArgs, namespace: &str, node: &str, name: &str) -> String {
+pub(crate) fn resolve_topic(args: &RosArgs, namespace: &str, node: &str, name: &str) -> String {
     let ns = namespace.trim_end_matches('/');
     let absolute = |n: &str| match n {
         n if n.starts_with('/') => n.to_string(),
@@ -122,7 +139,7 @@ fn resolve_topic(args: &RosArgs, namespace: &str, node: &str, name: &str) -> Str
     absolute(target)
 }
 
-fn topic_name(to: &str) -> Result<Name, RosError> {
+pub(crate) fn topic_name(to: &str) -> Result<Name, RosError> {
     Name::parse(to).map_err(|e| RosError::Name(format!("`{to}`: {e:?}")))
 }
 

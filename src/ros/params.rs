@@ -304,6 +304,19 @@ impl NodeParams {
         Ok(())
     }
 
+    /// These parameters with `name` set to `value`, as a running node takes a change: refused
+    /// when the value is bad, or when the parameter is read at start-up only and would change.
+    pub fn changed(&self, name: &str, value: &ParameterValue) -> Result<Self, String> {
+        let mut next = self.clone();
+        next.set(name, value).map_err(|e| e.to_string())?;
+        if next != *self && STARTUP_ONLY.contains(&name) {
+            return Err(format!(
+                "`{name}` is read at start-up only; restart the node"
+            ));
+        }
+        Ok(next)
+    }
+
     pub fn validate(&self) -> Result<(), ParamError> {
         self.detector_config().validate()?;
         if !(self.sync_slop_ms.is_finite() && self.sync_slop_ms >= 0.0) {
@@ -456,7 +469,20 @@ pub fn read_params_file(
         reason,
     };
     let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    let doc: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    parse_params_yaml(&text, &path.display().to_string(), fully_qualified_node)
+}
+
+/// [`read_params_file`] of a file's text (`label` names it in errors).
+pub fn parse_params_yaml(
+    text: &str,
+    label: &str,
+    fully_qualified_node: &str,
+) -> Result<Vec<(String, ParameterValue)>, RosError> {
+    let bad = |reason: String| RosError::ParamsFile {
+        path: label.to_string(),
+        reason,
+    };
+    let doc: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| bad(e.to_string()))?;
     let map = doc
         .as_mapping()
         .ok_or_else(|| bad("expected a map of node names".into()))?;

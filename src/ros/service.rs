@@ -33,6 +33,14 @@ fn detect(
     model: &str,
     req: &DetectGraspsRequest,
 ) -> Result<super::msgs::GraspDetections, String> {
+    let (frame, crop) = request_frame(req)?;
+    let (w, h) = frame.rgb.dimensions();
+    let detections = detector.detect(&frame, crop);
+    Ok(detections_msg(&detections, &req.rgb.header, model, w, h))
+}
+
+/// The frame of a request and its region of interest as a crop; a bad request gets the reason.
+pub fn request_frame(req: &DetectGraspsRequest) -> Result<(RgbdFrame, Option<Proposal>), String> {
     let rgb = convert::rgb_from_msg(req.rgb.clone()).map_err(|e| format!("rgb: {e}"))?;
     let (w, h) = rgb.dimensions();
     let intrinsics = if req.camera_info.width == 0 {
@@ -68,6 +76,5 @@ fn detect(
             })
         }
     };
-    let detections = detector.detect(&frame, crop);
-    Ok(detections_msg(&detections, &req.rgb.header, model, w, h))
+    Ok((frame, crop))
 }

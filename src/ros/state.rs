@@ -4,7 +4,7 @@
 use super::convert::DepthMessage;
 use super::diagnostics::Totals;
 use super::msgs::{CameraInfo, Image};
-use super::params::{NodeParams, STARTUP_ONLY};
+use super::params::NodeParams;
 use super::sync::{LatestSlot, Paired, StampPairer, Stamped};
 use crate::detector::Detector;
 use crate::models::ModelBundle;
@@ -183,13 +183,7 @@ impl Shared {
         value: &ParameterValue,
     ) -> Result<(NodeParams, NodeParams), String> {
         let current = lock(&self.params).clone();
-        let mut next = current.clone();
-        next.set(name, value).map_err(|e| e.to_string())?;
-        if next != current && STARTUP_ONLY.contains(&name) {
-            return Err(format!(
-                "`{name}` is read at start-up only; restart the node"
-            ));
-        }
+        let next = current.changed(name, value)?;
         Ok((current, next))
     }
 
