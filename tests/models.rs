@@ -185,8 +185,8 @@ fn bad_bundles_are_refused_with_the_reason() {
 #[test]
 fn a_header_claiming_a_huge_network_is_refused_before_it_is_built() {
     // The header describes the network that is built before the weights are read: one claiming
-    // a billion blocks, or channels beyond any model, must be refused, not built (it hung the
-    // loader building blocks, and a parameter change naming such a file would take the node).
+    // a billion blocks, or channels beyond any model, must be refused, not built (the loader would
+    // build every block, and a parameter change naming such a file would take the node down).
     let device = BackendKind::Flex.device();
     fn grid(c: &mut ModelConfig) -> &mut grasp_detector::models::ResnetGridConfig {
         match c {
