@@ -455,3 +455,50 @@ fn write_seeds() {
         std::fs::write(dir.join(format!("seed_{name}")), bytes).unwrap();
     }
 }
+
+/// The seeds are good inputs: each gets past the parsing into the code behind it, so the fuzzer
+/// starts deep (a seed refused at its first byte would teach it nothing).
+#[test]
+fn seeds_are_accepted_inputs() {
+    use grasp_detector::data::{cornell, cornell_crops};
+    use ros2_client::dds::rustdds::serialization::deserialize_from_cdr_with_rep_id;
+    let device = BackendKind::Flex.device();
+    let body = |b: &[u8]| -> (RepresentationIdentifier, Vec<u8>) {
+        (
+            RepresentationIdentifier::from_bytes(&b[1..3]).unwrap(),
+            b[5..].to_vec(),
+        )
+    };
+    for (target, name, bytes) in seeds() {
+        let text = || std::str::from_utf8(&bytes[1..]).unwrap();
+        match (target, bytes[0]) {
+            ("bundle", _) => {
+                ModelBundle::from_bytes(&bytes, name, None, &device).unwrap();
+            }
+            ("cornell_cpos", _) if name.ends_with("cpos") => {
+                let text = std::str::from_utf8(&bytes).unwrap();
+                let (rects, _) = cornell::parse_rectangles(text, Path::new(name)).unwrap();
+                assert!(!rects.is_empty());
+            }
+            ("cornell_crops", 0) => {
+                assert!(!cornell_crops::parse_crop_labels(text(), Path::new(name))
+                    .unwrap()
+                    .is_empty());
+            }
+            ("cdr_messages", pick) => {
+                let (rep, b) = body(&bytes);
+                let ok = match pick {
+                    0 | 1 => deserialize_from_cdr_with_rep_id::<Image>(&b, rep).is_ok(),
+                    2 => deserialize_from_cdr_with_rep_id::<CameraInfo>(&b, rep).is_ok(),
+                    3 | 4 => deserialize_from_cdr_with_rep_id::<CompressedImage>(&b, rep).is_ok(),
+                    5 => deserialize_from_cdr_with_rep_id::<DetectGraspsRequest>(&b, rep).is_ok(),
+                    6 => deserialize_from_cdr_with_rep_id::<SetParametersRequest>(&b, rep).is_ok(),
+                    7 => deserialize_from_cdr_with_rep_id::<GetParametersRequest>(&b, rep).is_ok(),
+                    _ => deserialize_from_cdr_with_rep_id::<Time>(&b, rep).is_ok(),
+                };
+                assert!(ok, "cdr seed {name}");
+            }
+            _ => {}
+        }
+    }
+}
