@@ -41,7 +41,10 @@ fn rclpy_suite() {
     assert!(setup.success(), ".ci/ros_env.sh failed");
     let venv = venv();
     let echo = example("grasp_msgs_echo");
-    assert!(echo.exists(), "{} not built", echo.display());
+    let sros_camera = example("sros_camera");
+    for e in [&echo, &sros_camera] {
+        assert!(e.exists(), "{} not built", e.display());
+    }
     let mut pytest = Command::new("bash");
     pytest
         .arg("-c")
@@ -51,7 +54,8 @@ fn rclpy_suite() {
         ))
         .current_dir(repo())
         .env("GRASP_NODE_BIN", env!("CARGO_BIN_EXE_grasp_node"))
-        .env("GRASP_ECHO_BIN", &echo);
+        .env("GRASP_ECHO_BIN", &echo)
+        .env("GRASP_SROS_CAMERA_BIN", &sros_camera);
     let out = pytest.output().expect("run pytest");
     let text = format!(
         "{}{}",

@@ -21,7 +21,11 @@ use tracing_subscriber::EnvFilter;
 ///
 ///   --log-level LEVEL    debug, info, warn or error
 ///
-/// ROS_DOMAIN_ID selects the DDS domain. RUST_LOG overrides the log filter.
+///   --enclave NAME       the SROS2 enclave (with ROS_SECURITY_ENABLE=true)
+///
+/// ROS_DOMAIN_ID selects the DDS domain; ROS_SECURITY_ENABLE, ROS_SECURITY_STRATEGY,
+/// ROS_SECURITY_KEYSTORE and ROS_SECURITY_ENCLAVE_OVERRIDE set SROS2 security as for any ROS 2
+/// node. RUST_LOG overrides the log filter.
 #[derive(Parser)]
 #[command(name = "grasp_node", version, verbatim_doc_comment)]
 struct Cli {

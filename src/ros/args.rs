@@ -1,6 +1,6 @@
 //! The ROS 2 command line, as rcl reads it: everything between `--ros-args` and `--` (or the end)
 //! is ROS's; `--params-file FILE`, `-p name:=value`, `-r from:=to` (with `__ns` and `__node`),
-//! `--log-level LEVEL`; several `--ros-args` sections may follow each other.
+//! `--log-level LEVEL`, `--enclave NAME` (`-e`); several `--ros-args` sections may follow each other.
 
 use super::RosError;
 use std::path::PathBuf;
@@ -15,6 +15,8 @@ pub struct RosArgs {
     pub namespace: Option<String>,
     pub node_name: Option<String>,
     pub log_level: Option<String>,
+    /// `--enclave NAME`: the SROS2 enclave (see `security`).
+    pub enclave: Option<String>,
 }
 
 /// Splits the command line into the program's own arguments and the ROS arguments.
@@ -67,6 +69,7 @@ pub fn split_ros_args(
                 }
             }
             "--log-level" => ros.log_level = Some(value("--log-level")?),
+            "-e" | "--enclave" => ros.enclave = Some(value(&a)?),
             "--enable-rosout-logs"
             | "--disable-rosout-logs"
             | "--enable-stdout-logs"
@@ -96,7 +99,7 @@ mod tests {
     fn reads_rcl_style_arguments() {
         let (own, ros) = split(
             "grasp_node --ros-args --params-file p.yaml -p top_k:=3 -r rgb/image:=/cam/color \
-             -r __ns:=/robot -r __node:=grasps --log-level debug",
+             -r __ns:=/robot -r __node:=grasps --log-level debug --enclave /robot/grasps",
         )
         .unwrap();
         assert_eq!(own, vec!["grasp_node"]);
@@ -106,6 +109,9 @@ mod tests {
         assert_eq!(ros.namespace.as_deref(), Some("/robot"));
         assert_eq!(ros.node_name.as_deref(), Some("grasps"));
         assert_eq!(ros.log_level.as_deref(), Some("debug"));
+        assert_eq!(ros.enclave.as_deref(), Some("/robot/grasps"));
+        let (_, ros) = split("n --ros-args -e /a").unwrap();
+        assert_eq!(ros.enclave.as_deref(), Some("/a"));
     }
 
     #[test]
@@ -119,6 +125,7 @@ mod tests {
     fn mistakes_are_explained() {
         assert!(split("n --ros-args -p top_k").is_err());
         assert!(split("n --ros-args --params-file").is_err());
+        assert!(split("n --ros-args --enclave").is_err());
         assert!(split("n --ros-args --frobnicate").is_err());
         assert!(split("n --ros-args -r :=x").is_err());
     }

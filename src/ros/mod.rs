@@ -13,6 +13,7 @@ pub mod network;
 pub mod node;
 pub mod outgoing;
 pub mod params;
+pub mod security;
 pub mod service;
 mod state;
 pub mod sync;
@@ -40,4 +41,6 @@ pub enum RosError {
     Dds(String),
     #[error("bad name: {0}")]
     Name(String),
+    #[error("SROS2 security: {0}")]
+    Security(#[from] security::SecurityError),
 }

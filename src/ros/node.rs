@@ -14,11 +14,13 @@ use super::msgs::{
     DiagnosticArray, Image, Time,
 };
 use super::params::{read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability};
+use super::security::{self, Enclave, Security, SecurityError};
 use super::state::{load_detector, lock, log_stats, Counters, Shared, WarnLimiter};
 use super::sync::{LatestSlot, StampPairer};
 use super::{RosArgs, RosError};
 use futures::StreamExt;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::rustdds::DomainParticipantSecurityConfigFiles;
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, Server,
@@ -62,6 +64,14 @@ pub fn domain_id_from_env() -> Result<u16, RosError> {
 /// with several interfaces the copies of 640x480 images overran the receive socket and the
 /// link (see README, "Network interfaces").
 pub fn dds_context(interfaces: Option<&[std::net::IpAddr]>) -> Result<Context, RosError> {
+    dds_context_in(interfaces, None)
+}
+
+/// `dds_context`, secured by an SROS2 enclave when one is given.
+pub fn dds_context_in(
+    interfaces: Option<&[std::net::IpAddr]>,
+    enclave: Option<&Enclave>,
+) -> Result<Context, RosError> {
     let domain = domain_id_from_env()?;
     let mut builder = DomainParticipantBuilder::new(domain)
         .socket_receive_buffer_size(SOCKET_RECEIVE_BUFFER)
@@ -69,7 +79,21 @@ pub fn dds_context(interfaces: Option<&[std::net::IpAddr]>) -> Result<Context, R
     if let Some(addrs) = interfaces {
         builder = builder.with_only_networks(addrs.to_vec());
     }
-    let participant = builder.build().map_err(|e| RosError::Dds(e.to_string()))?;
+    if let Some(e) = enclave {
+        // SROS2's keys are not password-protected.
+        builder = builder.builtin_security(
+            DomainParticipantSecurityConfigFiles::with_ros_default_names(&e.dir, String::new()),
+        );
+    }
+    // Security checks the enclave's identity and permissions as the participant is built.
+    let participant = builder.build().map_err(|err| match enclave {
+        Some(e) => RosError::Security(SecurityError::Refused {
+            enclave: e.name.clone(),
+            dir: e.dir.clone(),
+            reason: err.to_string(),
+        }),
+        None => RosError::Dds(err.to_string()),
+    })?;
     info!(
         "DDS domain {domain}, interfaces {}",
         interfaces.map_or("all".to_string(), |a| format!("{a:?}"))
@@ -159,6 +183,24 @@ fn output_qos() -> QosProfile {
 
 /// Runs the node until SIGINT or SIGTERM.
 pub fn run(args: RosArgs) -> Result<(), RosError> {
+    // Before the model loads: an enforced enclave that cannot be used stops the node at once.
+    let security = security::from_env(args.enclave.as_deref())?;
+    let enclave = match &security {
+        Security::Disabled => None,
+        Security::Unsecured(why) => {
+            warn!("SROS2 security is enabled but {why}: ROS_SECURITY_STRATEGY is not Enforce, so the node runs unsecured");
+            None
+        }
+        Security::Enclave(e) => {
+            info!(
+                "SROS2 enclave {} from {} ({:?})",
+                e.name,
+                e.dir.display(),
+                e.strategy
+            );
+            Some(e)
+        }
+    };
     let base = args.node_name.clone().unwrap_or(DEFAULT_NODE_NAME.into());
     let namespace = args.namespace.clone().unwrap_or("/".into());
     let node_name =
@@ -192,7 +234,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         let auto = super::network::auto_interface();
         info!("dds_interfaces auto: {} ({})", auto.address, auto.reason);
     }
-    let context = dds_context(network.as_deref())?;
+    let context = dds_context_in(network.as_deref(), enclave)?;
 
     let shared = Arc::new(Shared {
         pairer: Mutex::new(StampPairer::new(
