@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from pathlib import Path
 
 import pytest
@@ -168,7 +169,9 @@ def test_only_authenticated_participants_get_grasps(start_node, client, keystore
     assert node.stop() == 0, node.output()
     rgb_in, _, processed = frames_line(node.output())
     assert rgb_in <= len(sent) and processed <= len(sent), (rgb_in, processed, len(sent))
-    if wire is not None:
+    if wire is None:
+        warnings.warn("no CAP_NET_RAW: the loopback capture (encryption on the wire) did not run")
+    else:
         # Participants announce themselves in the clear with their PKI-DH identity; the frames'
         # and the grasps' frame_id goes only encrypted.
         assert b"DDS:Auth:PKI-DH" in wire, "capture saw no secure participant"
