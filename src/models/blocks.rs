@@ -110,7 +110,7 @@ pub fn fold_affine_into_conv(mut conv: Conv2d, scale: Tensor<1>, shift: Tensor<1
 
 impl ConvBn {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = self.conv.forward(x);
+        let y = super::small_conv::forward(&self.conv, x);
         match &self.bn {
             Some(bn) => bn.forward(y),
             None => y,

@@ -9,6 +9,7 @@ pub mod fused;
 pub mod graspnet;
 pub mod resnet_grid;
 pub mod resnet_regress;
+pub mod small_conv;
 
 pub use bundle::{
     shipped_bundle_path, ModelBundle, ModelError, BUNDLE_VERSION, DEFAULT_MODEL, WEIGHTS_DIR_ENV,
