@@ -79,6 +79,24 @@ pub fn retain_freed_memory() {
     }
 }
 
+/// Caps glibc's malloc arenas at `arenas` (at least 1). glibc opens up to 8 per core for
+/// threads that contend; with `retain_freed_memory` none is ever trimmed, so each keeps its own
+/// high-water mark. A node whose DDS threads receive images that other threads free holds many
+/// (measured, the node at 30 Hz on 2 cores: 151 MiB resident with glibc's default, 137 with 2,
+/// 132 with 1, the same latency). Process-wide; call it before the threads start.
+pub fn limit_arenas(arenas: usize) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes an allocator limit; any positive count is valid.
+    unsafe {
+        libc::mallopt(
+            libc::M_ARENA_MAX,
+            libc::c_int::try_from(arenas.max(1)).unwrap_or(libc::c_int::MAX),
+        );
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = arenas;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,7 +18,10 @@ use super::state::{load_detector, lock, log_stats, Counters, Shared, WarnLimiter
 use super::sync::{LatestSlot, StampPairer};
 use super::{RosArgs, RosError};
 use futures::StreamExt;
-use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::rustdds::policy::ResourceLimits;
+use ros2_client::dds::rustdds::{
+    DomainParticipantBuilder, QosPolicies, QosPolicyBuilder, Topic, TopicKind,
+};
 use ros2_client::qos::{History, Reliability as QosReliability, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile, Server,
@@ -138,6 +141,26 @@ fn camera_qos(params: &NodeParams) -> QosProfile {
     }
 }
 
+/// The DDS QoS of a camera topic and of its reader: `camera_qos` with resource limits of
+/// `qos_depth` samples. RustDDS keeps a topic's received samples in its DDSCache, beside the
+/// reader's history, up to `max_samples`: 64 when the QoS names no resource limits, whatever
+/// the depth (measured: 140 MB of 640x480 RGB and depth at 30 Hz). ros2-client's `QosProfile`
+/// cannot carry the limits, and RustDDS only ever raises a topic's limit, so the topic is made
+/// with them and its reader takes the topic's QoS.
+fn camera_dds_qos(params: &NodeParams) -> QosPolicies {
+    let depth = i32::try_from(params.qos_depth).unwrap_or(i32::MAX);
+    QosPolicies::from(&camera_qos(params)).modify_by(
+        &QosPolicyBuilder::new()
+            .resource_limits(ResourceLimits {
+                max_samples: depth,
+                // ROS topics are keyless: one instance.
+                max_instances: 1,
+                max_samples_per_instance: depth,
+            })
+            .build(),
+    )
+}
+
 fn service_qos() -> QosProfile {
     // As rclcpp's services: reliable, volatile, the last 10.
     QosProfile::publisher_default()
@@ -221,13 +244,13 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
             }
             apply_to.apply(name, value)
         }));
+    let dds_node_name = node_name.clone();
     let mut node = context
         .new_node(node_name, options)
         .map_err(|e| RosError::Dds(format!("{e:?}")))?;
     super::logging::attach_rosout(node.logging_handle());
 
     let ns = node.namespace().to_string();
-    let sub_qos = camera_qos(&params);
     let out_qos = output_qos();
     let make_topic = |resolved: String, ty: (&str, &str), qos: &QosProfile, role: &str| {
         let topic = node
@@ -241,7 +264,22 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         Ok::<_, RosError>(topic)
     };
     let resolve = |name: &str| resolve_topic(&args, &ns, &base, name);
-    let subscribe = |name: String, ty| make_topic(name, ty, &sub_qos, "subscribing to");
+    let camera_qos = camera_dds_qos(&params);
+    let participant = context.domain_participant();
+    // Made on the participant, not through the node, for their resource limits (see
+    // `camera_dds_qos`); the readers are still the node's (`create_subscription`).
+    let subscribe = |resolved: String, ty: (&str, &str)| {
+        let topic = participant
+            .create_topic(
+                topic_name(&resolved)?.to_dds_name("rt", &dds_node_name, ""),
+                MessageTypeName::new(ty.0, ty.1).dds_msg_type(),
+                &camera_qos,
+                TopicKind::NoKey,
+            )
+            .map_err(|e| RosError::Dds(e.to_string()))?;
+        info!("subscribing to {resolved}");
+        Ok::<Topic, RosError>(topic)
+    };
     let publisher = |name: &str, ty| make_topic(resolve(name), ty, &out_qos, "publishing");
     let transport = params.image_transport;
     // image_transport's topics hang under the raw ones (after remapping).
@@ -266,20 +304,21 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
     let markers_topic = publisher("grasp_markers", type_names::MARKER_ARRAY)?;
     let diagnostics_topic = publisher("/diagnostics", type_names::DIAGNOSTIC_ARRAY)?;
     let dds = |e: ros2_client::CreateError| RosError::Dds(e.to_string());
+    // `None`: each reader takes its topic's QoS, resource limits included.
     let info_sub = node
-        .create_subscription::<CameraInfo>(&info_topic, Some(sub_qos.clone()))
+        .create_subscription::<CameraInfo>(&info_topic, None)
         .map_err(dds)?;
     let camera = match transport {
         ImageTransport::Raw => CameraSubscriptions::Raw(
-            node.create_subscription::<Image>(&rgb_topic, Some(sub_qos.clone()))
+            node.create_subscription::<Image>(&rgb_topic, None)
                 .map_err(dds)?,
-            node.create_subscription::<DepthMessage>(&depth_topic, Some(sub_qos.clone()))
+            node.create_subscription::<DepthMessage>(&depth_topic, None)
                 .map_err(dds)?,
         ),
         ImageTransport::Compressed => CameraSubscriptions::Compressed(
-            node.create_subscription::<CompressedImage>(&rgb_topic, Some(sub_qos.clone()))
+            node.create_subscription::<CompressedImage>(&rgb_topic, None)
                 .map_err(dds)?,
-            node.create_subscription::<CompressedImage>(&depth_topic, Some(sub_qos.clone()))
+            node.create_subscription::<CompressedImage>(&depth_topic, None)
                 .map_err(dds)?,
         ),
     };
@@ -541,6 +580,31 @@ mod tests {
         assert_eq!(r("/", "depth/image"), "/depth/image");
         assert_eq!(r("/", "grasps"), "/grasps");
         assert_eq!(r("/robot", "~/status"), "/robot/grasp_detector/status");
+    }
+
+    #[test]
+    fn camera_topics_bound_the_dds_cache_by_the_depth() {
+        use ros2_client::dds::rustdds::policy::{History as DdsHistory, Reliability as DdsRel};
+        let mut params = NodeParams {
+            qos_depth: 3,
+            ..Default::default()
+        };
+        let qos = camera_dds_qos(&params);
+        assert_eq!(qos.history(), Some(DdsHistory::KeepLast { depth: 3 }));
+        assert_eq!(
+            qos.resource_limits(),
+            Some(ResourceLimits {
+                max_samples: 3,
+                max_instances: 1,
+                max_samples_per_instance: 3,
+            })
+        );
+        assert_eq!(qos.reliability(), Some(DdsRel::BestEffort));
+        params.qos_reliability = Reliability::Reliable;
+        params.qos_depth = 10;
+        let qos = camera_dds_qos(&params);
+        assert!(matches!(qos.reliability(), Some(DdsRel::Reliable { .. })));
+        assert_eq!(qos.resource_limits().map(|r| r.max_samples), Some(10));
     }
 
     #[test]

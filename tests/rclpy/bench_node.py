@@ -14,9 +14,7 @@ setting in which RustDDS was seen to stop receiving fragmented samples).
 
 import argparse
 import os
-import re
 import sys
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -36,75 +34,43 @@ def main():
     os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(HERE / profile)
     import numpy as np
     import rclpy
-    from harness import Client, NodeProcess, camera_info_msg, cornell_frame, image_msg, stamp_of
+    from harness import Client, FrameStream, NodeProcess, node_detection_ms, node_stats
 
     node_args = list(args.node_args)
     if args.all_interfaces and not any(a.startswith("dds_interfaces:=") for a in node_args):
         node_args += ["-p", "dds_interfaces:=[all]"]
     rclpy.init()
     node = NodeProcess(*node_args)
-    received = {}
-    colour_only = []
-
-    def on_detections(msg):
-        received[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time_ns()
-        if msg.inputs != "rgbd":
-            colour_only.append(msg)
-
-    client = Client(name="grasp_bench", on_detections=on_detections, out_depth=50)
+    stream = FrameStream(args.rate)
+    client = Client(name="grasp_bench", on_detections=stream.on_detections, out_depth=50)
+    def trace(t, mib):
+        print(f"rss {t:5.1f} s {mib:.0f} MiB", flush=True)
     try:
         client.wait_matched(node)
-        rgb, depth, _ = cornell_frame("pcd0100")
-        rgb_msg = image_msg(rgb, "rgb8", stamp_of(0))
-        depth_msg = image_msg(depth, "32FC1", stamp_of(0))
-        info = camera_info_msg(640, 480, stamp_of(0))
-        sent = []
-        rss = []
-        period = 1.0 / args.rate
-        start = time.monotonic()
-        next_at = start
-        last_rss = 0.0
-        while time.monotonic() - start < args.seconds:
-            now = time.monotonic()
-            if now >= next_at:
-                ns = time.time_ns()
-                stamp = stamp_of(ns)
-                for m in (rgb_msg, depth_msg, info):
-                    m.header.stamp = stamp
-                client.publish_frame(rgb_msg, depth_msg, info)
-                sent.append((stamp.sec, stamp.nanosec, ns))
-                next_at += period
-            if now - last_rss >= 1.0:
-                status = Path(f"/proc/{node.proc.pid}/status").read_text()
-                rss.append(int(re.search(r"VmRSS:\s+(\d+)", status).group(1)) / 1024.0)
-                if os.environ.get("BENCH_RSS_TRACE"):
-                    print(f"rss {now - start:5.1f} s {rss[-1]:.0f} MiB", flush=True)
-                last_rss = now
-            rclpy.spin_once(client.node, timeout_sec=max(0.0, min(0.005, next_at - time.monotonic())))
-        client.spin_for(2.0)
-        lat = np.array([(received[(s, n)] - ns) / 1e6 for s, n, ns in sent if (s, n) in received])
+        stream.run(client, node, args.seconds,
+                   on_rss=trace if os.environ.get("BENCH_RSS_TRACE") else None)
         node.stop()
         log = node.output()
-        mean = re.findall(r"mean detection ([0-9.]+) ms", log)
-        counts = re.findall(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
-                            r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)", log)
-        print(f"published      {len(sent)} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
+        lat = np.array(stream.latency_ms)
+        rss = [mib for _, mib in stream.rss]
+        sent = stream.published
+        print(f"published      {sent} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
               f"({'all interfaces' if args.all_interfaces else 'loopback'})")
-        if counts:
-            rgb_n, depth_n, processed, colour, dropped, unpaired, waiting, skipped = counts[-1]
-            print(f"node received  rgb {rgb_n}, depth {depth_n}; processed {processed} (colour only "
-                  f"{colour}), dropped {dropped} (newer frame waiting), unpaired {unpaired}, "
-                  f"waiting {waiting}, skipped {skipped}")
-        print(f"detections     {len(lat)} received back ({len(sent) - len(lat)} frames without an answer, "
-              f"{len(colour_only)} answered colour only)")
+        c = node_stats(log)
+        if c:
+            print(f"node received  rgb {c['rgb']}, depth {c['depth']}; processed {c['processed']} "
+                  f"(colour only {c['colour_only']}), dropped {c['dropped']} (newer frame waiting), "
+                  f"unpaired {c['unpaired']}, waiting {c['waiting']}, skipped {c['skipped']}")
+        print(f"detections     {len(lat)} received back ({sent - len(lat)} frames without an answer, "
+              f"{stream.colour_only} answered colour only)")
         if len(lat):
             print(f"latency        p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
                   f"max {lat.max():.1f} ms (publish -> GraspDetections received)")
-        split = re.findall(r"mean detection [0-9.]+ ms \((.*?) ms\)", log)
-        if mean:
-            print(f"detection      {float(mean[-1]):.1f} ms mean inside the node (conversion to publish)")
+        mean, split = node_detection_ms(log)
+        if mean is not None:
+            print(f"detection      {mean:.1f} ms mean inside the node (conversion to publish)")
         if split:
-            print(f"  per stage    {split[-1]} ms")
+            print(f"  per stage    {split} ms")
         if rss:
             print(f"node RSS       start {rss[0]:.0f} MiB, max {max(rss):.0f} MiB, end {rss[-1]:.0f} MiB")
     finally:

@@ -1,8 +1,10 @@
-"""Shared pieces of the rclpy tests: the node as a process, an rclpy client that publishes
-frames and collects what comes back, Cornell frames and the rectangle metric."""
+"""Shared pieces of the rclpy tests and scripts: the node as a process, an rclpy client that
+publishes frames and collects what comes back, Cornell frames, the rectangle metric, and the
+benchmark and soak's frame stream, node statistics and RSS."""
 
 import math
 import os
+import re
 import signal
 import subprocess
 import tempfile
@@ -248,3 +250,84 @@ class Client:
         self.node.destroy_node()
 
 
+
+
+# --- the scripts' pieces (bench_node.py, soak_node.py) ---
+
+NODE_STATS = re.compile(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
+                        r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)")
+NODE_STATS_FIELDS = ("rgb", "depth", "processed", "colour_only", "dropped", "unpaired", "waiting",
+                     "skipped")
+
+
+def node_rss_mib(pid):
+    """The resident memory of process `pid` in MiB (VmRSS)."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    return int(re.search(r"VmRSS:\s+(\d+)", status).group(1)) / 1024.0
+
+
+def node_stats(log):
+    """The node's last statistics line as a dict of NODE_STATS_FIELDS, or None."""
+    found = NODE_STATS.findall(log)
+    return dict(zip(NODE_STATS_FIELDS, map(int, found[-1]))) if found else None
+
+
+def node_detection_ms(log):
+    """(mean detection ms, per-stage text) from the node's last statistics line, or Nones."""
+    mean = re.findall(r"mean detection ([0-9.]+) ms", log)
+    split = re.findall(r"mean detection [0-9.]+ ms \((.*?) ms\)", log)
+    return (float(mean[-1]) if mean else None), (split[-1] if split else None)
+
+
+class FrameStream:
+    """Publishes one Cornell frame (640x480 rgb8 + 32FC1 + camera_info) at a fixed rate, each
+    with a fresh stamp, and pairs every GraspDetections that comes back with its frame.
+    Give `on_detections` to the Client; `run` publishes and samples the node's RSS."""
+
+    def __init__(self, rate, stem="pcd0100"):
+        self.period = 1.0 / rate
+        rgb, depth, _ = cornell_frame(stem)
+        self.msgs = (image_msg(rgb, "rgb8", stamp_of(0)), image_msg(depth, "32FC1", stamp_of(0)),
+                     camera_info_msg(640, 480, stamp_of(0)))
+        self.sent = {}          # (sec, nanosec) -> publish time (ns)
+        self.latency_ms = []    # publish -> GraspDetections received, in arrival order
+        self.colour_only = 0
+        self.rss = []           # (seconds since start, MiB)
+
+    def on_detections(self, msg):
+        now = time.time_ns()
+        sent = self.sent.pop((msg.header.stamp.sec, msg.header.stamp.nanosec), None)
+        if sent is not None:
+            self.latency_ms.append((now - sent) / 1e6)
+            if msg.inputs != "rgbd":
+                self.colour_only += 1
+
+    def run(self, client, node, seconds, rss_every=1.0, on_rss=None):
+        """Publishes for `seconds`, then waits 2 s for the last answers. `on_rss(t, mib)` is
+        called after each RSS sample; the node dying ends the run with AssertionError."""
+        start = time.monotonic()
+        next_at, next_rss = start, start
+        self.published = 0
+        while time.monotonic() - start < seconds:
+            now = time.monotonic()
+            if now >= next_at:
+                ns = time.time_ns()
+                stamp = stamp_of(ns)
+                for m in self.msgs:
+                    m.header.stamp = stamp
+                self.sent[(stamp.sec, stamp.nanosec)] = ns
+                client.publish_frame(*self.msgs)
+                self.published += 1
+                next_at += self.period
+            if now >= next_rss:
+                if not node.alive():
+                    raise AssertionError("grasp_node exited:\n" + node.output()[-4000:])
+                self.rss.append((now - start, node_rss_mib(node.proc.pid)))
+                if on_rss:
+                    on_rss(*self.rss[-1])
+                next_rss += rss_every
+            rclpy.spin_once(client.node, timeout_sec=max(0.0, min(0.005, next_at - time.monotonic())))
+        client.spin_for(2.0)
+
+    def answered(self):
+        return len(self.latency_ms)
