@@ -58,5 +58,5 @@ pub use elementwise::Affine;
 pub use maps::{Maps, View};
 pub use planar::PlanarInput;
 pub use pool::{max_pool, mean_pool};
-pub use recycle::{limit_arenas, retain_freed_memory};
+pub use recycle::{limit_arenas, release_freed_memory, retain_freed_memory};
 pub use team::with_team;

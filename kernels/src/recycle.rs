@@ -79,6 +79,21 @@ pub fn retain_freed_memory() {
     }
 }
 
+/// Gives the allocator's free memory back to the system now (glibc's `malloc_trim`), which
+/// `retain_freed_memory` otherwise keeps for good, so that a burst leaves no lasting
+/// high-water mark (measured in the node's soak: after the host stalled 10 s, 265 MiB resident
+/// of which 66 MB in use, for the rest of the run). Returns whether memory was released;
+/// elsewhere it does nothing.
+pub fn release_freed_memory() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages to the system; 0 keeps no extra padding.
+    unsafe {
+        libc::malloc_trim(0) == 1
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    false
+}
+
 /// Caps glibc's malloc arenas at `arenas` (at least 1). glibc opens up to 8 per core for
 /// threads that contend; with `retain_freed_memory` none is ever trimmed, so each keeps its own
 /// high-water mark. A node whose DDS threads receive images that other threads free holds many
@@ -100,6 +115,17 @@ pub fn limit_arenas(arenas: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn freed_memory_goes_back_when_released() {
+        retain_freed_memory();
+        // Small blocks stay in the heap (a large one would be mapped on its own): 64 MB of
+        // them, freed, are kept by the allocator until released.
+        let blocks: Vec<Vec<u8>> = (0..16 * 1024).map(|_| vec![1u8; 4096]).collect();
+        drop(blocks);
+        assert!(release_freed_memory(), "malloc_trim released nothing");
+    }
     use crate::{max_pool, Affine, Conv, Deconv, Maps};
 
     /// Fills this thread's list with NaN buffers of `len` floats (the size of the maps the

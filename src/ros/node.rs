@@ -40,6 +40,10 @@ const SOCKET_RECEIVE_BUFFER: usize = 8 * 1024 * 1024;
 const DIAGNOSTICS_INTERVAL: Duration = Duration::from_secs(1);
 /// How often RGB images waiting for depth are checked against `depth_timeout`.
 const EXPIRE_INTERVAL: Duration = Duration::from_millis(5);
+/// How often the allocator's free memory goes back to the system: the binaries keep it
+/// otherwise (`grasp_kernels::retain_freed_memory`), and a burst of frames after a stall
+/// would hold the node at that size for good.
+const RELEASE_INTERVAL: Duration = Duration::from_secs(10);
 
 /// The camera's two image subscriptions, raw or compressed.
 enum CameraSubscriptions {
@@ -451,6 +455,16 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                     .warn("diagnostics", &format!("publishing /diagnostics: {e:?}"));
             }
             (before, since) = (now, Instant::now());
+        }
+    });
+    let s = Arc::clone(&shared);
+    runtime.spawn(async move {
+        let mut tick = tokio::time::interval(RELEASE_INTERVAL);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        while !s.shutdown.load(Ordering::Relaxed) {
+            tick.tick().await;
+            // Off the DDS workers: trimming locks the allocator's arenas for a while.
+            let _ = tokio::task::spawn_blocking(grasp_kernels::release_freed_memory).await;
         }
     });
     spawn_reader(&runtime, info_sub, &shared, "rgb/camera_info", |s, msg| {

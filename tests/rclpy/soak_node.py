@@ -3,7 +3,7 @@
 
 Publishes 640x480 rgb8 + 32FC1 + camera_info (a real Cornell frame) at 30 Hz on loopback and
 checks that the node does not crash, that its resident memory after the first minute grows by
-less than 5% and stays at most 150 MiB, that the p99 latency (publish -> GraspDetections
+less than 5% (median of the second minute against the last five) and stays at most 150 MiB, that the p99 latency (publish -> GraspDetections
 received) is within twice the p50, and that every frame is answered or counted by the node
 (dropped for a newer frame, unpaired, skipped, or still waiting at the end).
 
@@ -11,7 +11,7 @@ received) is within twice the p50, and that every frame is answered or counted b
     python tests/rclpy/soak_node.py --minutes 60 --json soak.json [-- extra ROS args]
 
 The JSON (rewritten every minute, `complete` false until the end) holds the frames sent,
-answered and counted, the RSS at one minute, its maximum and end, the growth, p50/p99 and
+answered and counted, the RSS (medians, maximum, end, one a minute), the growth, p50/p99 and
 whether each limit held; the exit status is 0 only if all held.
 """
 
@@ -49,10 +49,16 @@ def summary(stream, args, log, started, complete, crashed=None):
 
     lat = np.array(stream.latency_ms)
     rss = stream.rss
-    after_minute = [mib for t, mib in rss if t >= 60.0]
-    rss_1min = after_minute[0] if after_minute else None
     rss_max = max(mib for _, mib in rss) if rss else None
-    growth = (max(after_minute) - rss_1min) / rss_1min if after_minute else None
+    # The node gives freed memory back every 10 s, so RSS is a sawtooth: growth compares the
+    # median of the second minute with that of the last five (of the last minute in short runs).
+    end_t = rss[-1][0] if rss else 0.0
+    tail = 300.0 if end_t >= 600.0 else 60.0
+    second_minute = [mib for t, mib in rss if 60.0 <= t < 120.0]
+    last = [mib for t, mib in rss if t >= max(120.0, end_t - tail)]
+    rss_1min = float(np.median(second_minute)) if second_minute else None
+    rss_last = float(np.median(last)) if last else None
+    growth = (rss_last - rss_1min) / rss_1min if rss_1min and rss_last else None
     c = node_stats(log) or {}
     sent = stream.published
     answered = stream.answered()
@@ -78,7 +84,8 @@ def summary(stream, args, log, started, complete, crashed=None):
             "unaccounted": sent - answered - counted,
         },
         "rss_mib": {
-            "at_1_min": rss_1min,
+            "median_second_minute": rss_1min,
+            "median_last_minutes": rss_last,
             "max": rss_max,
             "end": rss[-1][1] if rss else None,
             "growth_after_1_min": growth,
