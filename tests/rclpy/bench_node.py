@@ -42,7 +42,8 @@ def main():
     rclpy.init()
     node = NodeProcess(*node_args)
     stream = FrameStream(args.rate)
-    client = Client(name="grasp_bench", on_detections=stream.on_detections, out_depth=50)
+    client = Client(name="grasp_bench", on_detections=stream.on_detections, out_depth=50,
+                    keep_outputs=False)
     def trace(t, mib):
         print(f"rss {t:5.1f} s {mib:.0f} MiB", flush=True)
     try:

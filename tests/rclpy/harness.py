@@ -157,7 +157,10 @@ def rectangle_metric(rect, labels, iou_min=0.25, angle_max_deg=30.0):
 class Client:
     """An rclpy node that talks to grasp_node the way a camera driver and a robot would."""
 
-    def __init__(self, name="grasp_test_client", namespace="", on_detections=None, out_depth=10):
+    def __init__(self, name="grasp_test_client", namespace="", on_detections=None, out_depth=10,
+                 keep_outputs=True):
+        """`keep_outputs` False: the other outputs are still subscribed (the node serves them
+        as to a robot) but not kept; a long run would hold every affordance image."""
         self.node = Node(name, namespace=namespace)
         cam_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -171,14 +174,17 @@ class Client:
         self.overlays = []
         self.markers = []
         self.diagnostics = []
+        def kept(items):
+            return items.append if keep_outputs else (lambda _msg: None)
+
         self.subs = [
             self.node.create_subscription(GraspDetections, "grasps",
                                           on_detections or self.detections.append, out_qos),
-            self.node.create_subscription(Image, "affordance", self.affordances.append, out_qos),
-            self.node.create_subscription(PoseStamped, "grasp_pose", self.poses.append, out_qos),
-            self.node.create_subscription(Image, "overlay", self.overlays.append, out_qos),
-            self.node.create_subscription(MarkerArray, "grasp_markers", self.markers.append, out_qos),
-            self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append,
+            self.node.create_subscription(Image, "affordance", kept(self.affordances), out_qos),
+            self.node.create_subscription(PoseStamped, "grasp_pose", kept(self.poses), out_qos),
+            self.node.create_subscription(Image, "overlay", kept(self.overlays), out_qos),
+            self.node.create_subscription(MarkerArray, "grasp_markers", kept(self.markers), out_qos),
+            self.node.create_subscription(DiagnosticArray, "/diagnostics", kept(self.diagnostics),
                                           out_qos),
         ]
 

@@ -127,7 +127,8 @@ def main():
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     node = NodeProcess(*args.node_args)
     stream = FrameStream(args.rate)
-    client = Client(name="grasp_soak", on_detections=stream.on_detections, out_depth=50)
+    client = Client(name="grasp_soak", on_detections=stream.on_detections, out_depth=50,
+                    keep_outputs=False)
 
     minutes_written = [0]
 
