@@ -68,7 +68,8 @@ def main():
                  "camera on all interfaces" if args.camera_all_interfaces else "loopback")
         print(f"published      {sent} frames at {args.rate:.0f} Hz for {args.seconds:.0f} s "
               f"({where})")
-        result = {"published": sent, "answered": len(lat), "colour_only": stream.colour_only}
+        result = {"published": sent, "answered": len(lat), "colour_only": stream.colour_only,
+                  "unanswered": stream.unanswered()}
         c = node_stats(log)
         if c:
             result.update(rgb=c["rgb"], depth=c["depth"], processed=c["processed"],

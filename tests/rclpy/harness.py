@@ -320,6 +320,7 @@ class FrameStream:
         start = time.monotonic()
         next_at, next_rss = start, start
         self.published = 0
+        self.first_ns = None
         while time.monotonic() - start < seconds:
             now = time.monotonic()
             if now >= next_at:
@@ -328,6 +329,7 @@ class FrameStream:
                 for m in self.msgs:
                     m.header.stamp = stamp
                 self.sent[(stamp.sec, stamp.nanosec)] = ns
+                self.first_ns = self.first_ns or ns
                 client.publish_frame(*self.msgs)
                 self.published += 1
                 next_at += self.period
@@ -340,6 +342,10 @@ class FrameStream:
                 next_rss += rss_every
             rclpy.spin_once(client.node, timeout_sec=max(0.0, min(0.005, next_at - time.monotonic())))
         client.spin_for(2.0)
+
+    def unanswered(self):
+        """The frames without an answer, as their index in publishing order."""
+        return sorted(round((ns - self.first_ns) / 1e9 / self.period) for ns in self.sent.values())
 
     def answered(self):
         return len(self.latency_ms)

@@ -22,10 +22,15 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
         result, report = hosts.bench(pairs / 30.0)
     info = describe(result, report)
     assert result["published"] == pairs, info
-    # Every pair reached the node, and every pair it served came back to the camera host.
-    assert result["rgb"] == pairs and result["depth"] == pairs, info
+    # The camera's writers may match the node's readers a moment before the node's readers know
+    # the writers: the first frame or two then go unread (discovery, not the link). Past them
+    # every pair reached the node, and every pair it served came back to the camera host.
+    start = result["unanswered"]
+    assert start == list(range(len(start))) and len(start) <= 3, info
+    streamed = pairs - len(start)
+    assert result["rgb"] == streamed and result["depth"] >= streamed, info
     assert result["unpaired"] == 0 and result["colour_only"] == 0, info
-    assert result["processed"] + result["dropped"] == pairs, info
+    assert result["processed"] + result["dropped"] == streamed, info
     assert result["answered"] == result["processed"], info
     assert result["rcvbuf_errors"] == 0, info
 
