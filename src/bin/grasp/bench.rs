@@ -6,9 +6,11 @@
 use crate::bench_train::{self, TrainSetup};
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use grasp_detector::files::write_atomic;
 use grasp_detector::models::fused::FusedModel;
 use grasp_detector::models::{BackendKind, ModelConfig, ModelKind, Preset, INPUT_CHANNELS};
 use serde::Serialize;
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -99,16 +101,37 @@ pub struct BenchRow {
     pub parameters_folded: usize,
     pub warmup: usize,
     pub warmup_seconds: f64,
+    #[serde(flatten)]
+    pub times: Times,
+    /// The network's config (`ModelConfig`, tagged by `kind`).
+    pub config: ModelConfig,
+}
+
+/// Timed runs in milliseconds, each one in order and their summary (one row's fields in the JSON).
+#[derive(Debug, Serialize)]
+pub struct Times {
     pub runs: usize,
     pub median_ms: f64,
     pub p10_ms: f64,
     pub p90_ms: f64,
     pub mean_ms: f64,
     pub min_ms: f64,
-    /// Every timed run, in order.
     pub samples_ms: Vec<f64>,
-    /// The network's config (`ModelConfig`, tagged by `kind`).
-    pub config: ModelConfig,
+}
+
+impl Times {
+    pub fn of(samples: Vec<f64>) -> Self {
+        let s = summarise(&samples);
+        Self {
+            runs: samples.len(),
+            median_ms: s.median,
+            p10_ms: s.p10,
+            p90_ms: s.p90,
+            mean_ms: s.mean,
+            min_ms: s.min,
+            samples_ms: samples,
+        }
+    }
 }
 
 /// Summary statistics of samples in milliseconds: median, 10th and 90th percentiles, mean, min.
@@ -202,7 +225,6 @@ pub fn measure(
             break;
         }
     }
-    let s = summarise(&samples);
     BenchRow {
         model: kind.name(),
         preset: preset.name(),
@@ -214,13 +236,7 @@ pub fn measure(
         parameters_folded,
         warmup: warm_runs,
         warmup_seconds,
-        runs: samples.len(),
-        median_ms: s.median,
-        p10_ms: s.p10,
-        p90_ms: s.p90,
-        mean_ms: s.mean,
-        min_ms: s.min,
-        samples_ms: samples,
+        times: Times::of(samples),
         config,
     }
 }
@@ -264,21 +280,27 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 row.backend,
                 row.threads,
                 row.input_size,
-                row.median_ms,
-                row.p10_ms,
-                row.p90_ms,
-                row.runs,
+                row.times.median_ms,
+                row.times.p10_ms,
+                row.times.p90_ms,
+                row.times.runs,
                 row.parameters
             );
         }
         rows.push(row);
     }
-    let json = serde_json::to_string_pretty(&rows)?;
+    emit(&args, &rows)
+}
+
+/// The rows as JSON: printed with `--json`, written (atomically) to `--out`.
+fn emit(args: &BenchArgs, rows: &[impl Serialize]) -> Result<()> {
+    let json = serde_json::to_string_pretty(rows)?;
     if args.json {
         println!("{json}");
     }
     if let Some(out) = &args.out {
-        std::fs::write(out, &json).with_context(|| format!("writing {}", out.display()))?;
+        write_atomic(out, |w| w.write_all(json.as_bytes()))
+            .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
 }
@@ -309,24 +331,17 @@ fn run_train(args: &BenchArgs, jobs: &[(ModelKind, Preset)], timing: &Timing) ->
                 row.threads,
                 row.batch_size,
                 row.input_size,
-                row.median_ms,
-                row.p10_ms,
-                row.p90_ms,
-                row.runs,
+                row.times.median_ms,
+                row.times.p10_ms,
+                row.times.p90_ms,
+                row.times.runs,
                 row.initial_loss,
                 row.final_loss,
             );
         }
         rows.push(row);
     }
-    let json = serde_json::to_string_pretty(&rows)?;
-    if args.json {
-        println!("{json}");
-    }
-    if let Some(out) = &args.out {
-        std::fs::write(out, &json).with_context(|| format!("writing {}", out.display()))?;
-    }
-    Ok(())
+    emit(args, &rows)
 }
 
 #[cfg(test)]
@@ -360,9 +375,9 @@ mod tests {
             },
             0,
         );
-        assert_eq!((row.runs, row.warmup), (3, 1));
+        assert_eq!((row.times.runs, row.warmup), (3, 1));
         assert_eq!(row.input_shape, [1, 7, 64, 64]);
-        assert!(row.p10_ms <= row.median_ms && row.median_ms <= row.p90_ms);
+        assert!(row.times.p10_ms <= row.times.median_ms && row.times.median_ms <= row.times.p90_ms);
         assert_eq!(
             row.config,
             ModelConfig::preset(ModelKind::Graspnet, Preset::Tiny)

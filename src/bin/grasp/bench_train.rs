@@ -1,7 +1,7 @@
 //! `grasp bench --train`: the time of one training step (`train::train_step`, what `grasp train`
 //! takes per batch) on a random batch, and, apart from it, the data pipeline's time per batch.
 
-use crate::bench::{summarise, Timing};
+use crate::bench::{Times, Timing};
 use anyhow::{bail, Context, Result};
 use grasp_detector::data::synth::{render_scene, SynthConfig};
 use grasp_detector::geometry::GraspRect;
@@ -29,33 +29,6 @@ pub struct TrainSetup<'a> {
     pub dump: Option<&'a Path>,
     /// Also time the data pipeline on one batch of synthetic frames.
     pub pipeline: bool,
-}
-
-/// Summary of timed samples in milliseconds.
-#[derive(Debug, Serialize)]
-pub struct Times {
-    pub runs: usize,
-    pub median_ms: f64,
-    pub p10_ms: f64,
-    pub p90_ms: f64,
-    pub mean_ms: f64,
-    pub min_ms: f64,
-    pub samples_ms: Vec<f64>,
-}
-
-impl Times {
-    fn of(samples: Vec<f64>) -> Self {
-        let s = summarise(&samples);
-        Self {
-            runs: samples.len(),
-            median_ms: s.median,
-            p10_ms: s.p10,
-            p90_ms: s.p90,
-            mean_ms: s.mean,
-            min_ms: s.min,
-            samples_ms: samples,
-        }
-    }
 }
 
 /// The data pipeline's share, measured on its own (never overlapped with a step).
@@ -94,13 +67,8 @@ pub struct TrainBenchRow {
     pub final_loss: f64,
     pub warmup: usize,
     pub warmup_seconds: f64,
-    pub runs: usize,
-    pub median_ms: f64,
-    pub p10_ms: f64,
-    pub p90_ms: f64,
-    pub mean_ms: f64,
-    pub min_ms: f64,
-    pub samples_ms: Vec<f64>,
+    #[serde(flatten)]
+    pub times: Times,
     pub pipeline: Option<PipelineRow>,
     /// Files written with `--dump` (raw little-endian f32), by name.
     pub dump: Option<Vec<DumpedArray>>,
@@ -393,7 +361,6 @@ pub fn measure(
     if let Some(l) = failed {
         bail!("the loss became {l} on a random batch");
     }
-    let s = summarise(&samples);
     let pipeline = setup.pipeline.then(|| time_pipeline(&config, timing, seed));
     Ok(TrainBenchRow {
         mode: "train",
@@ -411,13 +378,7 @@ pub fn measure(
         final_loss,
         warmup: warm,
         warmup_seconds: timing.warmup_seconds,
-        runs: samples.len(),
-        median_ms: s.median,
-        p10_ms: s.p10,
-        p90_ms: s.p90,
-        mean_ms: s.mean,
-        min_ms: s.min,
-        samples_ms: samples,
+        times: Times::of(samples),
         pipeline,
         dump: dumped,
         config: config.model.clone(),
@@ -463,7 +424,10 @@ mod tests {
                 pipeline: kind == ModelKind::Graspnet,
             };
             let row = measure(kind, Preset::Tiny, &setup, &timing, 1).unwrap();
-            assert_eq!((row.runs, row.warmup, row.samples_ms.len()), (2, 1, 2));
+            assert_eq!(
+                (row.times.runs, row.warmup, row.times.samples_ms.len()),
+                (2, 1, 2)
+            );
             assert_eq!(row.input_shape, [2, 7, 64, 64]);
             assert!(row.initial_loss.is_finite() && row.initial_loss > 0.0);
             assert!(row.final_loss.is_finite());
