@@ -270,12 +270,14 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
         params.bundle_path().display()
     );
 
-    let network = params.dds_network().map_err(|e| RosError::Param {
-        name: "dds_interfaces".into(),
-        reason: e.to_string(),
-    })?;
-    if params.dds_interfaces.iter().any(|s| s == "auto") {
-        let auto = super::network::auto_interface();
+    let auto = params.dds_auto_interface();
+    let network = params
+        .dds_network_with(auto.as_ref())
+        .map_err(|e| RosError::Param {
+            name: "dds_interfaces".into(),
+            reason: e.to_string(),
+        })?;
+    if let Some(auto) = &auto {
         info!("dds_interfaces auto: {} ({})", auto.address, auto.reason);
     }
     let context = dds_context_in(network.as_deref(), enclave)?;

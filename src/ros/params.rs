@@ -397,11 +397,27 @@ impl NodeParams {
     /// The interface addresses for DDS: `None` for all of them. Each address is one more
     /// unicast locator, and a Fast DDS writer sends every sample to each of them.
     pub fn dds_network(&self) -> Result<Option<Vec<std::net::IpAddr>>, ParamError> {
+        self.dds_network_with(self.dds_auto_interface().as_ref())
+    }
+
+    /// `auto`'s interface, looked up once, when `dds_interfaces` names it.
+    pub fn dds_auto_interface(&self) -> Option<super::network::AutoInterface> {
+        self.dds_interfaces
+            .iter()
+            .any(|s| s == "auto")
+            .then(super::network::auto_interface)
+    }
+
+    /// [`Self::dds_network`] with `auto` already looked up (the node logs the same lookup).
+    pub fn dds_network_with(
+        &self,
+        auto: Option<&super::network::AutoInterface>,
+    ) -> Result<Option<Vec<std::net::IpAddr>>, ParamError> {
         let mut out = Vec::new();
         for s in &self.dds_interfaces {
             let ip = match s.as_str() {
                 "all" => return Ok(None),
-                "auto" => super::network::auto_interface().address,
+                "auto" => auto.map_or(std::net::Ipv4Addr::LOCALHOST.into(), |a| a.address),
                 "loopback" | "localhost" => std::net::Ipv4Addr::LOCALHOST.into(),
                 ip => ip.parse().map_err(|_| {
                     bad(
