@@ -112,7 +112,9 @@ def test_diagnostics_report_rates_latency_and_health(start_node, client):
     while time.monotonic() < end:
         client.publish_frame(*make(stamp_of(time.time_ns())))
         client.spin_for(0.1)
-    s = ours(client, lambda s: level(s) == 0 and int(values(s)["processed"]) > 0, 5.0)
+    # From the tenth frame on, the one-second window the rates are counted over is the stream's
+    # (the first status after the camera starts may see a single frame: 0.9 Hz, seen under load).
+    s = ours(client, lambda s: level(s) == 0 and int(values(s)["processed"]) >= 10, 5.0)
     assert s, "no OK status while frames flow: %s" % [
         (level(x), x.message) for a in client.diagnostics for x in a.status]
     v = values(s)
