@@ -75,6 +75,7 @@ fn tiny_run_learns_its_training_set() {
         train: &frames,
         val: None,
         stop_after: None,
+        device: Default::default(),
     };
     let outcome = trainer.run(false, |_| {}).unwrap();
     let h = &outcome.history;
@@ -121,6 +122,7 @@ fn resumed_run_takes_the_same_next_step() {
                 train: &frames,
                 val: Some(&frames),
                 stop_after,
+                device: Default::default(),
             }
             .run(resume, |_| {})
             .unwrap()
@@ -288,6 +290,7 @@ fn a_diverging_run_stops_with_a_clear_error() {
         train: &frames,
         val: None,
         stop_after: None,
+        device: Default::default(),
     }
     .run(false, |_| {})
     .unwrap_err();

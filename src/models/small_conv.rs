@@ -21,7 +21,11 @@ pub fn forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let fits = |size: usize, (before, after): (usize, usize), kernel: usize, dilation: usize| {
         size + before + after > dilation * (kernel - 1)
     };
-    let small = conv.groups == 1 && c <= FLEX_SMALL_IN && o <= FLEX_SMALL_OUT;
+    // Other backends (the GPUs') have their own convolutions for these shapes.
+    let small = conv.groups == 1
+        && c <= FLEX_SMALL_IN
+        && o <= FLEX_SMALL_OUT
+        && x.device() == Device::flex();
     match padding_pairs(conv) {
         Some((rows, cols))
             if small

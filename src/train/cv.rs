@@ -86,6 +86,7 @@ pub fn cross_validate(
                 train: &frames,
                 val: None,
                 stop_after: None,
+                device: Default::default(),
             };
             let outcome = trainer.run(false, |_| {})?;
             let model = outcome.model.expect("a finished run writes model.bpk");

@@ -21,12 +21,14 @@
 mod checkpoint;
 mod config;
 pub mod cv;
+mod device;
 mod frames;
 pub mod loss;
 pub mod plot;
 mod score;
 
 pub use config::{TrainConfig, TrainConfigError};
+pub use device::{DeviceError, TrainDevice};
 pub use frames::{centre_proposals, input_statistics, view_proposal, Frames};
 pub use score::score;
 
@@ -66,6 +68,8 @@ pub enum TrainError {
     },
     #[error("cannot resume from {path}: {reason}")]
     Resume { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Device(#[from] DeviceError),
 }
 
 /// One epoch's figures.
@@ -238,6 +242,8 @@ pub struct Trainer<'a> {
     pub val: Option<&'a Frames>,
     /// Stop after this many epochs in this call (the run can be resumed later).
     pub stop_after: Option<usize>,
+    /// Where the steps run (validation scoring stays on the CPU).
+    pub device: TrainDevice,
 }
 
 /// Where a run ended.
@@ -267,7 +273,7 @@ impl Trainer<'_> {
             ));
         }
         std::fs::create_dir_all(&self.out).map_err(|e| io_err(&self.out, e))?;
-        let device = burn::tensor::Device::flex().autodiff();
+        let device = self.device.burn_device()?.autodiff();
         let (mut bundle, mut optim, mut state) = if resume {
             self.resume_from(&device)?
         } else {

@@ -198,3 +198,8 @@ impl TrainConfigArgs {
         Ok(config)
     }
 }
+
+/// `--device NAME` of `grasp train` and `grasp bench --train`.
+pub fn parse_device(s: &str) -> Result<grasp_detector::train::TrainDevice, String> {
+    s.parse()
+}

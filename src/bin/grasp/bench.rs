@@ -59,9 +59,12 @@ pub struct BenchArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Time one training step (what `grasp train` runs per batch: forward in training mode, the
-    /// loss, backward, the SGD update) on a random batch, on burn-flex with autodiff.
+    /// loss, backward, the SGD update) on a random batch, with autodiff on `--device`.
     #[arg(long)]
     pub train: bool,
+    /// `--train`: where the steps run (`flex`, `ndarray`, `wgpu`, `cuda`; as `grasp train`).
+    #[arg(long, default_value = "flex", value_parser = crate::args::parse_device)]
+    pub device: grasp_detector::train::TrainDevice,
     /// `--train`: images per batch.
     #[arg(long, default_value_t = 8)]
     pub batch_size: usize,
@@ -318,6 +321,7 @@ fn run_train(args: &BenchArgs, jobs: &[(ModelKind, Preset)], timing: &Timing) ->
             recipe: args.recipe.as_deref(),
             dump: dump.as_deref(),
             pipeline: args.pipeline,
+            device: args.device,
         };
         let row = bench_train::measure(kind, preset, &setup, timing, args.seed)?;
         if !args.json {

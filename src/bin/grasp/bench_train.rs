@@ -9,7 +9,7 @@ use grasp_detector::models::{ModelConfig, ModelKind, ModelTensors, Preset, INPUT
 use grasp_detector::preprocess::Augmenter;
 use grasp_detector::train::loss::{self, Targets};
 use grasp_detector::train::{
-    input_statistics, optimizer, prepare_batch, train_step, Batch, Frames, TrainConfig,
+    input_statistics, optimizer, prepare_batch, train_step, Batch, Frames, TrainConfig, TrainDevice,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,6 +29,8 @@ pub struct TrainSetup<'a> {
     pub dump: Option<&'a Path>,
     /// Also time the data pipeline on one batch of synthetic frames.
     pub pipeline: bool,
+    /// Where the steps run.
+    pub device: TrainDevice,
 }
 
 /// The data pipeline's share, measured on its own (never overlapped with a step).
@@ -49,7 +51,7 @@ pub struct TrainBenchRow {
     pub mode: &'static str,
     pub model: &'static str,
     pub preset: &'static str,
-    pub backend: &'static str,
+    pub backend: String,
     pub threads: usize,
     pub input_size: usize,
     pub batch_size: usize,
@@ -311,7 +313,7 @@ pub fn measure(
     seed: u64,
 ) -> Result<TrainBenchRow> {
     let config = training_config(kind, preset, setup)?;
-    let device = burn::tensor::Device::flex().autodiff();
+    let device = setup.device.burn_device()?.autodiff();
     device.seed(seed);
     let model = config.model.init(&device);
     let parameters = model.num_params();
@@ -335,6 +337,7 @@ pub fn measure(
 
     let mut final_loss = f64::NAN;
     let mut failed = None;
+    let mut sync_failed = None;
     let mut slot = Some(model);
     let mut one_step = || {
         let Some(m) = slot.take() else {
@@ -355,18 +358,25 @@ pub fn measure(
             }
             Err(e) => failed = Some(e.0),
         }
+        // A GPU runs the update after the call returns: the step ends when it has run.
+        if let Err(e) = device.sync() {
+            sync_failed = Some(format!("{e:?}"));
+        }
         ms_since(t)
     };
     let (warm, samples) = timed(&mut one_step, timing);
     if let Some(l) = failed {
         bail!("the loss became {l} on a random batch");
     }
+    if let Some(e) = sync_failed {
+        bail!("{}: the device failed: {e}", setup.device.name());
+    }
     let pipeline = setup.pipeline.then(|| time_pipeline(&config, timing, seed));
     Ok(TrainBenchRow {
         mode: "train",
         model: kind.name(),
         preset: preset.name(),
-        backend: "flex-autodiff",
+        backend: format!("{}-autodiff", setup.device.name()),
         threads: rayon::current_num_threads(),
         input_size: side,
         batch_size: batch.len,
@@ -422,6 +432,7 @@ mod tests {
                 recipe: None,
                 dump: Some(&out),
                 pipeline: kind == ModelKind::Graspnet,
+                device: TrainDevice::Flex,
             };
             let row = measure(kind, Preset::Tiny, &setup, &timing, 1).unwrap();
             assert_eq!(

@@ -3,7 +3,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use grasp_detector::data::{open_dataset, part_indices, Part};
 use grasp_detector::eval::test_indices;
-use grasp_detector::train::{Frames, Progress, Trainer};
+use grasp_detector::train::{Frames, Progress, TrainDevice, Trainer};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -24,6 +24,10 @@ pub struct TrainArgs {
     /// Continue from the checkpoint in `--out`.
     #[arg(long)]
     pub resume: bool,
+    /// Where the training steps run: `flex` (CPU), `ndarray` (CPU), `wgpu` or `cuda` (GPU; the
+    /// build needs `--features wgpu` or `--features cuda`).
+    #[arg(long, default_value = "flex", value_parser = crate::args::parse_device)]
+    pub device: TrainDevice,
     /// Hold out one fold of each `--data` set (not Cornell crops) for validation.
     #[command(flatten)]
     pub split: SplitArgs,
@@ -83,6 +87,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         train: &train,
         val: (!val.is_empty()).then_some(&val),
         stop_after: None,
+        device: args.device,
     };
     // Counted in samples, so that the rate shown is samples per second.
     let samples = train.len() as u64;
