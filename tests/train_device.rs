@@ -6,42 +6,11 @@
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
-use grasp_detector::geometry::GraspRect;
 use grasp_detector::models::{
     GraspModel, ModelBundle, ModelConfig, ModelKind, Preset, INPUT_CHANNELS,
 };
 use grasp_detector::preprocess::ChannelStats;
-use grasp_detector::train::{loss, optimizer, train_step, Batch, TrainConfig, TrainDevice};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
-fn batch(config: &TrainConfig, seed: u64) -> Batch {
-    let side = config.model.input_size();
-    let n = config.batch_size;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let input = (0..n * INPUT_CHANNELS * side * side)
-        .map(|_| rng.random_range(-1.0f32..1.0))
-        .collect();
-    let s = side as f64;
-    let rects: Vec<Vec<GraspRect>> = (0..n)
-        .map(|_| {
-            vec![GraspRect::new(
-                rng.random_range(0.3 * s..0.7 * s),
-                rng.random_range(0.3 * s..0.7 * s),
-                0.3 * s,
-                0.1 * s,
-                rng.random_range(-1.5..1.5),
-            )]
-        })
-        .collect();
-    let targets = loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
-    Batch {
-        input,
-        len: n,
-        side,
-        targets,
-    }
-}
+use grasp_detector::train::{optimizer, random_batch, train_step, TrainConfig, TrainDevice};
 
 /// The loss of one step on `device` and the network it leaves, as a bundle's bytes.
 fn one_step(device: TrainDevice, config: &TrainConfig, start: &[u8]) -> (f64, Vec<u8>) {
@@ -49,8 +18,14 @@ fn one_step(device: TrainDevice, config: &TrainConfig, start: &[u8]) -> (f64, Ve
     let mut bundle = ModelBundle::from_bytes(start, "start", None, &device).unwrap();
     let mut optim = optimizer(config);
     let lr = config.learning_rate_at(0);
-    let (model, loss) =
-        train_step(bundle.model, &mut optim, lr, batch(config, 7), &device).unwrap();
+    let (model, loss) = train_step(
+        bundle.model,
+        &mut optim,
+        lr,
+        random_batch(config, 7),
+        &device,
+    )
+    .unwrap();
     bundle.model = model;
     (loss, bundle.to_bytes().unwrap())
 }

@@ -33,6 +33,7 @@ pub use frames::{centre_proposals, input_statistics, view_proposal, Frames};
 pub use score::score;
 
 use crate::data::DataError;
+use crate::geometry::GraspRect;
 use crate::models::{GraspModel, ModelBundle, ModelError, ModelTensors, INPUT_CHANNELS};
 use crate::preprocess::{blank_depth_channels, Augmenter};
 use burn::optim::momentum::MomentumConfig;
@@ -41,7 +42,7 @@ use burn::prelude::*;
 use checkpoint::TrainState;
 use frames::view_warp;
 use rand::seq::SliceRandom;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -156,6 +157,41 @@ pub struct Batch {
     pub len: usize,
     pub side: usize,
     pub targets: loss::Targets,
+}
+
+/// A random batch: inputs uniform in [-1, 1] and targets built by `loss::targets_with` from one
+/// to five random rectangles per image, as `grasp train` builds them from labels (the training
+/// benchmark and the device parity test).
+pub fn random_batch(config: &TrainConfig, seed: u64) -> Batch {
+    let side = config.model.input_size();
+    let n = config.batch_size;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let input: Vec<f32> = (0..n * INPUT_CHANNELS * side * side)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let s = side as f64;
+    let rects: Vec<Vec<GraspRect>> = (0..n)
+        .map(|_| {
+            (0..rng.random_range(1..=5))
+                .map(|_| {
+                    GraspRect::new(
+                        rng.random_range(0.25 * s..0.75 * s),
+                        rng.random_range(0.25 * s..0.75 * s),
+                        rng.random_range(0.1 * s..0.35 * s),
+                        rng.random_range(0.05 * s..0.15 * s),
+                        rng.random_range(-1.5..1.5),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let targets = loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
+    Batch {
+        input,
+        len: n,
+        side,
+        targets,
+    }
 }
 
 /// Batch `b` of `epoch`, built from `frames` at `chunk` as every epoch builds it: each frame

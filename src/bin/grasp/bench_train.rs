@@ -4,15 +4,13 @@
 use crate::bench::{Times, Timing};
 use anyhow::{bail, Context, Result};
 use grasp_detector::data::synth::{render_scene, SynthConfig};
-use grasp_detector::geometry::GraspRect;
 use grasp_detector::models::{ModelConfig, ModelKind, ModelTensors, Preset, INPUT_CHANNELS};
 use grasp_detector::preprocess::Augmenter;
 use grasp_detector::train::loss::{self, Targets};
 use grasp_detector::train::{
-    input_statistics, optimizer, prepare_batch, train_step, Batch, Frames, TrainConfig, TrainDevice,
+    input_statistics, optimizer, prepare_batch, random_batch, train_step, Batch, Frames,
+    TrainConfig, TrainDevice,
 };
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -114,40 +112,6 @@ fn training_config(kind: ModelKind, preset: Preset, setup: &TrainSetup) -> Resul
     config.init_from = None;
     config.validate()?;
     Ok(config)
-}
-
-/// A random batch: inputs uniform in [-1, 1] and targets built by `loss::targets_with` from one
-/// to five random rectangles per image, as `grasp train` builds them from labels.
-fn random_batch(config: &TrainConfig, seed: u64) -> Batch {
-    let side = config.model.input_size();
-    let n = config.batch_size;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let input: Vec<f32> = (0..n * INPUT_CHANNELS * side * side)
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let s = side as f64;
-    let rects: Vec<Vec<GraspRect>> = (0..n)
-        .map(|_| {
-            (0..rng.random_range(1..=5))
-                .map(|_| {
-                    GraspRect::new(
-                        rng.random_range(0.25 * s..0.75 * s),
-                        rng.random_range(0.25 * s..0.75 * s),
-                        rng.random_range(0.1 * s..0.35 * s),
-                        rng.random_range(0.05 * s..0.15 * s),
-                        rng.random_range(-1.5..1.5),
-                    )
-                })
-                .collect()
-        })
-        .collect();
-    let targets = loss::targets_with(&config.model, &rects, config.regression_truths, &mut rng);
-    Batch {
-        input,
-        len: n,
-        side,
-        targets,
-    }
 }
 
 fn write_f32(dir: &Path, name: &str, data: &[f32], shape: Vec<usize>) -> Result<DumpedArray> {
