@@ -21,6 +21,21 @@ pub fn attach_rosout(handle: NodeLoggingHandle) {
 /// and the DDS crates kept quiet. Invalid directives are ignored (with a note on stderr).
 pub fn default_filter(level: Option<&str>) -> tracing_subscriber::EnvFilter {
     let level = level.unwrap_or("info");
+    // ROS's log levels name a logger and a level, nothing more. Span and field filters
+    // (`target[span{field=value}]=level`) compile their values as regular expressions into a DFA,
+    // which a pattern of a few hundred bytes blew up to over ten seconds (found by fuzzing
+    // `ros_args`); such directives are dropped here (RUST_LOG still takes the full syntax).
+    let level: String = level
+        .split(',')
+        .filter(|d| {
+            let plain = !d.contains(['[', ']', '{', '}']);
+            if !plain {
+                eprintln!("--log-level: `{d}` ignored (span and field filters: use RUST_LOG)");
+            }
+            plain
+        })
+        .collect::<Vec<_>>()
+        .join(",");
     tracing_subscriber::EnvFilter::new(format!(
         "{level},ros2_client=warn,ros2_client::rosout=off,rustdds=error,rustdds::network::udp_listener=off"
     ))
@@ -74,5 +89,23 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
             meta.module_path().unwrap_or_default(),
             meta.line().unwrap_or_default(),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn span_and_field_filters_in_the_log_level_are_dropped_not_compiled() {
+        // The fuzzer's input (fuzz/corpus/ros_args/timeout-a1ed0757...): over ten seconds before.
+        let pattern = format!(
+            "grasp_detector=trace,rustdds[qpan{{x=1edetect{}ortetor:dfccccccccpims:}}]=warn",
+            ".".repeat(70)
+        );
+        let text = default_filter(Some(&pattern)).to_string();
+        assert!(text.contains("grasp_detector=trace"), "{text}");
+        assert!(!text.contains("qpan"), "{text}");
+        assert!(default_filter(Some("debug")).to_string().contains("debug"));
     }
 }
