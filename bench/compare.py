@@ -718,16 +718,7 @@ def main_train(a, info):
                 print_train_row(row, first=len(rows) == 1)
     info["loadavg_after"] = os.getloadavg()
     result = {"mode": "train", "conditions": info, "rows": rows}
-    if a.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(f"conditions: {json.dumps(info)}")
-    if a.out:
-        Path(a.out).write_text(json.dumps(result, indent=2))
-    if failures:
-        print(f"error: {failures} check(s) failed (parameter count or loss port)", file=sys.stderr)
-        return 1
-    return 0
+    return emit(result, a, failures, "check(s) failed (parameter count or loss port)")
 
 
 def print_train_row(r, first):
@@ -847,7 +838,31 @@ def profile_layers(a):
                   f"{ksp:>9} {r['mmacs']:>7.1f} {r['ours_ms']:>8.2f} {r['torch_ms']:>8.2f} "
                   f"{r['ours_ms'] / max(r['torch_ms'], 1e-9):>10.1f} {gf:>9.1f}")
     if a.out:
-        Path(a.out).write_text(json.dumps(result, indent=2))
+        write_json(a.out, result)
+    return 0
+
+
+def write_json(path, data):
+    """Atomically, as every file the tools write: a reader never sees half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def emit(result, a, failures, failure_text):
+    """Prints the result (JSON, or its conditions after the table), writes `--out`, and gives the
+    exit status: 1 when `failures` checks failed."""
+    if a.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"conditions: {json.dumps(result['conditions'])}")
+    if a.out:
+        write_json(a.out, result)
+    if failures:
+        print(f"error: {failures} {failure_text}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -990,16 +1005,7 @@ def main(argv=None):
                   f"{r['torch']['min_ms']:>9.1f} {r['ort']['min_ms']:>8.1f} "
                   f"{r['ours']['min_ms'] / r['ort']['min_ms']:>8.2f}")
     result = {"conditions": info, "rows": rows}
-    if a.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(f"conditions: {json.dumps(info)}")
-    if a.out:
-        Path(a.out).write_text(json.dumps(result, indent=2))
-    if failures:
-        print(f"error: {failures} network(s) differ in parameter count from ours", file=sys.stderr)
-        return 1
-    return 0
+    return emit(result, a, failures, "network(s) differ in parameter count from ours")
 
 
 def print_row(r, check_only, first):
