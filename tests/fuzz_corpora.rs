@@ -10,6 +10,7 @@ use grasp_detector::models::{
     BackendKind, ModelBundle, ModelConfig, ModelKind, Preset, INPUT_CHANNELS,
 };
 use grasp_detector::preprocess::ChannelStats;
+use grasp_detector::ros::compressed;
 use grasp_detector::ros::msgs::{
     CameraInfo, CompressedImage, DetectGraspsRequest, Header, Image, RegionOfInterest, Time,
 };
@@ -178,15 +179,6 @@ fn camera_info(w: u32, h: u32) -> CameraInfo {
     }
 }
 
-/// The compressedDepth payload: format (int32) and two quantisation floats, then the png.
-fn compressed_depth(a: f32, b: f32, png: Vec<u8>) -> Vec<u8> {
-    let mut out = 0i32.to_le_bytes().to_vec();
-    out.extend(a.to_le_bytes());
-    out.extend(b.to_le_bytes());
-    out.extend(png);
-    out
-}
-
 /// The fields `fuzzing::image_to_frame` reads, for one image: encoding index, size (with its
 /// shift byte), step padding, byte order, then the data.
 fn image_fields(encoding: u8, size: Option<(u16, u16)>, bpp: usize, data: &[u8]) -> Vec<u8> {
@@ -353,13 +345,13 @@ fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
             "png_16uc1",
             1 | 0x20,
             png(&rgb),
-            compressed_depth(0.0, 0.0, depth_png.clone()),
+            compressed::depth_data(0.0, 0.0, &depth_png),
         ),
         (
             "jpeg_32fc1",
             0x04 | 0x20,
             jpeg(&rgb),
-            compressed_depth(10100.0, -1009.0, depth_png.clone()),
+            compressed::depth_data(10100.0, -1009.0, &depth_png),
         ),
     ] {
         let mut bytes = vec![pick];
@@ -380,7 +372,7 @@ fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     let compressed_depth_msg = CompressedImage {
         header: rgb_msg.header.clone(),
         format: "16UC1; compressedDepth png".into(),
-        data: ByteBuf::from(compressed_depth(0.0, 0.0, depth_png)),
+        data: ByteBuf::from(compressed::depth_data(0.0, 0.0, &depth_png)),
     };
     let request = DetectGraspsRequest {
         rgb: rgb_msg.clone(),

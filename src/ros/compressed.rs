@@ -78,6 +78,18 @@ pub fn depth_message(msg: &CompressedImage) -> DepthMessage {
     }
 }
 
+/// The `data` of a compressedDepth message as compressed_depth_image_transport writes it: the
+/// 12-byte header (format word, then the two quantisation floats `depth_image` reads) and the
+/// png. The inverse of what the node reads, for the tests and the fuzz seeds.
+pub fn depth_data(quant_a: f32, quant_b: f32, png: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(DEPTH_HEADER + png.len());
+    out.extend(0i32.to_le_bytes());
+    out.extend(quant_a.to_le_bytes());
+    out.extend(quant_b.to_le_bytes());
+    out.extend_from_slice(png);
+    out
+}
+
 fn depth_image(msg: &CompressedImage) -> Result<DepthImage, InputError> {
     const TOPIC: &str = "depth/image/compressedDepth";
     let fail = |reason: &str| InputError::Compressed {
@@ -157,14 +169,6 @@ mod tests {
         }
     }
 
-    fn depth_payload(a: f32, b: f32, png: Vec<u8>) -> Vec<u8> {
-        let mut out = 0i32.to_le_bytes().to_vec();
-        out.extend(a.to_le_bytes());
-        out.extend(b.to_le_bytes());
-        out.extend(png);
-        out
-    }
-
     #[test]
     fn colour_png_comes_back_as_rgb8() {
         let img = RgbImage::from_fn(5, 3, |x, y| image::Rgb([x as u8 * 40, y as u8 * 80, 7]));
@@ -181,7 +185,7 @@ mod tests {
         let mm = ImageBuffer::<Luma<u16>, _>::from_raw(3, 1, vec![0u16, 750, 1234]).unwrap();
         let d = depth_image(&compressed(
             "16UC1; compressedDepth png",
-            depth_payload(0.0, 0.0, png(&mm)),
+            depth_data(0.0, 0.0, &png(&mm)),
         ))
         .unwrap();
         assert!(d.as_raw()[0].is_nan());
@@ -197,7 +201,7 @@ mod tests {
         let q = ImageBuffer::<Luma<u16>, _>::from_raw(4, 1, stored).unwrap();
         let d = depth_image(&compressed(
             "32FC1; compressedDepth png",
-            depth_payload(a, b, png(&q)),
+            depth_data(a, b, &png(&q)),
         ))
         .unwrap();
         assert!(d.as_raw()[0].is_nan());
@@ -210,7 +214,7 @@ mod tests {
     #[test]
     fn truncated_corrupt_or_foreign_payloads_are_refused() {
         let mm = ImageBuffer::<Luma<u16>, _>::from_raw(4, 4, vec![900u16; 16]).unwrap();
-        let good = depth_payload(0.0, 0.0, png(&mm));
+        let good = depth_data(0.0, 0.0, &png(&mm));
         let cut = good[..good.len() - 10].to_vec();
         for (format, data) in [
             ("16UC1; compressedDepth png", cut),
@@ -233,7 +237,7 @@ mod tests {
         let grey = ImageBuffer::<Luma<u8>, _>::from_raw(2, 2, vec![1u8; 4]).unwrap();
         let e = depth_image(&compressed(
             "16UC1; compressedDepth png",
-            depth_payload(0.0, 0.0, png(&grey)),
+            depth_data(0.0, 0.0, &png(&grey)),
         ))
         .unwrap_err();
         assert!(e.to_string().contains("16-bit"), "{e}");
