@@ -338,7 +338,8 @@ impl NodeParams {
         if self.qos_depth == 0 {
             return Err(bad("qos_depth", "`qos_depth` must be at least 1".into()));
         }
-        self.dds_network()?;
+        // The names and addresses only: what `auto` resolves to is looked up once, at start-up.
+        self.dds_network_with(None)?;
         Ok(())
     }
 
@@ -408,7 +409,8 @@ impl NodeParams {
             .then(super::network::auto_interface)
     }
 
-    /// [`Self::dds_network`] with `auto` already looked up (the node logs the same lookup).
+    /// [`Self::dds_network`] with `auto` already looked up (the node logs the same lookup); with
+    /// `None`, `auto` stands for loopback (validation checks the names, not the routes).
     pub fn dds_network_with(
         &self,
         auto: Option<&super::network::AutoInterface>,
