@@ -16,7 +16,6 @@ the counts.
 """
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -42,7 +41,8 @@ def main():
     os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(HERE / profile)
     import numpy as np
     import rclpy
-    from harness import Client, FrameStream, NodeProcess, node_detection_ms, node_stats
+    from harness import (Client, FrameStream, NodeProcess, node_detection_ms, node_stats,
+                         write_json)
 
     node_args = list(args.node_args)
     if args.all_interfaces and not any(a.startswith("dds_interfaces:=") for a in node_args):
@@ -88,7 +88,7 @@ def main():
         if split:
             print(f"  per stage    {split} ms")
         if args.json:
-            Path(args.json).write_text(json.dumps(result))
+            write_json(args.json, result)
         if rss:
             print(f"node RSS       start {rss[0]:.0f} MiB, max {max(rss):.0f} MiB, end {rss[-1]:.0f} MiB")
     finally:

@@ -2,6 +2,7 @@
 publishes frames and collects what comes back, Cornell frames, the rectangle metric, and the
 benchmark and soak's frame stream, node statistics and RSS."""
 
+import json
 import math
 import os
 import re
@@ -36,6 +37,16 @@ def node_binary():
         return os.environ["GRASP_NODE_BIN"]
     target = os.environ.get("CARGO_TARGET_DIR", str(REPO / "target"))
     return str(Path(target) / "debug" / "grasp_node")
+
+
+def write_json(path, data):
+    """Atomically, as every file the tools write: a reader never sees half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
 
 
 class NodeProcess:

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,16 +30,6 @@ GROWTH_LIMIT = 0.05
 P99_OVER_P50_LIMIT = 2.0
 # A frame may be in the one-frame slot when the node stops: counted by no counter.
 IN_SLOT = 1
-
-
-def write_json(path, data):
-    """Atomically: a reader never sees half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
 
 
 def summary(stream, args, log, started, complete, crashed=None):
@@ -121,7 +110,7 @@ def main():
     os.environ.setdefault("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
     os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(HERE / "fastdds_loopback.xml")
     import rclpy
-    from harness import Client, FrameStream, NodeProcess
+    from harness import Client, FrameStream, NodeProcess, write_json
 
     rclpy.init()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
