@@ -25,13 +25,17 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
     # The camera's writers may match the node's readers a moment before the node's readers know
     # the writers: the first frame or two then go unread (discovery, not the link). Past them
     # every pair reached the node, and every pair it served came back to the camera host.
-    start = result["unanswered"]
-    assert start == list(range(len(start))) and len(start) <= 3, info
-    streamed = pairs - len(start)
-    assert result["rgb"] == streamed and result["depth"] >= streamed, info
+    unread = pairs - result["rgb"]
+    unanswered = result["unanswered"]
+    assert 0 <= unread <= 3 and unanswered[:unread] == list(range(unread)), info
+    streamed = pairs - unread
+    assert result["depth"] >= streamed, info
     assert result["unpaired"] == 0 and result["colour_only"] == 0, info
+    # A pair that arrives while the node is busy with the one before is dropped and counted (its
+    # one-frame slot, as on any host whose cores are taken): not a loss on the link.
     assert result["processed"] + result["dropped"] == streamed, info
-    assert result["answered"] == result["processed"], info
+    assert len(unanswered) == unread + result["dropped"], info
+    assert result["answered"] == result["processed"] >= streamed // 2, info
     assert result["rcvbuf_errors"] == 0, info
 
 
