@@ -211,14 +211,17 @@ class Client:
             rclpy.spin_once(self.node, timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
 
     def wait_matched(self, node_proc=None, timeout=60.0):
-        """Until the node's subscriptions match our publishers and its publishers our
-        subscriptions (DDS discovery), or the node died."""
+        """Until the node's subscriptions match our publishers and each of its output
+        publishers our subscription (DDS discovery matches every topic on its own, and a
+        reliable volatile message sent before its topic matched never arrives), or the node
+        died."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if node_proc is not None and not node_proc.alive():
                 raise AssertionError("grasp_node exited:\n" + node_proc.output())
             pubs_ok = all(p.get_subscription_count() > 0 for p in (self.rgb, self.depth, self.info))
-            subs_ok = self.subs[0].get_publisher_count() > 0 and self.subs[1].get_publisher_count() > 0
+            # /diagnostics (the last) is matched by any node's diagnostics, not only ours.
+            subs_ok = all(s.get_publisher_count() > 0 for s in self.subs[:-1])
             if pubs_ok and subs_ok:
                 return
             rclpy.spin_once(self.node, timeout_sec=0.05)
