@@ -17,7 +17,7 @@ grasp_detector:
     backend: fused
 
     # Proposals: center (Cornell-style square crop at the centre), full (the whole frame) or
-    # depth_segment (objects standing on the fitted table plane, one square crop each).
+    # depth_segment (objects standing on the table fitted to the depth, one square crop each).
     proposal_mode: center
     # Side of the centre crop in pixels of a 640x480 frame (scaled with the width); also the
     # smallest depth_segment crop, so objects keep the scale the network was trained at.

@@ -1,6 +1,6 @@
-//! The shipped models in `weights/`: each one, run as the detector runs it (centre proposal, no
-//! labels), finds a grasp on both real Cornell frames that passes the rectangle metric against the
-//! hand labels. This is the check that the committed weights work on real data; a known failure
+//! The shipped models in `weights/`: each one, run as the detector runs it (centre proposal, and
+//! objects segmented in the depth; no labels), finds a grasp on both real Cornell frames that
+//! passes the rectangle metric against the hand labels. This is the check that the committed weights work on real data; a known failure
 //! would be listed here and in the README (there is none).
 
 /// (network, frame) pairs whose top grasp is known to miss, as the README states.
@@ -54,20 +54,27 @@ fn shipped_models_grasp_the_real_frames() {
         total_bytes += std::fs::metadata(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .len();
-        // The centre proposal the models were trained with (as `grasp detect` runs by default).
-        let report = shipped_report(kind, ProposalMode::Center, data.as_ref(), &indices);
-        for image in &report.images {
-            let known = KNOWN_FAILURES.contains(&(kind.name(), image.name.as_str()));
-            assert!(
-                image.prediction.is_some(),
-                "{kind}: no grasp on {}",
-                image.name
-            );
-            if !image.success && !known {
-                failures.push(format!(
-                    "{kind}: {} top grasp {:?}, best IoU {:.3}",
-                    image.name, image.prediction, image.best_iou
-                ));
+        // The centre proposal the models were trained with (as `grasp detect` runs by default),
+        // and the object found in the real sensor's depth.
+        for mode in [ProposalMode::Center, ProposalMode::DepthSegment] {
+            let report = shipped_report(kind, mode, data.as_ref(), &indices);
+            for image in &report.images {
+                let known = KNOWN_FAILURES.contains(&(kind.name(), image.name.as_str()));
+                assert!(
+                    image.prediction.is_some(),
+                    "{kind} ({}): no grasp on {}",
+                    mode.name(),
+                    image.name
+                );
+                if !image.success && !known {
+                    failures.push(format!(
+                        "{kind} ({}): {} top grasp {:?}, best IoU {:.3}",
+                        mode.name(),
+                        image.name,
+                        image.prediction,
+                        image.best_iou
+                    ));
+                }
             }
         }
     }

@@ -1,13 +1,18 @@
 //! Objects standing on a table, found in the depth alone.
 //!
 //! A plane seen by a pinhole camera has an inverse depth that is linear in the pixel coordinates
-//! (`1/z = a u + b v + c`), so the supporting plane is fitted by RANSAC in (u, v, 1/z) without
-//! intrinsics. Pixels nearer than the plane by `min_height` form the object mask; its connected
-//! regions, largest first, are the objects.
+//! (`1/z = a u + b v + c`), so the support is fitted by RANSAC in (u, v, 1/z) without
+//! intrinsics, then refitted with quadratic terms, which take up the bow of a real sensor's
+//! table. Pixels nearer than the support by `min_height` form the object mask; its connected
+//! regions, largest first, are the objects. The dominant surface may be the floor under a table:
+//! a region too large to be one object is fitted again on its own, and where it is itself a
+//! surface (a table top, a wall) the objects are what stands on it, or nothing. Regions too
+//! large for one crop are dropped, and objects cut by the frame's edge are proposed only when
+//! none is seen whole.
 
 use super::ProposalError;
 use crate::frame::DepthImage;
-use image::{GrayImage, Luma};
+use image::{GrayImage, ImageBuffer, Luma};
 use imageproc::region_labelling::{connected_components, Connectivity};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,16 +23,21 @@ use serde::{Deserialize, Serialize};
 pub struct SegmentConfig {
     /// Most objects (crops) per frame, largest first.
     pub max_objects: usize,
-    /// Height above the plane (metres) from which a pixel belongs to an object.
+    /// Height above the support (metres) from which a pixel belongs to an object.
     pub min_height: f64,
     /// Smallest object, as a fraction of the frame's pixels.
     pub min_area: f64,
     /// Margin around an object's box, as a fraction of its side on each side.
     pub margin: f64,
-    /// RANSAC rounds of the plane fit.
+    /// RANSAC rounds of the support fit.
     pub ransac_iterations: usize,
-    /// Plane inlier band (metres).
+    /// Support inlier band (metres).
     pub plane_tolerance: f64,
+    /// A region of at least this fraction of the frame's pixels is checked for being a support
+    /// (table top, wall) rather than an object; 1 never checks.
+    pub support_area: f64,
+    /// Largest object: the longer side of its box as a fraction of the frame's shorter side.
+    pub max_size: f64,
 }
 
 impl Default for SegmentConfig {
@@ -35,10 +45,12 @@ impl Default for SegmentConfig {
         Self {
             max_objects: 4,
             min_height: 0.012,
-            min_area: 0.0015,
+            min_area: 0.0005,
             margin: 0.15,
             ransac_iterations: 200,
             plane_tolerance: 0.006,
+            support_area: SUPPORT_AREA,
+            max_size: 0.9,
         }
     }
 }
@@ -61,6 +73,14 @@ impl SegmentConfig {
                 value: self.min_area,
             });
         }
+        if !(self.support_area.is_finite() && self.support_area > 0.0 && self.support_area <= 1.0) {
+            return Err(ProposalError::OutOfRange {
+                name: "support_area",
+                range: "(0, 1]",
+                value: self.support_area,
+            });
+        }
+        positive("max_size", self.max_size)?;
         if !(self.margin.is_finite() && (0.0..=2.0).contains(&self.margin)) {
             return Err(ProposalError::OutOfRange {
                 name: "margin",
@@ -86,132 +106,277 @@ pub struct SegmentedObject {
     pub area: usize,
 }
 
-/// Inverse-depth plane `1/z = a u + b v + c`.
+/// The support's inverse depth, `1/z = c0 + c1 s + c2 t + c3 s² + c4 t² + c5 s t` with
+/// `(s, t) = (u, v) / scale`. A plane seen by a pinhole camera has the quadratic terms 0; they
+/// take up the bowl a real sensor's depth (or a range image converted with the wrong focal
+/// length) bends a flat table into.
 #[derive(Debug, Clone, Copy)]
-struct Plane([f64; 3]);
+struct Surface {
+    c: [f64; 6],
+    scale: f64,
+}
 
-impl Plane {
-    fn through(p: [[f64; 3]; 3]) -> Option<Self> {
-        // Solve [u v 1] [a b c]^T = w for the three samples.
-        let m = nalgebra::Matrix3::new(
-            p[0][0], p[0][1], 1.0, p[1][0], p[1][1], 1.0, p[2][0], p[2][1], 1.0,
-        );
-        let w = nalgebra::Vector3::new(p[0][2], p[1][2], p[2][2]);
+impl Surface {
+    fn terms(s: f64, t: f64) -> [f64; 6] {
+        [1.0, s, t, s * s, t * t, s * t]
+    }
+
+    /// The plane through three samples.
+    fn plane_through(p: [&Sample; 3], scale: f64) -> Option<Self> {
+        let m = nalgebra::Matrix3::from_fn(|i, j| Self::terms(p[i].s, p[i].t)[j]);
+        let w = nalgebra::Vector3::new(p[0].w, p[1].w, p[2].w);
         let x = m.lu().solve(&w)?;
-        x.iter()
-            .all(|v| v.is_finite())
-            .then(|| Self([x[0], x[1], x[2]]))
+        x.iter().all(|v| v.is_finite()).then_some(Self {
+            c: [x[0], x[1], x[2], 0.0, 0.0, 0.0],
+            scale,
+        })
+    }
+
+    /// Least squares over `samples`: the quadratic surface where they are enough for it.
+    fn fit<'a>(samples: impl Iterator<Item = &'a Sample>, scale: f64) -> Option<Self> {
+        let mut ata = nalgebra::Matrix6::<f64>::zeros();
+        let mut atb = nalgebra::Vector6::<f64>::zeros();
+        let mut n = 0;
+        for q in samples {
+            let r = nalgebra::Vector6::from(Self::terms(q.s, q.t));
+            ata += r * r.transpose();
+            atb += r * q.w;
+            n += 1;
+        }
+        if n < 24 {
+            return None;
+        }
+        let x = ata.lu().solve(&atb)?;
+        x.iter().all(|v| v.is_finite()).then_some(Self {
+            c: [x[0], x[1], x[2], x[3], x[4], x[5]],
+            scale,
+        })
+    }
+
+    fn inverse(&self, s: f64, t: f64) -> f64 {
+        let c = &self.c;
+        c[0] + s * (c[1] + c[3] * s + c[5] * t) + t * (c[2] + c[4] * t)
     }
 
     fn depth_at(&self, u: f64, v: f64) -> f64 {
-        1.0 / (self.0[0] * u + self.0[1] * v + self.0[2])
+        1.0 / self.inverse(u / self.scale, v / self.scale)
+    }
+
+    /// Whether `q` lies within `band` metres of the surface (to first order: a depth error dz is
+    /// an inverse-depth error w² dz).
+    fn holds(&self, q: &Sample, band: f64) -> bool {
+        (self.inverse(q.s, q.t) - q.w).abs() < band * q.w * q.w
     }
 }
 
-/// Least-squares refit over the inliers.
-fn refit(samples: &[[f64; 3]]) -> Option<Plane> {
-    let mut ata = nalgebra::Matrix3::<f64>::zeros();
-    let mut atb = nalgebra::Vector3::<f64>::zeros();
-    for s in samples {
-        let r = nalgebra::Vector3::new(s[0], s[1], 1.0);
-        ata += r * r.transpose();
-        atb += r * s[2];
-    }
-    let x = ata.lu().solve(&atb)?;
-    x.iter()
-        .all(|v| v.is_finite())
-        .then(|| Plane([x[0], x[1], x[2]]))
+/// One depth sample of a fit: normalised pixel coordinates and inverse depth.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    s: f64,
+    t: f64,
+    w: f64,
 }
 
-fn fit_plane(depth: &DepthImage, config: &SegmentConfig) -> Option<Plane> {
-    let (w, h) = depth.dimensions();
-    // A sparse grid keeps the fit cheap: ~5000 samples of a 640x480 frame.
-    let stride = ((f64::from(w) * f64::from(h) / 5000.0).sqrt().floor() as u32).max(1);
+/// RANSAC scores each candidate plane on at most this many samples.
+const RANSAC_SAMPLES: usize = 1500;
+
+/// The first, wide inlier band (metres): a bowed real table still falls inside it; the
+/// quadratic refits then narrow it to `plane_tolerance`.
+const COARSE_BAND: f64 = 0.025;
+
+/// A region this large (fraction of the frame) is checked for being a support, by default.
+const SUPPORT_AREA: f64 = 0.2;
+/// A region is a support when its own surface holds this share of its depth samples.
+const SUPPORT_INLIERS: f64 = 0.5;
+
+/// A pixel rectangle `[x0, y0, x1, y1)` of the frame.
+type Bounds = [u32; 4];
+
+/// The support surface of the pixels in `bounds` that `keep`, and the share of them within
+/// `plane_tolerance` of it: RANSAC of a plane in a wide band, then quadratic refits in
+/// narrowing bands.
+fn fit_support(
+    depth: &DepthImage,
+    config: &SegmentConfig,
+    bounds: Bounds,
+    keep: impl Fn(u32, u32) -> bool,
+) -> Option<(Surface, f64)> {
+    let [x0, y0, x1, y1] = bounds;
+    // A sparse grid keeps the fit cheap: ~5000 samples of a whole 640x480 frame.
+    let area = f64::from(x1 - x0) * f64::from(y1 - y0);
+    let stride = ((area / 5000.0).sqrt().floor() as usize).max(1);
+    let scale = f64::from(depth.width().max(depth.height()));
     let mut samples = Vec::new();
-    for v in (0..h).step_by(stride as usize) {
-        for u in (0..w).step_by(stride as usize) {
+    for v in (y0..y1).step_by(stride) {
+        for u in (x0..x1).step_by(stride) {
             let z = f64::from(depth.get_pixel(u, v).0[0]);
-            if z.is_finite() && z > 0.0 {
-                samples.push([f64::from(u), f64::from(v), 1.0 / z]);
+            if keep(u, v) && z.is_finite() && z > 0.0 {
+                samples.push(Sample {
+                    s: f64::from(u) / scale,
+                    t: f64::from(v) / scale,
+                    w: 1.0 / z,
+                });
             }
         }
     }
     if samples.len() < 3 {
         return None;
     }
-    let inliers = |p: &Plane| {
-        samples
-            .iter()
-            .filter(|s| {
-                let z = 1.0 / s[2];
-                (p.depth_at(s[0], s[1]) - z).abs() < config.plane_tolerance
-            })
-            .count()
-    };
+    let count =
+        |p: &Surface, of: &[Sample], band: f64| of.iter().filter(|q| p.holds(q, band)).count();
+    let scored: Vec<Sample> = samples
+        .iter()
+        .step_by(samples.len().div_ceil(RANSAC_SAMPLES))
+        .copied()
+        .collect();
+    let tolerance = config.plane_tolerance;
+    let coarse = tolerance.max(COARSE_BAND);
     // Seeded: the same frame always gives the same proposals.
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed);
-    let mut best: Option<(Plane, usize)> = None;
+    let mut best: Option<(Surface, usize)> = None;
     for _ in 0..config.ransac_iterations {
-        let pick = [0; 3].map(|_| samples[rng.random_range(0..samples.len())]);
-        let Some(p) = Plane::through(pick) else {
+        let pick = [0; 3].map(|_| &samples[rng.random_range(0..samples.len())]);
+        let Some(p) = Surface::plane_through(pick, scale) else {
             continue;
         };
-        let n = inliers(&p);
+        let n = count(&p, &scored, coarse);
         if best.is_none_or(|(_, m)| n > m) {
             best = Some((p, n));
         }
     }
-    let (plane, _) = best?;
-    let kept: Vec<[f64; 3]> = samples
-        .iter()
-        .copied()
-        .filter(|s| (plane.depth_at(s[0], s[1]) - 1.0 / s[2]).abs() < config.plane_tolerance)
-        .collect();
-    refit(&kept).or(Some(plane))
+    let (mut surface, _) = best?;
+    for band in [coarse, (2.0 * tolerance).min(coarse), tolerance] {
+        let kept = samples.iter().filter(|q| surface.holds(q, band));
+        if let Some(refit) = Surface::fit(kept, scale) {
+            surface = refit;
+        }
+    }
+    let share = count(&surface, &samples, tolerance) as f64 / samples.len() as f64;
+    Some((surface, share))
 }
 
-/// The objects standing on the dominant plane of `depth`, largest first, at most
-/// `config.max_objects`. Empty when no plane can be fitted or nothing stands on it.
-pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<SegmentedObject> {
-    let Some(plane) = fit_plane(depth, config) else {
-        return Vec::new();
-    };
-    let (w, h) = depth.dimensions();
-    let mask = GrayImage::from_fn(w, h, |u, v| {
+/// A connected region of object pixels: its label, inclusive pixel box and area.
+#[derive(Debug, Clone, Copy)]
+struct Region {
+    label: u32,
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+    area: usize,
+}
+
+impl Region {
+    fn bounds(&self) -> Bounds {
+        [self.x0, self.y0, self.x1 + 1, self.y1 + 1]
+    }
+
+    fn object(&self) -> SegmentedObject {
+        SegmentedObject {
+            center: [
+                f64::from(self.x0 + self.x1) / 2.0,
+                f64::from(self.y0 + self.y1) / 2.0,
+            ],
+            size: f64::from((self.x1 - self.x0 + 1).max(self.y1 - self.y0 + 1)),
+            area: self.area,
+        }
+    }
+}
+
+/// The connected regions of the pixels in `bounds` that `keep` and stand `min_height` or more in
+/// front of `support`, with their label image (covering `bounds`, 0 where no region is).
+fn regions_above(
+    depth: &DepthImage,
+    support: &Surface,
+    config: &SegmentConfig,
+    bounds: Bounds,
+    keep: impl Fn(u32, u32) -> bool,
+) -> (ImageBuffer<Luma<u32>, Vec<u32>>, Vec<Region>) {
+    let [x0, y0, x1, y1] = bounds;
+    let mask = GrayImage::from_fn(x1 - x0, y1 - y0, |i, j| {
+        let (u, v) = (x0 + i, y0 + j);
         let z = f64::from(depth.get_pixel(u, v).0[0]);
-        let table = plane.depth_at(f64::from(u), f64::from(v));
-        let above = z.is_finite() && z > 0.0 && table.is_finite() && table - z > config.min_height;
+        let table = support.depth_at(f64::from(u), f64::from(v));
+        let above = keep(u, v)
+            && z.is_finite()
+            && z > 0.0
+            && table.is_finite()
+            && table - z > config.min_height;
         Luma([u8::from(above) * 255])
     });
     // Opening removes speckle and thin edge artefacts before labelling.
     let mask = imageproc::morphology::open(&mask, imageproc::distance_transform::Norm::LInf, 2);
     let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
-    let mut boxes: Vec<[u32; 5]> = Vec::new(); // x0, y0, x1, y1, area per label
-    for (x, y, l) in labels.enumerate_pixels() {
-        let l = l.0[0] as usize;
-        if l == 0 {
+    let mut regions: Vec<Region> = Vec::new();
+    for (i, j, l) in labels.enumerate_pixels() {
+        let label = l.0[0];
+        if label == 0 {
             continue;
         }
-        if boxes.len() < l {
-            boxes.resize(l, [u32::MAX, u32::MAX, 0, 0, 0]);
+        let (u, v) = (x0 + i, y0 + j);
+        let at = label as usize - 1;
+        if regions.len() <= at {
+            regions.resize(
+                at + 1,
+                Region {
+                    label: 0,
+                    x0: u32::MAX,
+                    y0: u32::MAX,
+                    x1: 0,
+                    y1: 0,
+                    area: 0,
+                },
+            );
         }
-        let b = &mut boxes[l - 1];
-        b[0] = b[0].min(x);
-        b[1] = b[1].min(y);
-        b[2] = b[2].max(x);
-        b[3] = b[3].max(y);
-        b[4] += 1;
+        let r = &mut regions[at];
+        r.label = label;
+        r.x0 = r.x0.min(u);
+        r.y0 = r.y0.min(v);
+        r.x1 = r.x1.max(u);
+        r.y1 = r.y1.max(v);
+        r.area += 1;
     }
-    let min_area = (config.min_area * f64::from(w) * f64::from(h)).ceil() as u32;
-    let mut objects: Vec<SegmentedObject> = boxes
-        .iter()
-        .filter(|b| b[4] > 0 && b[4] >= min_area)
-        .map(|b| SegmentedObject {
-            center: [f64::from(b[0] + b[2]) / 2.0, f64::from(b[1] + b[3]) / 2.0],
-            size: f64::from((b[2] - b[0] + 1).max(b[3] - b[1] + 1)),
-            area: b[4] as usize,
-        })
-        .collect();
+    regions.retain(|r| r.area > 0);
+    (labels, regions)
+}
+
+/// The objects standing on the dominant surface of `depth`, largest first, at most
+/// `config.max_objects`. A region of `support_area` or more that is itself mostly a surface is a
+/// support (the table on a floor, a wall): the objects standing on it replace it. Empty when no
+/// support can be fitted or nothing stands on it.
+pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<SegmentedObject> {
+    let (w, h) = depth.dimensions();
+    let frame = [0, 0, w, h];
+    let Some((support, _)) = fit_support(depth, config, frame, |_, _| true) else {
+        return Vec::new();
+    };
+    let (labels, regions) = regions_above(depth, &support, config, frame, |_, _| true);
+    let pixels = f64::from(w) * f64::from(h);
+    let min_area = (config.min_area * pixels).ceil() as usize;
+    let mut found: Vec<Region> = Vec::new();
+    for r in regions.iter().filter(|r| r.area >= min_area) {
+        if (r.area as f64) < config.support_area * pixels {
+            found.push(*r);
+            continue;
+        }
+        let inside = |u: u32, v: u32| labels.get_pixel(u, v).0[0] == r.label;
+        match fit_support(depth, config, r.bounds(), inside) {
+            Some((top, share)) if share >= SUPPORT_INLIERS => {
+                let (_, on_top) = regions_above(depth, &top, config, r.bounds(), inside);
+                found.extend(on_top.iter().filter(|o| o.area >= min_area));
+            }
+            _ => found.push(*r),
+        }
+    }
+    // Too large to be one object in one crop: background, a support that is not flat.
+    let max_side = config.max_size * f64::from(w.min(h));
+    found.retain(|r| r.object().size <= max_side);
+    // Objects cut by the frame's edge are proposed only when none is seen whole.
+    let cut = |r: &Region| r.x0 == 0 || r.y0 == 0 || r.x1 + 1 >= w || r.y1 + 1 >= h;
+    if found.iter().any(|r| !cut(r)) {
+        found.retain(|r| !cut(r));
+    }
+    let mut objects: Vec<SegmentedObject> = found.iter().map(Region::object).collect();
     objects.sort_by_key(|o| std::cmp::Reverse(o.area));
     objects.truncate(config.max_objects);
     objects
@@ -236,6 +401,87 @@ mod tests {
             };
             Luma([z as f32])
         })
+    }
+
+    /// Inverse depth of a table plane 0.8-0.9 m away, tilted, as a pinhole camera sees it.
+    fn table_inverse(u: u32, v: u32) -> f64 {
+        1.0 / 0.8 - 0.12 * f64::from(v) / 480.0 + 0.02 * f64::from(u) / 640.0
+    }
+
+    #[test]
+    fn finds_the_objects_on_a_table_standing_on_a_floor() {
+        // The floor, 1.4 m away, fills the frame; a table top 0.25 m above it covers its middle
+        // (40% of the frame) and carries a box.
+        let depth = DepthImage::from_fn(640, 480, |u, v| {
+            let floor = 1.4 - 0.1 * f64::from(v) / 480.0;
+            let z = if (150..230).contains(&u) && (200..260).contains(&v) {
+                floor - 0.25 - 0.04
+            } else if (80..560).contains(&u) && (90..390).contains(&v) {
+                floor - 0.25
+            } else {
+                floor
+            };
+            Luma([z as f32])
+        });
+        let objects = segment_objects(&depth, &SegmentConfig::default());
+        assert_eq!(objects.len(), 1, "{objects:?}");
+        assert!(
+            (objects[0].center[0] - 189.5).abs() < 3.0
+                && (objects[0].center[1] - 229.5).abs() < 3.0
+        );
+        assert!((objects[0].size - 80.0).abs() < 4.0, "{:?}", objects[0]);
+        // Checked as an object instead (support_area 1): the table top itself, too large a crop.
+        let unchecked = SegmentConfig {
+            support_area: 1.0,
+            ..Default::default()
+        };
+        assert!(segment_objects(&depth, &unchecked).is_empty());
+    }
+
+    #[test]
+    fn a_bowed_table_is_not_an_object() {
+        // A real sensor bows the table: here its middle 40 mm nearer than its corners; a box
+        // 30 mm tall stands on it. Against one plane the middle would stand out as an object.
+        let depth = DepthImage::from_fn(640, 480, |u, v| {
+            let (s, t) = (f64::from(u) / 320.0 - 1.0, f64::from(v) / 240.0 - 1.0);
+            let table = 1.0 / table_inverse(u, v) - 0.04 * (1.0 - (s * s + t * t) / 2.0);
+            let z = if (300..360).contains(&u) && (200..250).contains(&v) {
+                table - 0.03
+            } else {
+                table
+            };
+            Luma([z as f32])
+        });
+        // Neither the support check nor the size limit may hide a wrong fit here.
+        let config = SegmentConfig {
+            support_area: 1.0,
+            max_size: 2.0,
+            ..Default::default()
+        };
+        let objects = segment_objects(&depth, &config);
+        assert_eq!(objects.len(), 1, "{objects:?}");
+        assert!(
+            (objects[0].center[0] - 329.5).abs() < 3.0
+                && (objects[0].center[1] - 224.5).abs() < 3.0
+        );
+    }
+
+    #[test]
+    fn an_object_cut_by_the_edge_only_when_none_is_whole() {
+        let with = |whole: bool| {
+            DepthImage::from_fn(640, 480, |u, v| {
+                let table = 1.0 / table_inverse(u, v);
+                let cut = u < 60 && (300..380).contains(&v);
+                let inside = whole && (300..340).contains(&u) && (100..140).contains(&v);
+                Luma([(table - if cut || inside { 0.05 } else { 0.0 }) as f32])
+            })
+        };
+        let both = segment_objects(&with(true), &SegmentConfig::default());
+        assert_eq!(both.len(), 1, "{both:?}");
+        assert!((both[0].center[0] - 319.5).abs() < 3.0);
+        let edge_only = segment_objects(&with(false), &SegmentConfig::default());
+        assert_eq!(edge_only.len(), 1, "{edge_only:?}");
+        assert!(edge_only[0].center[0] < 40.0);
     }
 
     #[test]

@@ -73,6 +73,19 @@ def test_cornell_frame_comes_back_graspable(start_node, client, stem, colour, de
     check_cornell_answer(client, d, stem, depth)
 
 
+@pytest.mark.parametrize("stem", ["pcd0100", "pcd0101"])
+def test_cornell_object_found_in_the_real_depth(start_node, client, stem):
+    # depth_segment on the real sensor's depth: the object's crop, not the table's or the floor's.
+    node = start_node("-p", "proposal_mode:=depth_segment")
+    client.wait_matched(node)
+    rgb, depth, labels = cornell_frame(stem)
+    d = client.detect(frame_maker(rgb, depth))
+    best = d.rectangles[0]
+    p = d.proposals[best.proposal_index]
+    assert p.x_offset <= best.x <= p.x_offset + p.width and p.y_offset <= best.y <= p.y_offset + p.height
+    check_cornell_answer(client, d, stem, depth)
+
+
 def set_params(client_node, target, params, timeout=20.0):
     pc = AsyncParameterClient(client_node, target)
     assert pc.wait_for_services(timeout_sec=timeout), "parameter services not found"
