@@ -39,7 +39,7 @@ fn decode(topic: &'static str, format: &str, data: &[u8]) -> Result<DynamicImage
     // Room for the largest accepted image at 16 bits per channel, 4 channels.
     limits.max_alloc = Some(MAX_PIXELS * 8);
     reader.limits(limits);
-    let img = reader.decode().map_err(|e| fail(e.to_string()))?;
+    let img = guarded(|| reader.decode()).map_err(fail)?;
     if u64::from(img.width()) * u64::from(img.height()) > MAX_PIXELS {
         return Err(InputError::TooLarge {
             topic,
@@ -48,6 +48,17 @@ fn decode(topic: &'static str, format: &str, data: &[u8]) -> Result<DynamicImage
         });
     }
     Ok(img)
+}
+
+/// Runs a third-party decoder: one that panics on malformed data (zune-jpeg 0.5.15 did, found
+/// by fuzzing) costs this one frame, not the topic's reader task.
+fn guarded(
+    decode: impl FnOnce() -> image::ImageResult<DynamicImage>,
+) -> Result<DynamicImage, String> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)) {
+        Ok(decoded) => decoded.map_err(|e| e.to_string()),
+        Err(_) => Err("the decoder failed on malformed data".into()),
+    }
 }
 
 /// A `compressed` colour image (jpeg or png, any channel layout) as an rgb8 Image with its
@@ -167,6 +178,14 @@ mod tests {
             data: ByteBuf::from(data),
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn a_panicking_decoder_is_an_error_not_a_panic() {
+        let err = guarded(|| panic!("overflow in a decoder")).unwrap_err();
+        assert!(err.contains("malformed"), "{err}");
+        let fine = guarded(|| Ok(DynamicImage::new_rgb8(2, 1))).unwrap();
+        assert_eq!((fine.width(), fine.height()), (2, 1));
     }
 
     #[test]
