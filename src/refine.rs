@@ -12,7 +12,7 @@
 
 use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
-use crate::proposals::Proposal;
+use crate::proposals::{Proposal, Sample, Surface};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -74,10 +74,10 @@ impl RefineConfig {
     }
 }
 
-/// The table plane under one proposal: 1 / z = a u + b v + c.
+/// The table plane under one proposal (a plane [`Surface`] in inverse depth).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TablePlane {
-    coef: [f64; 3],
+    surface: Surface,
 }
 
 impl TablePlane {
@@ -89,6 +89,7 @@ impl TablePlane {
         if pw < 8 || ph < 8 {
             return None;
         }
+        let scale = f64::from(w.max(h));
         let ring = (pw.min(ph) / 10).max(2);
         let step = (pw.min(ph) / 80).max(1) as usize;
         let mut samples = Vec::new();
@@ -101,53 +102,22 @@ impl TablePlane {
                 }
                 let z = frame.depth.get_pixel(x, y).0[0];
                 if is_valid_depth(z) {
-                    samples.push([f64::from(x), f64::from(y), 1.0 / f64::from(z)]);
+                    samples.push(Sample::at(f64::from(x), f64::from(y), f64::from(z), scale));
                 }
             }
         }
-        let first = Self::least_squares(&samples)?;
+        let first = Surface::fit_plane(&samples, scale)?;
         // Objects reaching the border stand in front of the table: drop the quarter of samples
         // nearest the camera relative to the first fit (largest 1 / z above the plane).
-        let mut residual: Vec<(f64, [f64; 3])> = samples
-            .iter()
-            .map(|s| (s[2] - first.inverse_depth(s[0], s[1]), *s))
-            .collect();
-        residual.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let keep: Vec<[f64; 3]> = residual[..residual.len() * 3 / 4]
-            .iter()
-            .map(|r| r.1)
-            .collect();
-        Self::least_squares(&keep).or(Some(first))
-    }
-
-    fn least_squares(samples: &[[f64; 3]]) -> Option<Self> {
-        if samples.len() < 12 {
-            return None;
-        }
-        // Normal equations in centred coordinates (well conditioned).
-        let n = samples.len() as f64;
-        let mu = [0, 1].map(|i| samples.iter().map(|s| s[i]).sum::<f64>() / n);
-        let mut m = nalgebra::Matrix3::<f64>::zeros();
-        let mut r = nalgebra::Vector3::<f64>::zeros();
-        for s in samples {
-            let v = nalgebra::Vector3::new(s[0] - mu[0], s[1] - mu[1], 1.0);
-            m += v * v.transpose();
-            r += v * s[2];
-        }
-        let sol = m.try_inverse()? * r;
-        let coef = [sol[0], sol[1], sol[2] - sol[0] * mu[0] - sol[1] * mu[1]];
-        coef.iter().all(|c| c.is_finite()).then_some(Self { coef })
-    }
-
-    /// 1 / z of the table under pixel (u, v).
-    fn inverse_depth(&self, u: f64, v: f64) -> f64 {
-        self.coef[0] * u + self.coef[1] * v + self.coef[2]
+        samples.sort_by(|a, b| first.residual(a).total_cmp(&first.residual(b)));
+        let keep = &samples[..samples.len() * 3 / 4];
+        let surface = Surface::fit_plane(keep, scale).unwrap_or(first);
+        Some(Self { surface })
     }
 
     /// Depth of the table under pixel (u, v), metres; `None` where the plane is behind the camera.
     pub fn depth_at(&self, u: f64, v: f64) -> Option<f64> {
-        let inv = self.inverse_depth(u, v);
-        (inv > 1e-6).then(|| 1.0 / inv)
+        self.surface.depth_at(u, v)
     }
 }
 

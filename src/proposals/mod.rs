@@ -6,8 +6,10 @@
 //!   standing above it becomes a square crop around it with a margin (see [`segment`]).
 
 mod segment;
+mod surface;
 
 pub use segment::{segment_objects, SegmentConfig};
+pub use surface::{Sample, Surface};
 
 use crate::frame::RgbdFrame;
 use crate::preprocess::CropWarp;

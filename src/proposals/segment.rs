@@ -10,6 +10,7 @@
 //! large for one crop are dropped, and objects cut by the frame's edge are proposed only when
 //! none is seen whole.
 
+use super::surface::{Sample, Surface};
 use super::ProposalError;
 use crate::frame::DepthImage;
 use image::{GrayImage, ImageBuffer, Luma};
@@ -106,77 +107,6 @@ pub struct SegmentedObject {
     pub area: usize,
 }
 
-/// The support's inverse depth, `1/z = c0 + c1 s + c2 t + c3 s² + c4 t² + c5 s t` with
-/// `(s, t) = (u, v) / scale`. A plane seen by a pinhole camera has the quadratic terms 0; they
-/// take up the bowl a real sensor's depth (or a range image converted with the wrong focal
-/// length) bends a flat table into.
-#[derive(Debug, Clone, Copy)]
-struct Surface {
-    c: [f64; 6],
-    scale: f64,
-}
-
-impl Surface {
-    fn terms(s: f64, t: f64) -> [f64; 6] {
-        [1.0, s, t, s * s, t * t, s * t]
-    }
-
-    /// The plane through three samples.
-    fn plane_through(p: [&Sample; 3], scale: f64) -> Option<Self> {
-        let m = nalgebra::Matrix3::from_fn(|i, j| Self::terms(p[i].s, p[i].t)[j]);
-        let w = nalgebra::Vector3::new(p[0].w, p[1].w, p[2].w);
-        let x = m.lu().solve(&w)?;
-        x.iter().all(|v| v.is_finite()).then_some(Self {
-            c: [x[0], x[1], x[2], 0.0, 0.0, 0.0],
-            scale,
-        })
-    }
-
-    /// Least squares over `samples`: the quadratic surface where they are enough for it.
-    fn fit<'a>(samples: impl Iterator<Item = &'a Sample>, scale: f64) -> Option<Self> {
-        let mut ata = nalgebra::Matrix6::<f64>::zeros();
-        let mut atb = nalgebra::Vector6::<f64>::zeros();
-        let mut n = 0;
-        for q in samples {
-            let r = nalgebra::Vector6::from(Self::terms(q.s, q.t));
-            ata += r * r.transpose();
-            atb += r * q.w;
-            n += 1;
-        }
-        if n < 24 {
-            return None;
-        }
-        let x = ata.lu().solve(&atb)?;
-        x.iter().all(|v| v.is_finite()).then_some(Self {
-            c: [x[0], x[1], x[2], x[3], x[4], x[5]],
-            scale,
-        })
-    }
-
-    fn inverse(&self, s: f64, t: f64) -> f64 {
-        let c = &self.c;
-        c[0] + s * (c[1] + c[3] * s + c[5] * t) + t * (c[2] + c[4] * t)
-    }
-
-    fn depth_at(&self, u: f64, v: f64) -> f64 {
-        1.0 / self.inverse(u / self.scale, v / self.scale)
-    }
-
-    /// Whether `q` lies within `band` metres of the surface (to first order: a depth error dz is
-    /// an inverse-depth error w² dz).
-    fn holds(&self, q: &Sample, band: f64) -> bool {
-        (self.inverse(q.s, q.t) - q.w).abs() < band * q.w * q.w
-    }
-}
-
-/// One depth sample of a fit: normalised pixel coordinates and inverse depth.
-#[derive(Debug, Clone, Copy)]
-struct Sample {
-    s: f64,
-    t: f64,
-    w: f64,
-}
-
 /// RANSAC scores each candidate plane on at most this many samples.
 const RANSAC_SAMPLES: usize = 1500;
 
@@ -211,11 +141,7 @@ fn fit_support(
         for u in (x0..x1).step_by(stride) {
             let z = f64::from(depth.get_pixel(u, v).0[0]);
             if keep(u, v) && z.is_finite() && z > 0.0 {
-                samples.push(Sample {
-                    s: f64::from(u) / scale,
-                    t: f64::from(v) / scale,
-                    w: 1.0 / z,
-                });
+                samples.push(Sample::at(f64::from(u), f64::from(v), z, scale));
             }
         }
     }
@@ -296,12 +222,12 @@ fn regions_above(
     let mask = GrayImage::from_fn(x1 - x0, y1 - y0, |i, j| {
         let (u, v) = (x0 + i, y0 + j);
         let z = f64::from(depth.get_pixel(u, v).0[0]);
-        let table = support.depth_at(f64::from(u), f64::from(v));
         let above = keep(u, v)
             && z.is_finite()
             && z > 0.0
-            && table.is_finite()
-            && table - z > config.min_height;
+            && support
+                .depth_at(f64::from(u), f64::from(v))
+                .is_some_and(|table| table - z > config.min_height);
         Luma([u8::from(above) * 255])
     });
     // Opening removes speckle and thin edge artefacts before labelling.
