@@ -79,14 +79,15 @@ pub fn cornell_cpos(data: &[u8]) {
     let _ = cornell::parse_object_map(text, Path::new("cgd_objects.txt"));
 }
 
-/// Cornell's PCD point cloud: four bytes give the colour image's size (up to Cornell's 640x480),
-/// the rest is the file.
+/// Cornell's PCD point cloud: four bytes give the colour image's size, the rest is the file. Sizes
+/// go up to 64x48, not Cornell's 640x480: the reader's bounds checks are the same at any size, and
+/// a 640x480 image allocated and checked per input held the target at 500 runs a second.
 pub fn cornell_pcd(data: &[u8]) {
     let [w0, w1, h0, h1, file @ ..] = data else {
         return;
     };
-    let w = u32::from(u16::from_le_bytes([*w0, *w1]) % 641);
-    let h = u32::from(u16::from_le_bytes([*h0, *h1]) % 481);
+    let w = u32::from(u16::from_le_bytes([*w0, *w1]) % 65);
+    let h = u32::from(u16::from_le_bytes([*h0, *h1]) % 49);
     if let Ok(range) = pcd::parse_pcd_range(file, Path::new("pcd0100.txt"), w, h) {
         assert_eq!(range.dimensions(), (w, h));
         for &r in range.as_raw() {

@@ -230,7 +230,7 @@ fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
                SIZE 4 4 4 4 4\nTYPE F F F F U\nCOUNT 1 1 1 1 1\nWIDTH 3\nHEIGHT 1\n\
                VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\nDATA ascii\n\
                -12.5 -30.25 700.5 4.2108e-39 5\n300 0 400 4.2e-39 7\n1.5e2 2e1 9.1e2 0 639\n";
-    for (name, (w, h)) in [("pcd_640x480", (640u16, 480u16)), ("pcd_4x2", (4, 2))] {
+    for (name, (w, h)) in [("pcd_64x48", (64u16, 48u16)), ("pcd_4x2", (4, 2))] {
         let mut bytes = w.to_le_bytes().to_vec();
         bytes.extend(h.to_le_bytes());
         bytes.extend(pcd.as_bytes());

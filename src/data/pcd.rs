@@ -77,10 +77,11 @@ pub fn parse_pcd_range(
                 format!("index {index} outside a {width}x{height} image"),
             ));
         }
-        let r = (x * x + y * y + z * z).sqrt() / 1000.0;
+        // In f32, as stored: a point too far for f32 would otherwise become an infinite range.
+        let r = ((x * x + y * y + z * z).sqrt() / 1000.0) as f32;
         if r.is_finite() && r > 0.0 {
             let i = index as u32;
-            range.put_pixel(i % width, i / width, Luma([r as f32]));
+            range.put_pixel(i % width, i / width, Luma([r]));
         }
     }
     if !in_data {
@@ -141,6 +142,18 @@ mod tests {
         assert!((d.get_pixel(1, 1).0[0] - 0.7).abs() < 1e-6);
         assert!((d.get_pixel(3, 1).0[0] - 0.5).abs() < 1e-6);
         assert!(d.get_pixel(0, 0).0[0].is_nan());
+    }
+
+    #[test]
+    fn a_point_too_far_for_f32_is_a_hole_not_an_infinite_range() {
+        // Found by the `cornell_pcd` fuzz target: -5.6e147 mm is finite in f64, infinite in f32.
+        let text = format!(
+            "FIELDS x y z rgb index\nDATA ascii\n-12.5 -{}30.25 700.5 0 5\n0 0 700 0 6\n",
+            "5".repeat(146)
+        );
+        let d = parse_pcd_range(text.as_bytes(), Path::new("pcd0100.txt"), 4, 2).unwrap();
+        assert!(d.get_pixel(1, 1).0[0].is_nan());
+        assert!((d.get_pixel(2, 1).0[0] - 0.7).abs() < 1e-6);
     }
 
     #[test]
