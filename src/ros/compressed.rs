@@ -2,9 +2,7 @@
 //! colour (jpeg or png) and `compressedDepth` (a 12-byte header, then a 16-bit png holding
 //! millimetres for 16UC1 or quantised inverse depth for 32FC1).
 
-use super::convert::{
-    depth_in_millimetres, millimetres_to_metres, DepthMessage, InputError, MAX_PIXELS,
-};
+use super::convert::{depth_in_millimetres, millimetres_to_metres, DepthMessage, InputError};
 use super::msgs::{CompressedImage, Image};
 use crate::frame::DepthImage;
 use image::{DynamicImage, ImageReader, Limits};
@@ -20,6 +18,13 @@ pub const DEPTH_SUFFIX: &str = "compressedDepth";
 /// parameters.
 const DEPTH_HEADER: usize = 12;
 
+/// The largest image decoded, pixels. Fuzzing builds decode at most 256x256: the limits are
+/// checked the same way, and images of up to 16 M pixels held that target at 300 runs a second.
+#[cfg(not(fuzzing))]
+const DECODE_MAX_PIXELS: u64 = super::convert::MAX_PIXELS;
+#[cfg(fuzzing)]
+const DECODE_MAX_PIXELS: u64 = 256 * 256;
+
 fn decode(topic: &'static str, format: &str, data: &[u8]) -> Result<DynamicImage, InputError> {
     let fail = |reason: String| InputError::Compressed {
         topic,
@@ -32,15 +37,15 @@ fn decode(topic: &'static str, format: &str, data: &[u8]) -> Result<DynamicImage
     let mut reader = ImageReader::new(Cursor::new(data))
         .with_guessed_format()
         .map_err(|e| fail(e.to_string()))?;
-    let side = (MAX_PIXELS as f64).sqrt() as u32 * 4;
+    let side = (DECODE_MAX_PIXELS as f64).sqrt() as u32 * 4;
     let mut limits = Limits::default();
     limits.max_image_width = Some(side);
     limits.max_image_height = Some(side);
     // Room for the largest accepted image at 16 bits per channel, 4 channels.
-    limits.max_alloc = Some(MAX_PIXELS * 8);
+    limits.max_alloc = Some(DECODE_MAX_PIXELS * 8);
     reader.limits(limits);
     let img = guarded(|| reader.decode()).map_err(fail)?;
-    if u64::from(img.width()) * u64::from(img.height()) > MAX_PIXELS {
+    if u64::from(img.width()) * u64::from(img.height()) > DECODE_MAX_PIXELS {
         return Err(InputError::TooLarge {
             topic,
             width: img.width(),
