@@ -12,7 +12,7 @@
 
 use super::surface::{Sample, Surface};
 use super::ProposalError;
-use crate::frame::DepthImage;
+use crate::frame::{is_valid_depth, DepthImage};
 use image::{GrayImage, ImageBuffer, Luma};
 use imageproc::region_labelling::{connected_components, Connectivity};
 use rand::{Rng, SeedableRng};
@@ -139,9 +139,9 @@ fn fit_support(
     let mut samples = Vec::new();
     for v in (y0..y1).step_by(stride) {
         for u in (x0..x1).step_by(stride) {
-            let z = f64::from(depth.get_pixel(u, v).0[0]);
-            if keep(u, v) && z.is_finite() && z > 0.0 {
-                samples.push(Sample::at(f64::from(u), f64::from(v), z, scale));
+            let z = depth.get_pixel(u, v).0[0];
+            if keep(u, v) && is_valid_depth(z) {
+                samples.push(Sample::at(f64::from(u), f64::from(v), f64::from(z), scale));
             }
         }
     }
@@ -221,13 +221,12 @@ fn regions_above(
     let [x0, y0, x1, y1] = bounds;
     let mask = GrayImage::from_fn(x1 - x0, y1 - y0, |i, j| {
         let (u, v) = (x0 + i, y0 + j);
-        let z = f64::from(depth.get_pixel(u, v).0[0]);
+        let z = depth.get_pixel(u, v).0[0];
         let above = keep(u, v)
-            && z.is_finite()
-            && z > 0.0
+            && is_valid_depth(z)
             && support
                 .depth_at(f64::from(u), f64::from(v))
-                .is_some_and(|table| table - z > config.min_height);
+                .is_some_and(|table| table - f64::from(z) > config.min_height);
         Luma([u8::from(above) * 255])
     });
     // Opening removes speckle and thin edge artefacts before labelling.
