@@ -15,6 +15,10 @@ pub const MAX_DROPPED_SHARE: f64 = 0.10;
 pub struct Totals {
     pub rgb: u64,
     pub depth: u64,
+    /// Images their publishers wrote that never reached the node (the network lost them, or
+    /// a busy host let newer ones overwrite them in the reader's history).
+    pub lost_rgb: u64,
+    pub lost_depth: u64,
     /// Frames handed to the detector: pairs, and RGB images served alone.
     pub frames: u64,
     pub processed: u64,
@@ -59,6 +63,7 @@ pub fn report(node: &str, w: Window<'_>, stamp: Time) -> DiagnosticArray {
     let seconds = w.seconds.max(1e-3);
     let rate = |n: u64| format!("{:.1}", n as f64 / seconds);
     let (frames, dropped, failed) = (d(|t| t.frames), d(|t| t.dropped), d(|t| t.failed));
+    let lost = d(|t| t.lost_rgb) + d(|t| t.lost_depth);
     let p50 = quantile(w.latencies_ms, 0.5);
     let p99 = quantile(w.latencies_ms, 0.99);
     let ms = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
@@ -89,6 +94,13 @@ pub fn report(node: &str, w: Window<'_>, stamp: Time) -> DiagnosticArray {
                 100.0 * dropped_share
             ),
         )
+    } else if lost > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!(
+                "{lost} camera images lost before reaching the node in the last {seconds:.1} s (the network, or a host too busy to read them)"
+            ),
+        )
     } else {
         (DiagnosticStatus::OK, "detecting".into())
     };
@@ -104,6 +116,8 @@ pub fn report(node: &str, w: Window<'_>, stamp: Time) -> DiagnosticArray {
         kv("latency p99 (ms)", ms(p99)),
         kv("received rgb", w.now.rgb.to_string()),
         kv("received depth", w.now.depth.to_string()),
+        kv("lost rgb", w.now.lost_rgb.to_string()),
+        kv("lost depth", w.now.lost_depth.to_string()),
         kv("processed", w.now.processed.to_string()),
         kv("colour only", w.now.colour_only.to_string()),
         kv("dropped", w.now.dropped.to_string()),
@@ -200,6 +214,19 @@ mod tests {
         let a = report("/n", window(dropping, &mut none, Some(0.1)), Time::now());
         assert_eq!(a.status[0].level, DiagnosticStatus::WARN);
         assert!(a.status[0].message.contains("33 %"), "{a:?}");
+        let losing = Totals {
+            frames: 30,
+            processed: 30,
+            lost_depth: 2,
+            ..Default::default()
+        };
+        let a = report("/n", window(losing, &mut none, Some(0.1)), Time::now());
+        assert_eq!(a.status[0].level, DiagnosticStatus::WARN);
+        assert!(
+            a.status[0].message.starts_with("2 camera images lost"),
+            "{a:?}"
+        );
+        assert_eq!(value(&a, "lost depth"), "2");
         let failing = Totals {
             frames: 3,
             failed: 1,

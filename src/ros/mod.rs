@@ -5,6 +5,7 @@ pub mod args;
 pub mod compressed;
 pub mod convert;
 pub mod diagnostics;
+pub mod gaps;
 pub(crate) mod inference;
 pub mod logging;
 pub mod markers;

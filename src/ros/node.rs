@@ -8,6 +8,7 @@
 use super::compressed;
 use super::convert::DepthMessage;
 use super::diagnostics::{self, Window};
+use super::gaps::{Gap, SequenceGaps};
 use super::inference::{inference_loop, Outputs};
 use super::msgs::{
     type_names, CameraInfo, CompressedImage, DetectGraspsRequest, DetectGraspsResponse,
@@ -15,7 +16,7 @@ use super::msgs::{
 };
 use super::params::{read_params_file, yaml_to_value, ImageTransport, NodeParams, Reliability};
 use super::security::{self, Enclave, Security, SecurityError};
-use super::state::{load_detector, lock, log_stats, Counters, Shared, WarnLimiter};
+use super::state::{load_detector, lock, log_stats, CameraStream, Counters, Shared, WarnLimiter};
 use super::sync::{LatestSlot, StampPairer};
 use super::{RosArgs, RosError};
 use futures::StreamExt;
@@ -445,14 +446,10 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     match camera {
         CameraSubscriptions::Raw(rgb_sub, depth_sub) => {
-            spawn_reader(&runtime, rgb_sub, &shared, "rgb/image", Shared::take_rgb);
-            spawn_reader(
-                &runtime,
-                depth_sub,
-                &shared,
-                "depth/image",
-                Shared::take_depth,
-            );
+            let rgb = (CameraStream::Rgb, "rgb/image");
+            spawn_reader(&runtime, rgb_sub, &shared, rgb, Shared::take_rgb);
+            let depth = (CameraStream::Depth, "depth/image");
+            spawn_reader(&runtime, depth_sub, &shared, depth, Shared::take_depth);
         }
         CameraSubscriptions::Compressed(rgb_sub, depth_sub) => {
             // Decoded on the DDS runtime, as raw depth is converted there.
@@ -460,7 +457,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                 &runtime,
                 rgb_sub,
                 &shared,
-                "rgb/image/compressed",
+                (CameraStream::Rgb, "rgb/image/compressed"),
                 |s, msg| match compressed::rgb_image(&msg) {
                     Ok(rgb) => s.take_rgb(rgb),
                     Err(e) => {
@@ -474,7 +471,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                 &runtime,
                 depth_sub,
                 &shared,
-                "depth/image/compressedDepth",
+                (CameraStream::Depth, "depth/image/compressedDepth"),
                 |s, msg| s.take_depth(compressed::depth_message(&msg)),
             );
         }
@@ -606,21 +603,60 @@ fn spawn_reader<M>(
     runtime: &tokio::runtime::Runtime,
     sub: Subscription<M>,
     shared: &Arc<Shared>,
-    topic: &'static str,
+    topic: impl Into<ReaderTopic>,
     on_message: impl Fn(&Shared, M) + Send + 'static,
 ) where
     M: serde::de::DeserializeOwned + Send + Sync + 'static,
 {
     let s = Arc::clone(shared);
+    let ReaderTopic { name, stream } = topic.into();
     runtime.spawn(async move {
-        let mut stream = std::pin::pin!(sub.async_stream());
-        while let Some(r) = stream.next().await {
+        let mut gaps = SequenceGaps::default();
+        let mut stream_of_samples = std::pin::pin!(sub.async_stream());
+        while let Some(r) = stream_of_samples.next().await {
             match r {
-                Ok((msg, _)) => on_message(&s, msg),
-                Err(e) => s.warnings.warn(topic, &format!("{topic}: {e:?}")),
+                Ok((msg, info)) => {
+                    if let Some(camera) = stream {
+                        let lost = s.counters.lost(camera);
+                        match gaps.observe(info.publisher_gid(), info.sequence_number()) {
+                            Gap::None => {}
+                            Gap::Skipped(n) => {
+                                lost.fetch_add(n, Ordering::Relaxed);
+                            }
+                            Gap::Late => {
+                                let back = |n: u64| Some(n.saturating_sub(1));
+                                let _ =
+                                    lost.fetch_update(Ordering::Relaxed, Ordering::Relaxed, back);
+                            }
+                        }
+                    }
+                    on_message(&s, msg)
+                }
+                Err(e) => s.warnings.warn(name, &format!("{name}: {e:?}")),
             }
         }
     });
+}
+
+/// A subscription's topic, and the camera stream it feeds (whose lost images are counted).
+struct ReaderTopic {
+    name: &'static str,
+    stream: Option<CameraStream>,
+}
+
+impl From<&'static str> for ReaderTopic {
+    fn from(name: &'static str) -> Self {
+        ReaderTopic { name, stream: None }
+    }
+}
+
+impl From<(CameraStream, &'static str)> for ReaderTopic {
+    fn from((stream, name): (CameraStream, &'static str)) -> Self {
+        ReaderTopic {
+            name,
+            stream: Some(stream),
+        }
+    }
 }
 
 async fn wait_for_signal() {

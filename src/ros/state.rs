@@ -68,6 +68,9 @@ impl WarnLimiter {
 pub(super) struct Counters {
     pub(super) rgb: AtomicU64,
     pub(super) depth: AtomicU64,
+    /// Images their publishers wrote that never reached the node (`gaps::SequenceGaps`).
+    pub(super) lost_rgb: AtomicU64,
+    pub(super) lost_depth: AtomicU64,
     pub(super) processed: AtomicU64,
     /// Processed without depth (none paired within `depth_timeout`, or no valid pixel).
     pub(super) colour_only: AtomicU64,
@@ -93,7 +96,22 @@ pub(super) const STAGES: [&str; 7] = [
     "total",
 ];
 
+/// A camera image stream, for its counters.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum CameraStream {
+    Rgb,
+    Depth,
+}
+
 impl Counters {
+    /// The images of `stream` lost before the node took them.
+    pub(super) fn lost(&self, stream: CameraStream) -> &AtomicU64 {
+        match stream {
+            CameraStream::Rgb => &self.lost_rgb,
+            CameraStream::Depth => &self.lost_depth,
+        }
+    }
+
     /// The counters as reported, with the frames dropped in the slot and the RGB images given
     /// up by the pairer. Model failures are those of frames and of `~/detect` requests; bad
     /// input refused is the frames skipped but for those that failed.
@@ -102,6 +120,8 @@ impl Counters {
         Totals {
             rgb: get(&self.rgb),
             depth: get(&self.depth),
+            lost_rgb: get(&self.lost_rgb),
+            lost_depth: get(&self.lost_depth),
             frames: get(&self.frames_in),
             processed: get(&self.processed),
             colour_only: get(&self.colour_only),
@@ -244,7 +264,7 @@ pub(super) fn log_stats(s: &Shared) {
         (pairer.unmatched, pairer.waiting_a())
     };
     info!(
-        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} waiting {} skipped {}; mean detection {:.1} ms ({} ms)",
+        "frames: rgb {} depth {} processed {} (colour only {}) dropped {} unpaired {} waiting {} skipped {} lost rgb {} depth {}; mean detection {:.1} ms ({} ms)",
         c.rgb.load(Ordering::Relaxed),
         c.depth.load(Ordering::Relaxed),
         processed,
@@ -253,6 +273,8 @@ pub(super) fn log_stats(s: &Shared) {
         unmatched,
         waiting,
         c.skipped.load(Ordering::Relaxed),
+        c.lost_rgb.load(Ordering::Relaxed),
+        c.lost_depth.load(Ordering::Relaxed),
         mean_ms(STAGES.len() - 1),
         stages.join(", ")
     );

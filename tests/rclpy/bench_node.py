@@ -73,10 +73,12 @@ def main():
         c = node_stats(log)
         if c:
             result.update(rgb=c["rgb"], depth=c["depth"], processed=c["processed"],
-                          dropped=c["dropped"], unpaired=c["unpaired"])
+                          dropped=c["dropped"], unpaired=c["unpaired"], lost_rgb=c["lost_rgb"],
+                          lost_depth=c["lost_depth"])
             print(f"node received  rgb {c['rgb']}, depth {c['depth']}; processed {c['processed']} "
                   f"(colour only {c['colour_only']}), dropped {c['dropped']} (newer frame waiting), "
-                  f"unpaired {c['unpaired']}, waiting {c['waiting']}, skipped {c['skipped']}")
+                  f"unpaired {c['unpaired']}, waiting {c['waiting']}, skipped {c['skipped']}; lost on the "
+                  f"way rgb {c['lost_rgb']}, depth {c['lost_depth']}")
         print(f"detections     {len(lat)} received back ({sent - len(lat)} frames without an answer, "
               f"{stream.colour_only} answered colour only)")
         if len(lat):

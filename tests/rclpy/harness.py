@@ -171,6 +171,10 @@ def rectangle_metric(rect, labels, iou_min=0.25, angle_max_deg=30.0):
     return False
 
 
+# After we see every match with the node: time for the node to see its side (wait_matched).
+MATCH_SETTLE_S = 0.5
+
+
 class Client:
     """An rclpy node that talks to grasp_node the way a camera driver and a robot would."""
 
@@ -214,7 +218,9 @@ class Client:
         """Until the node's subscriptions match our publishers and each of its output
         publishers our subscription (DDS discovery matches every topic on its own, and a
         reliable volatile message sent before its topic matched never arrives), or the node
-        died."""
+        died. Each side discovers the other on its own: once we see every match, the node's
+        writers may not yet know our readers (seen: a grasp_pose of the first answer never came),
+        so we wait a moment more for its side."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if node_proc is not None and not node_proc.alive():
@@ -223,6 +229,7 @@ class Client:
             # /diagnostics (the last) is matched by any node's diagnostics, not only ours.
             subs_ok = all(s.get_publisher_count() > 0 for s in self.subs[:-1])
             if pubs_ok and subs_ok:
+                self.spin_for(MATCH_SETTLE_S)
                 return
             rclpy.spin_once(self.node, timeout_sec=0.05)
         raise AssertionError("no DDS match with grasp_node within %.0f s" % timeout)
@@ -281,9 +288,10 @@ class Client:
 # --- the scripts' pieces (bench_node.py, soak_node.py) ---
 
 NODE_STATS = re.compile(r"frames: rgb (\d+) depth (\d+) processed (\d+) \(colour only (\d+)\) "
-                        r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+)")
+                        r"dropped (\d+) unpaired (\d+) waiting (\d+) skipped (\d+) "
+                        r"lost rgb (\d+) depth (\d+)")
 NODE_STATS_FIELDS = ("rgb", "depth", "processed", "colour_only", "dropped", "unpaired", "waiting",
-                     "skipped")
+                     "skipped", "lost_rgb", "lost_depth")
 
 
 def node_rss_mib(pid):

@@ -19,6 +19,7 @@ runs tests/rclpy/bench_node.py on the camera host against the node on the node h
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -27,6 +28,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 LAN_NODE = "10.231.1.1"
+# The counters of `TwoHosts.drops`.
+KERNEL_DROPS = ("rcvbuf_errors", "node_udp_in_errors", "node_reassembly_fails", "node_ip_in_discards",
+                "camera_sndbuf_errors", "camera_shaper_dropped", "backlog_dropped")
 
 
 def _ip(*args, check=True):
@@ -101,19 +105,42 @@ class TwoHosts:
         for ns in (self.node, self.camera, self.third):
             _ip("netns", "del", ns, check=False)
 
-    def udp_counters(self, ns):
-        """/proc/net/snmp's Udp line of namespace `ns` as a dict."""
+    def snmp(self, ns):
+        """/proc/net/snmp of namespace `ns` as {"Udp.RcvbufErrors": n, "Ip.ReasmFails": n, ...}."""
         text = subprocess.run(["ip", "netns", "exec", ns, "cat", "/proc/net/snmp"], check=True,
                               capture_output=True, text=True).stdout
-        rows = [line.split()[1:] for line in text.splitlines() if line.startswith("Udp:")]
-        return dict(zip(rows[0], map(int, rows[1])))
+        lines = [line.split() for line in text.splitlines()]
+        counters = {}
+        for names, values in zip(lines[::2], lines[1::2]):
+            proto = names[0].rstrip(":")
+            counters.update({f"{proto}.{n}": int(v) for n, v in zip(names[1:], values[1:])})
+        return counters
+
+    def drops(self):
+        """Where the kernel dropped packets: the node host's receive buffers, IP reassembly and
+        input, the camera host's send buffers and link shaping, and the host-wide backlog of
+        packets that veths hand to the receiving CPU (/proc/net/softnet_stat, every namespace)."""
+        node, camera = self.snmp(self.node), self.snmp(self.camera)
+        shaped = subprocess.run(["ip", "netns", "exec", self.camera, "tc", "-s", "qdisc", "show"],
+                                check=True, capture_output=True, text=True).stdout
+        backlog = sum(int(line.split()[1], 16)
+                      for line in Path("/proc/net/softnet_stat").read_text().splitlines())
+        return {
+            "rcvbuf_errors": node["Udp.RcvbufErrors"],
+            "node_udp_in_errors": node["Udp.InErrors"],
+            "node_reassembly_fails": node["Ip.ReasmFails"],
+            "node_ip_in_discards": node["Ip.InDiscards"],
+            "camera_sndbuf_errors": camera["Udp.SndbufErrors"],
+            "camera_shaper_dropped": sum(int(d) for d in re.findall(r"dropped (\d+)", shaped)),
+            "backlog_dropped": backlog,
+        }
 
     def bench(self, seconds, rate=30.0, node_args=(), timeout=None):
         """bench_node.py on the camera host, the node on the node host; its counts as a dict
-        (with the node host's UDP receive-buffer drops) and its printed report."""
+        (with the kernel's drops during the run, `drops`) and its printed report."""
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "bench.json"
-            before = self.udp_counters(self.node)["RcvbufErrors"]
+            before = self.drops()
             cmd = ["ip", "netns", "exec", self.camera, sys.executable, str(HERE / "bench_node.py"),
                    "--seconds", str(seconds), "--rate", str(rate), "--camera-all-interfaces",
                    "--node-netns", self.node, "--json", str(out)]
@@ -126,7 +153,7 @@ class TwoHosts:
             if run.returncode != 0 or not out.exists():
                 raise RuntimeError(f"bench_node.py failed ({run.returncode}):\n{report}")
             result = json.loads(out.read_text())
-            result["rcvbuf_errors"] = self.udp_counters(self.node)["RcvbufErrors"] - before
+            result.update({k: v - before[k] for k, v in self.drops().items()})
             return result, report
 
 

@@ -16,8 +16,9 @@ idle:
 
     received rgb == processed + dropped + refused + model failures + unpaired rgb
 
-and always "colour only" <= "processed" and the node never counts more images than were sent
-("model failures" also counts ~/detect requests that failed, which these tests make none of).
+and always "colour only" <= "processed" and the node never counts more images than were sent,
+received and lost on the way together ("model failures" also counts ~/detect requests that
+failed, which these tests make none of).
 """
 
 import re
@@ -42,7 +43,7 @@ from harness import REPO, camera_info_msg, cornell_frame, image_msg, rectangle_m
 
 STEM = "pcd0100"
 COUNTERS = ("received rgb", "received depth", "processed", "colour only", "dropped", "refused",
-            "model failures", "unpaired rgb")
+            "model failures", "unpaired rgb", "lost rgb", "lost depth")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -166,6 +167,9 @@ def check_counters(client, sent, timeout=20.0):
         # Invariants at any time.
         assert c["colour only"] <= c["processed"], c
         assert c["received rgb"] <= sent.rgb and c["received depth"] <= sent.depth, (c, vars(sent))
+        # What the node counts as lost on the way was sent and never received.
+        assert c["received rgb"] + c["lost rgb"] <= sent.rgb, (c, vars(sent))
+        assert c["received depth"] + c["lost depth"] <= sent.depth, (c, vars(sent))
         assert balance(c) >= 0, f"more frames accounted for than received: {c}"
         if c == previous and balance(c) == 0:
             break

@@ -6,7 +6,7 @@ carry the copies. Skipped where namespaces cannot be made (not root, no `ip netn
 
 import pytest
 
-from netns import TwoHosts, unavailable
+from netns import KERNEL_DROPS, TwoHosts, unavailable
 
 WHY = unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces: {WHY}")
@@ -29,6 +29,10 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
     unanswered = result["unanswered"]
     assert 0 <= unread <= 3 and unanswered[:unread] == list(range(unread)), info
     streamed = pairs - unread
+    # Past them nothing was lost: no gap in either publisher's sequence numbers (the node counts
+    # them) and no packet dropped by the kernel on the way (`TwoHosts.drops`).
+    assert result["lost_rgb"] == 0 and result["lost_depth"] == 0, info
+    assert all(result[k] == 0 for k in KERNEL_DROPS), info
     assert result["depth"] >= streamed, info
     assert result["unpaired"] == 0 and result["colour_only"] == 0, info
     # A pair that arrives while the node is busy with the one before is dropped and counted (its
@@ -36,7 +40,6 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
     assert result["processed"] + result["dropped"] == streamed, info
     assert len(unanswered) == unread + result["dropped"], info
     assert result["answered"] == result["processed"] >= streamed // 2, info
-    assert result["rcvbuf_errors"] == 0, info
 
 
 def test_all_interfaces_lose_pairs_on_such_a_host():
@@ -45,3 +48,4 @@ def test_all_interfaces_lose_pairs_on_such_a_host():
         result, report = hosts.bench(pairs / 30.0, node_args=["-p", "dds_interfaces:=[all]"])
     # The camera could not even publish at 30 Hz, or frames were lost on the way.
     assert result["answered"] < pairs, describe(result, report)
+
