@@ -3,6 +3,7 @@ and grasp_msgs (colcon-ros-cargo, cargo-ament-build, colcon-ros from PyPI), and 
 node, run from outside the checkout, finds its weights in the install space and serves grasps."""
 
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -13,13 +14,31 @@ CACHE = Path(os.environ.get("GRASP_CACHE_DIR", Path.home() / ".cache" / "grasp_d
 WORKSPACE = CACHE / "colcon"
 
 
+def tested_target_dir():
+    """The cargo target directory of the node under test (None when not known)."""
+    node_bin = os.environ.get("GRASP_NODE_BIN")
+    return Path(node_bin).resolve().parents[1] if node_bin else None
+
+
+def link(path, to):
+    """Makes `path` a symbolic link to the directory `to`, replacing what was there."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.exists():
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.symlink_to(to, target_is_directory=True)
+
+
 def build_workspace():
-    src = WORKSPACE / "src"
-    src.mkdir(parents=True, exist_ok=True)
-    link = src / "grasp_detector"
-    if link.is_symlink() or link.exists():
-        link.unlink()
-    link.symlink_to(REPO, target_is_directory=True)
+    link(WORKSPACE / "src" / "grasp_detector", REPO)
+    # colcon-ros-cargo builds the package with `--target-dir <build-base>/grasp_detector`: the
+    # tested build's own target directory there spares a second build of every dependency (the
+    # same sources and dev profile; about 10 minutes from cold on 2 cores). Cargo does not hold
+    # the directory's lock while `cargo test` runs its tests.
+    target = tested_target_dir()
+    if target is not None:
+        link(WORKSPACE / "build" / "grasp_detector", target)
     env = {k: v for k, v in os.environ.items() if not k.startswith("CARGO_")}
     cmd = ["colcon", "build", "--base-paths", "src", "src/grasp_detector/msg",
            "--build-base", "build", "--install-base", "install"]
