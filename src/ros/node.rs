@@ -446,9 +446,9 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
 
     match camera {
         CameraSubscriptions::Raw(rgb_sub, depth_sub) => {
-            let rgb = (CameraStream::Rgb, "rgb/image");
+            let rgb = ("rgb/image", Some(CameraStream::Rgb));
             spawn_reader(&runtime, rgb_sub, &shared, rgb, Shared::take_rgb);
-            let depth = (CameraStream::Depth, "depth/image");
+            let depth = ("depth/image", Some(CameraStream::Depth));
             spawn_reader(&runtime, depth_sub, &shared, depth, Shared::take_depth);
         }
         CameraSubscriptions::Compressed(rgb_sub, depth_sub) => {
@@ -457,7 +457,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                 &runtime,
                 rgb_sub,
                 &shared,
-                (CameraStream::Rgb, "rgb/image/compressed"),
+                ("rgb/image/compressed", Some(CameraStream::Rgb)),
                 |s, msg| match compressed::rgb_image(&msg) {
                     Ok(rgb) => s.take_rgb(rgb),
                     Err(e) => {
@@ -471,7 +471,7 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
                 &runtime,
                 depth_sub,
                 &shared,
-                (CameraStream::Depth, "depth/image/compressedDepth"),
+                ("depth/image/compressedDepth", Some(CameraStream::Depth)),
                 |s, msg| s.take_depth(compressed::depth_message(&msg)),
             );
         }
@@ -534,9 +534,15 @@ pub fn run(args: RosArgs) -> Result<(), RosError> {
             let _ = tokio::task::spawn_blocking(grasp_kernels::release_freed_memory).await;
         }
     });
-    spawn_reader(&runtime, info_sub, &shared, "rgb/camera_info", |s, msg| {
-        *lock(&s.camera_info) = Some(msg);
-    });
+    spawn_reader(
+        &runtime,
+        info_sub,
+        &shared,
+        ("rgb/camera_info", None),
+        |s, msg| {
+            *lock(&s.camera_info) = Some(msg);
+        },
+    );
 
     let s = Arc::clone(&shared);
     runtime.spawn(async move { serve_detect(s, detect_server).await });
@@ -598,18 +604,18 @@ async fn serve_detect(s: Arc<Shared>, server: Server<DetectGraspsRequest, Detect
     }
 }
 
-/// Hands every sample of `sub` to `on_message` on the DDS runtime; read errors become warnings.
+/// Hands every sample of `sub` to `on_message` on the DDS runtime; read errors become warnings
+/// under the topic's name, and gaps in a camera stream's sequence numbers count as lost images.
 fn spawn_reader<M>(
     runtime: &tokio::runtime::Runtime,
     sub: Subscription<M>,
     shared: &Arc<Shared>,
-    topic: impl Into<ReaderTopic>,
+    (name, stream): (&'static str, Option<CameraStream>),
     on_message: impl Fn(&Shared, M) + Send + 'static,
 ) where
     M: serde::de::DeserializeOwned + Send + Sync + 'static,
 {
     let s = Arc::clone(shared);
-    let ReaderTopic { name, stream } = topic.into();
     runtime.spawn(async move {
         let mut gaps = SequenceGaps::default();
         let mut stream_of_samples = std::pin::pin!(sub.async_stream());
@@ -636,27 +642,6 @@ fn spawn_reader<M>(
             }
         }
     });
-}
-
-/// A subscription's topic, and the camera stream it feeds (whose lost images are counted).
-struct ReaderTopic {
-    name: &'static str,
-    stream: Option<CameraStream>,
-}
-
-impl From<&'static str> for ReaderTopic {
-    fn from(name: &'static str) -> Self {
-        ReaderTopic { name, stream: None }
-    }
-}
-
-impl From<(CameraStream, &'static str)> for ReaderTopic {
-    fn from((stream, name): (CameraStream, &'static str)) -> Self {
-        ReaderTopic {
-            name,
-            stream: Some(stream),
-        }
-    }
 }
 
 async fn wait_for_signal() {
