@@ -171,7 +171,11 @@ def test_only_authenticated_participants_get_grasps(start_node, client, keystore
     answers = [(int(ns), int(n), inputs)
                for ns, n, inputs in re.findall(r"^grasps (\d+) (\d+) (\w+)$", cam_out, re.M)]
     ours = [a for a in answers if a[0] in sent]
-    assert len({a[0] for a in ours}) >= 3 and all(n > 0 and i == "rgbd" for _, n, i in ours), cam_out
+    assert len({a[0] for a in ours}) >= 3 and all(n > 0 for _, n, _ in ours), cam_out
+    # Each secured endpoint pair finishes its handshake on its own: a frame sent before the depth
+    # pair had matched is served colour only. Once depth gets through, every answer uses it.
+    inputs = [i for _, _, i in ours]
+    assert "rgbd" in inputs and all(i == "rgbd" for i in inputs[inputs.index("rgbd"):]), cam_out
     # The node answered no frame of the rclpy client's, to anyone.
     assert not {a[0] for a in answers} & rclpy_stamps, cam_out
     assert client.detections == [], client.detections
