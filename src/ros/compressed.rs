@@ -50,6 +50,7 @@ fn decode(topic: &'static str, format: &str, data: &[u8]) -> Result<DynamicImage
             topic,
             width: img.width(),
             height: img.height(),
+            limit: DECODE_MAX_PIXELS,
         });
     }
     Ok(img)

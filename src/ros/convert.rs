@@ -28,11 +28,12 @@ pub enum InputError {
         width: u32,
         height: u32,
     },
-    #[error("{topic}: {width}x{height} is larger than the {MAX_PIXELS}-pixel limit")]
+    #[error("{topic}: {width}x{height} is larger than the {limit}-pixel limit")]
     TooLarge {
         topic: &'static str,
         width: u32,
         height: u32,
+        limit: u64,
     },
     #[error("{topic}: step {step} is shorter than a row ({row} bytes for width {width})")]
     Step {
@@ -127,6 +128,7 @@ fn check_layout(
             topic,
             width,
             height,
+            limit: MAX_PIXELS,
         });
     }
     let row = u64::from(width) * bytes_per_pixel;
@@ -452,6 +454,11 @@ mod tests {
         assert_eq!(e.kind(), "empty");
         let e = rgb_from_msg(image("rgb8", 100_000, 100_000, 300_000, vec![])).unwrap_err();
         assert_eq!(e.kind(), "too_large");
+        assert!(
+            e.to_string()
+                .contains(&format!("the {MAX_PIXELS}-pixel limit")),
+            "{e}"
+        );
         // step x height overflowing u32 arithmetic must not wrap.
         let e = depth_from_msg(&image("32FC1", 70_000, 70_000, u32::MAX, vec![])).unwrap_err();
         assert_eq!(e.kind(), "too_large");

@@ -28,9 +28,6 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 LAN_NODE = "10.231.1.1"
-# The counters of `TwoHosts.drops`.
-KERNEL_DROPS = ("rcvbuf_errors", "node_udp_in_errors", "node_reassembly_fails", "node_ip_in_discards",
-                "camera_sndbuf_errors", "camera_shaper_dropped", "backlog_dropped")
 
 
 def _ip(*args, check=True):
@@ -137,7 +134,8 @@ class TwoHosts:
 
     def bench(self, seconds, rate=30.0, node_args=(), timeout=None):
         """bench_node.py on the camera host, the node on the node host; its counts as a dict
-        (with the kernel's drops during the run, `drops`) and its printed report."""
+        (with the kernel's drops during the run under "kernel_drops", see `drops`) and its printed
+        report."""
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "bench.json"
             before = self.drops()
@@ -153,7 +151,7 @@ class TwoHosts:
             if run.returncode != 0 or not out.exists():
                 raise RuntimeError(f"bench_node.py failed ({run.returncode}):\n{report}")
             result = json.loads(out.read_text())
-            result.update({k: v - before[k] for k, v in self.drops().items()})
+            result["kernel_drops"] = {k: v - before[k] for k, v in self.drops().items()}
             return result, report
 
 

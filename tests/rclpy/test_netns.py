@@ -6,7 +6,7 @@ carry the copies. Skipped where namespaces cannot be made (not root, no `ip netn
 
 import pytest
 
-from netns import KERNEL_DROPS, TwoHosts, unavailable
+from netns import TwoHosts, unavailable
 
 WHY = unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces: {WHY}")
@@ -32,7 +32,7 @@ def test_default_interfaces_lose_no_pair_over_a_lan():
     # Past them nothing was lost: no gap in either publisher's sequence numbers (the node counts
     # them) and no packet dropped by the kernel on the way (`TwoHosts.drops`).
     assert result["lost_rgb"] == 0 and result["lost_depth"] == 0, info
-    assert all(result[k] == 0 for k in KERNEL_DROPS), info
+    assert all(n == 0 for n in result["kernel_drops"].values()), info
     assert result["depth"] >= streamed, info
     assert result["unpaired"] == 0 and result["colour_only"] == 0, info
     # A pair that arrives while the node is busy with the one before is dropped and counted (its
