@@ -253,19 +253,35 @@ fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     s.push(("cornell_crops", "crop_png", [vec![2], png(&crop)].concat()));
 
     let device = BackendKind::Flex.device();
-    for (kind, name) in [
-        (ModelKind::ResnetGrid, "tiny_resnet_grid"),
-        (ModelKind::ResnetUnimodal, "tiny_resnet_unimodal"),
-        (ModelKind::ResnetMultimodal, "tiny_resnet_multimodal"),
-        (ModelKind::Graspnet, "tiny_graspnet"),
+    // The tiny presets at their own input size and at the smallest one (32 px): loading a bundle
+    // runs one frame through it, and the smaller frame makes each execution cheaper.
+    for (kind, tiny, micro) in [
+        (
+            ModelKind::ResnetGrid,
+            "tiny_resnet_grid",
+            "micro_resnet_grid",
+        ),
+        (
+            ModelKind::ResnetUnimodal,
+            "tiny_resnet_unimodal",
+            "micro_resnet_unimodal",
+        ),
+        (
+            ModelKind::ResnetMultimodal,
+            "tiny_resnet_multimodal",
+            "micro_resnet_multimodal",
+        ),
+        (ModelKind::Graspnet, "tiny_graspnet", "micro_graspnet"),
     ] {
-        let bundle = ModelBundle::new(
-            ModelConfig::preset(kind, Preset::Tiny),
-            ChannelStats::identity(INPUT_CHANNELS),
-            &device,
-        )
-        .unwrap();
-        s.push(("bundle", name, bundle.to_bytes().unwrap()));
+        for (name, side) in [(tiny, None), (micro, Some(32))] {
+            let mut config = ModelConfig::preset(kind, Preset::Tiny);
+            if let Some(side) = side {
+                config.set_input_size(side);
+            }
+            let bundle =
+                ModelBundle::new(config, ChannelStats::identity(INPUT_CHANNELS), &device).unwrap();
+            s.push(("bundle", name, bundle.to_bytes().unwrap()));
+        }
     }
 
     for model in ["resnet_grid", "graspnet"] {
