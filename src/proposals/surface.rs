@@ -36,6 +36,25 @@ impl Sample {
 const PLANE_SAMPLES: usize = 12;
 const QUADRATIC_SAMPLES: usize = 24;
 
+/// The least-squares normal equations `AᵀA x = Aᵀb` of rows `(a, b)`, and how many rows there were.
+fn normal_equations<const N: usize>(
+    rows: impl Iterator<Item = ([f64; N], f64)>,
+) -> ([[f64; N]; N], [f64; N], usize) {
+    let mut ata = [[0.0; N]; N];
+    let mut atb = [0.0; N];
+    let mut n = 0;
+    for (a, b) in rows {
+        for i in 0..N {
+            for j in 0..N {
+                ata[i][j] += a[i] * a[j];
+            }
+            atb[i] += a[i] * b;
+        }
+        n += 1;
+    }
+    (ata, atb, n)
+}
+
 impl Surface {
     fn terms(s: f64, t: f64) -> [f64; 6] {
         [1.0, s, t, s * s, t * t, s * t]
@@ -62,14 +81,11 @@ impl Surface {
         let n = samples.len() as f64;
         let ms = samples.iter().map(|q| q.s).sum::<f64>() / n;
         let mt = samples.iter().map(|q| q.t).sum::<f64>() / n;
-        let mut ata = nalgebra::Matrix3::<f64>::zeros();
-        let mut atb = nalgebra::Vector3::<f64>::zeros();
-        for q in samples {
-            let r = nalgebra::Vector3::new(1.0, q.s - ms, q.t - mt);
-            ata += r * r.transpose();
-            atb += r * q.w;
-        }
-        let x = ata.lu().solve(&atb)?;
+        let (ata, atb, _) =
+            normal_equations(samples.iter().map(|q| ([1.0, q.s - ms, q.t - mt], q.w)));
+        let x = nalgebra::Matrix3::<f64>::from(ata)
+            .lu()
+            .solve(&nalgebra::Vector3::from(atb))?;
         Self::finite(
             [x[0] - x[1] * ms - x[2] * mt, x[1], x[2], 0.0, 0.0, 0.0],
             scale,
@@ -78,19 +94,13 @@ impl Surface {
 
     /// The least-squares quadratic surface through `samples`.
     pub fn fit<'a>(samples: impl Iterator<Item = &'a Sample>, scale: f64) -> Option<Self> {
-        let mut ata = nalgebra::Matrix6::<f64>::zeros();
-        let mut atb = nalgebra::Vector6::<f64>::zeros();
-        let mut n = 0;
-        for q in samples {
-            let r = nalgebra::Vector6::from(Self::terms(q.s, q.t));
-            ata += r * r.transpose();
-            atb += r * q.w;
-            n += 1;
-        }
+        let (ata, atb, n) = normal_equations(samples.map(|q| (Self::terms(q.s, q.t), q.w)));
         if n < QUADRATIC_SAMPLES {
             return None;
         }
-        let x = ata.lu().solve(&atb)?;
+        let x = nalgebra::Matrix6::<f64>::from(ata)
+            .lu()
+            .solve(&nalgebra::Vector6::from(atb))?;
         Self::finite([x[0], x[1], x[2], x[3], x[4], x[5]], scale)
     }
 
