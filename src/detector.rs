@@ -297,6 +297,10 @@ impl Detector {
 
         let t = Instant::now();
         let mut candidates: Vec<(Candidate, usize)> = Vec::new();
+        // A crop at the frame's edge reaches past it (padding): a grasp centred there is on
+        // nothing the camera saw.
+        let (w, h) = (f64::from(frame.width()), f64::from(frame.height()));
+        let on_frame = |r: &GraspRect| (0.0..w).contains(&r.x) && (0.0..h).contains(&r.y);
         if let Some(out) = &output {
             let p = warps.len();
             for (i, proposal_views) in views.iter().enumerate() {
@@ -310,8 +314,10 @@ impl Detector {
                             c.rect
                         };
                         let rect = view.warp.rect_to_source(&in_view);
-                        found.push(Candidate { rect, ..c });
-                        view_of.push(v);
+                        if on_frame(&rect) {
+                            found.push(Candidate { rect, ..c });
+                            view_of.push(v);
+                        }
                     }
                 }
                 tta::pool(&mut found, &view_of, proposal_views.len());

@@ -11,6 +11,7 @@ use grasp_detector::models::{
     BackendKind, ModelBundle, ModelConfig, ModelError, ModelKind, ModelOutput, Preset,
 };
 use grasp_detector::preprocess::{channel, ChannelStats};
+use grasp_detector::proposals::Proposal;
 
 fn tiny_bundle(kind: ModelKind, seed: u64) -> ModelBundle {
     let device = BackendKind::Flex.device();
@@ -256,7 +257,7 @@ fn detector_maps_grasps_into_the_real_frame() {
             assert_eq!(g.proposal, 0);
             assert!(g.rect.is_valid(), "{kind}: {g:?}");
             // Cornell frames carry intrinsics: every grasp on valid depth has a pose (a random
-            // tiny network may put one off the frame or in a hole, which has none).
+            // tiny network may put one in a hole, which has none).
             match g.pose {
                 Some(pose) => assert!(
                     pose.position[2] > 0.3 && pose.position[2] < 2.0,
@@ -268,11 +269,36 @@ fn detector_maps_grasps_into_the_real_frame() {
                 ),
             }
         }
-        if kind != ModelKind::Graspnet {
+        if kind == ModelKind::ResnetGrid {
+            // (A random regressor's one grasp a view may fall off the frame, which gives none.)
+            assert!(!d.grasps.is_empty(), "{kind}: the grid always proposes");
+        }
+    }
+}
+
+#[test]
+fn a_crop_past_the_frame_edge_gives_no_grasp_off_the_frame() {
+    let data = CornellDataset::open(&real_cornell_dir()).unwrap();
+    let frame = data.load(0).unwrap().frame;
+    // Centred on the top-left corner: three quarters of the crop are padding.
+    let corner = Proposal {
+        center: [0.0, 0.0],
+        size: 240.0,
+    };
+    for kind in ModelKind::ALL {
+        let device = BackendKind::Flex.device();
+        let detector =
+            Detector::new(tiny_bundle(kind, 5), device, DetectorConfig::default()).unwrap();
+        let d = detector.detect(&frame, Some(corner));
+        for g in &d.grasps {
             assert!(
-                !d.grasps.is_empty(),
-                "{kind}: regressors and the grid always propose"
+                (0.0..640.0).contains(&g.rect.x) && (0.0..480.0).contains(&g.rect.y),
+                "{kind}: {g:?}"
             );
+        }
+        if kind == ModelKind::ResnetGrid {
+            // Its 7x7 cells cover the crop, the frame's quarter of it too.
+            assert!(!d.grasps.is_empty(), "{kind}");
         }
     }
 }
