@@ -290,9 +290,10 @@ fn a_crop_past_the_frame_edge_gives_no_grasp_off_the_frame() {
         let detector =
             Detector::new(tiny_bundle(kind, 5), device, DetectorConfig::default()).unwrap();
         let d = detector.detect(&frame, Some(corner));
+        let (w, h) = (f64::from(frame.width()), f64::from(frame.height()));
         for g in &d.grasps {
             assert!(
-                (0.0..640.0).contains(&g.rect.x) && (0.0..480.0).contains(&g.rect.y),
+                (0.0..w).contains(&g.rect.x) && (0.0..h).contains(&g.rect.y),
                 "{kind}: {g:?}"
             );
         }
