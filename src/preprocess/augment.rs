@@ -254,7 +254,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// A gray frame with one red rectangle painted where it is labelled.
-    fn labelled_frame() -> (PreparedFrame<'static>, GraspRect) {
+    fn labelled_frame() -> (RgbdFrame, GraspRect) {
         let rect = GraspRect::new(340.0, 220.0, 90.0, 40.0, 0.6);
         let corners = rect.corners();
         let inside = |x: f64, y: f64| {
@@ -274,12 +274,13 @@ mod tests {
         });
         let depth = DepthImage::from_pixel(640, 480, Luma([0.7]));
         let frame = RgbdFrame::new(rgb, depth, Some(Intrinsics::KINECT)).unwrap();
-        (PreparedFrame::new(&frame).into_owned(), rect)
+        (frame, rect)
     }
 
     #[test]
     fn labels_stay_on_the_pixels_they_labelled() {
         let (frame, rect) = labelled_frame();
+        let frame = PreparedFrame::new(&frame);
         let geometric_only = AugmentConfig {
             jitter: [1.0, 1.0],
             pca_std: 0.0,
@@ -317,6 +318,7 @@ mod tests {
     #[test]
     fn seeded_and_reproducible() {
         let (frame, rect) = labelled_frame();
+        let frame = PreparedFrame::new(&frame);
         let stats = ChannelStats {
             pca_eigenvalues: vec![1.0; 7],
             ..ChannelStats::identity(7)

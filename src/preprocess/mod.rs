@@ -14,7 +14,7 @@ pub use augment::{AugmentConfig, AugmentError, Augmenter};
 pub use holes::{fill_holes, has_holes};
 pub use normals::surface_normals;
 pub use standardise::{ChannelStats, StatsAccumulator, StatsError};
-pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, PreparedFrame};
+pub use warp::{warp_frame, warp_rgb_nearest, CropWarp, FilledDepth, PreparedFrame};
 
 use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
 

@@ -202,6 +202,19 @@ pub struct PreparedFrame<'a> {
     intrinsics: Option<Intrinsics>,
 }
 
+/// A frame's depth with its holes filled, kept where the frame has depth with holes (a frame
+/// without holes is read as it is): what [`PreparedFrame::with_filled`] borrows.
+#[derive(Debug, Clone, Default)]
+pub struct FilledDepth(Option<Vec<f32>>);
+
+impl FilledDepth {
+    pub fn of(frame: &RgbdFrame) -> Self {
+        let depth = frame.depth.as_raw();
+        let (w, h) = (frame.depth.width() as usize, frame.depth.height() as usize);
+        Self((frame.has_depth() && has_holes(depth)).then(|| fill_holes_in(depth, w, h)))
+    }
+}
+
 impl<'a> PreparedFrame<'a> {
     pub fn new(frame: &'a RgbdFrame) -> Self {
         let has_depth = frame.has_depth();
@@ -223,25 +236,19 @@ impl<'a> PreparedFrame<'a> {
         }
     }
 
-    /// The same, owning its buffers (training keeps every frame prepared): depth with its holes
-    /// filled (one buffer, whichever windows the warps will read).
-    pub fn into_owned(self) -> PreparedFrame<'static> {
-        let (w, h) = (self.width as usize, self.height as usize);
-        let depth = match self.filled.into_inner() {
-            Some(filled) => filled,
-            None if has_holes(&self.depth) => fill_holes_in(&self.depth, w, h),
-            None => self.depth.into_owned(),
-        };
-        PreparedFrame {
-            rgb: Cow::Owned(self.rgb.into_owned()),
-            depth: Cow::Owned(depth),
-            filled: OnceLock::new(),
-            hole_free: true,
-            has_depth: self.has_depth,
-            width: self.width,
-            height: self.height,
-            intrinsics: self.intrinsics,
+    /// `frame` prepared with its holes filled beforehand (`filled` is [`FilledDepth::of`] the
+    /// same frame): every warp reads hole-free depth and nothing of the frame is copied, so a
+    /// frame kept for many warps (training) is held once and filled once.
+    pub fn with_filled(frame: &'a RgbdFrame, filled: &'a FilledDepth) -> Self {
+        let mut prepared = Self::new(frame);
+        if prepared.has_depth {
+            if let Some(depth) = &filled.0 {
+                debug_assert_eq!(depth.len(), prepared.depth.len(), "another frame's depth");
+                prepared.depth = Cow::Borrowed(depth);
+            }
+            prepared.hole_free = true;
         }
+        prepared
     }
 
     /// The depth a warp reads: as it came where the warp's window (with the bilinear taps'
@@ -561,12 +568,19 @@ mod tests {
         let fresh = PreparedFrame::new(&frame);
         assert_eq!(bits(&fresh.warp(&edge)), bits(&reference.warp(&edge)));
         assert!(fresh.filled.get().is_some(), "the taps' margin counts");
-        // Owned (training): filled once, whatever the windows.
-        let owned = PreparedFrame::new(&frame).into_owned();
-        assert!(owned.hole_free && !has_holes(&owned.depth));
+        // Filled beforehand (training): once, whatever the windows; the frame is borrowed.
+        let filled_depth = FilledDepth::of(&frame);
+        let prefilled = PreparedFrame::with_filled(&frame, &filled_depth);
+        assert!(prefilled.hole_free && !has_holes(&prefilled.depth));
+        assert!(
+            matches!(prefilled.rgb, Cow::Borrowed(_))
+                && matches!(prefilled.depth, Cow::Borrowed(_))
+        );
         for warp in [away, over, edge] {
-            assert_eq!(bits(&owned.warp(&warp)), bits(&reference.warp(&warp)));
+            assert_eq!(bits(&prefilled.warp(&warp)), bits(&reference.warp(&warp)));
         }
+        // A frame without holes needs no second depth.
+        assert!(FilledDepth::of(&filled).0.is_none());
     }
 
     #[test]

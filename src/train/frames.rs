@@ -5,17 +5,18 @@ use crate::data::{DataError, GraspDataset};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use crate::preprocess::{
-    channel, AugmentConfig, ChannelStats, CropWarp, PlanarImage, PreparedFrame, StatsAccumulator,
+    channel, AugmentConfig, ChannelStats, CropWarp, FilledDepth, PlanarImage, PreparedFrame,
+    StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 
 /// Labelled frames held in memory for training or validation, each prepared once (depth holes
-/// filled) so that epochs only warp them.
+/// filled) so that epochs only warp them; a frame is held once, beside its filled depth.
 #[derive(Default)]
 pub struct Frames {
     pub(super) names: Vec<String>,
     pub(super) frames: Vec<RgbdFrame>,
-    pub(super) prepared: Vec<PreparedFrame<'static>>,
+    filled: Vec<FilledDepth>,
     pub(super) positives: Vec<Vec<GraspRect>>,
     /// How each frame is viewed (its data set's [`GraspDataset::view`]).
     pub(super) views: Vec<ProposalMode>,
@@ -40,7 +41,7 @@ impl Frames {
         positives: Vec<GraspRect>,
         view: ProposalMode,
     ) {
-        self.prepared.push(PreparedFrame::new(&frame).into_owned());
+        self.filled.push(FilledDepth::of(&frame));
         self.names.push(name);
         self.frames.push(frame);
         self.positives.push(positives);
@@ -65,14 +66,19 @@ impl Frames {
     pub fn append(&mut self, mut other: Frames) {
         self.names.append(&mut other.names);
         self.frames.append(&mut other.frames);
-        self.prepared.append(&mut other.prepared);
+        self.filled.append(&mut other.filled);
         self.positives.append(&mut other.positives);
         self.views.append(&mut other.views);
     }
 
     /// How many frames have depth.
     pub fn with_depth(&self) -> usize {
-        self.prepared.iter().filter(|p| p.has_depth()).count()
+        self.frames.iter().filter(|f| f.has_depth()).count()
+    }
+
+    /// Frame `i` as the warps read it.
+    pub(super) fn prepared(&self, i: usize) -> PreparedFrame<'_> {
+        PreparedFrame::with_filled(&self.frames[i], &self.filled[i])
     }
 
     pub fn names(&self) -> &[String] {
@@ -93,7 +99,7 @@ impl Frames {
         for &i in indices {
             out.names.push(self.names[i].clone());
             out.frames.push(self.frames[i].clone());
-            out.prepared.push(self.prepared[i].clone());
+            out.filled.push(self.filled[i].clone());
             out.positives.push(self.positives[i].clone());
             out.views.push(self.views[i]);
         }
@@ -143,12 +149,8 @@ pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStat
     let mut all = StatsAccumulator::new(channel::COUNT);
     let mut colour = StatsAccumulator::new(3);
     let mut seen_depth = false;
-    for ((f, p), &view) in frames
-        .frames
-        .iter()
-        .zip(&frames.prepared)
-        .zip(&frames.views)
-    {
+    for (i, (f, &view)) in frames.frames.iter().zip(&frames.views).enumerate() {
+        let p = frames.prepared(i);
         let input = p.warp(&view_warp(f, view, augment));
         let n = input.width * input.height;
         colour.add(&PlanarImage {

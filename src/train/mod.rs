@@ -212,7 +212,7 @@ pub fn prepare_batch(
         let mut rng = ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
         let view = view_warp(&frames.frames[i], frames.views[i], &config.augment);
         let mut a =
-            augmenter.augment_in(&frames.prepared[i], &frames.positives[i], &view, &mut rng);
+            augmenter.augment_in(&frames.prepared(i), &frames.positives[i], &view, &mut rng);
         // Depth dropout: an RGB-D sample shown as colour only, so that one network serves
         // frames with and without depth.
         let mut dropout_rng =

@@ -40,15 +40,16 @@ pub fn score(
     let mut metric = RectangleMetric::default();
     let mut loss_sum = 0.0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for (((frame, prepared), truths), &view) in frames
+    for (i, ((frame, truths), &view)) in frames
         .frames
         .iter()
-        .zip(&frames.prepared)
         .zip(&frames.positives)
         .zip(&frames.views)
+        .enumerate()
     {
+        let prepared = frames.prepared(i);
         let proposal = view_proposal(frame, view, augment);
-        let d = detector.detect_prepared(frame, prepared, Some(proposal));
+        let d = detector.detect_prepared(frame, &prepared, Some(proposal));
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
         let warp = proposal.warp(augment.output_size);
         let input = prepared.standardised_input(&warp, &stats);
