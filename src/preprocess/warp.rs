@@ -213,6 +213,11 @@ impl FilledDepth {
         let (w, h) = (frame.depth.width() as usize, frame.depth.height() as usize);
         Self((frame.has_depth() && has_holes(depth)).then(|| fill_holes_in(depth, w, h)))
     }
+
+    /// Holds no depth: the frame is read as it is.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_none()
+    }
 }
 
 impl<'a> PreparedFrame<'a> {
@@ -580,7 +585,7 @@ mod tests {
             assert_eq!(bits(&prefilled.warp(&warp)), bits(&reference.warp(&warp)));
         }
         // A frame without holes needs no second depth.
-        assert!(FilledDepth::of(&filled).0.is_none());
+        assert!(FilledDepth::of(&filled).is_empty());
     }
 
     #[test]

@@ -76,7 +76,7 @@ pub fn cross_validate(
             let test =
                 test_indices(data, Some(&choice)).map_err(|e| TrainError::Config(e.to_string()))?;
             let train: Vec<usize> = (0..data.len()).filter(|i| !test.contains(i)).collect();
-            let frames = Frames::load(data, &train)?;
+            let frames = Frames::load_for_training(data, &train)?;
             let dir = out
                 .join(format!("repeat{repeat}"))
                 .join(format!("fold{fold}"));

@@ -5,8 +5,8 @@ use crate::data::{DataError, GraspDataset};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use crate::preprocess::{
-    channel, AugmentConfig, ChannelStats, CropWarp, FilledDepth, PlanarImage, PreparedFrame,
-    StatsAccumulator,
+    channel, fill_holes, has_holes, AugmentConfig, ChannelStats, CropWarp, FilledDepth,
+    PlanarImage, PreparedFrame, StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 
@@ -50,12 +50,33 @@ impl Frames {
 
     /// Loads images `indices` of a data set; images without a positive rectangle are left out.
     pub fn load(data: &dyn GraspDataset, indices: &[usize]) -> Result<Self, DataError> {
+        Self::load_filled(data, indices, false)
+    }
+
+    /// [`Frames::load`] for learning from: each frame's depth holes filled in the frame itself,
+    /// so it is held once. Augmentation only reads filled depth; the holes as they came matter
+    /// only to a detector scoring the frame (validation).
+    pub fn load_for_training(
+        data: &dyn GraspDataset,
+        indices: &[usize],
+    ) -> Result<Self, DataError> {
+        Self::load_filled(data, indices, true)
+    }
+
+    fn load_filled(
+        data: &dyn GraspDataset,
+        indices: &[usize],
+        fill_in_place: bool,
+    ) -> Result<Self, DataError> {
         let mut out = Self::new();
         for &i in indices {
-            let s = data.load(i)?;
+            let mut s = data.load(i)?;
             if s.positives.is_empty() {
                 tracing::warn!("{}: no positive rectangle, left out", s.name);
                 continue;
+            }
+            if fill_in_place && s.frame.has_depth() && has_holes(s.frame.depth.as_raw()) {
+                s.frame.depth = fill_holes(&s.frame.depth);
             }
             out.push_viewed(s.name, s.frame, s.positives, data.view());
         }
@@ -189,4 +210,67 @@ pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStat
             .resize(channel::COUNT, vec![0.0; channel::COUNT]);
     }
     stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::{render_scene, SynthConfig};
+    use crate::data::Sample;
+
+    /// Synthetic scenes (Kinect-like depth, with holes) read from memory.
+    struct Scenes(SynthConfig);
+
+    impl GraspDataset for Scenes {
+        fn len(&self) -> usize {
+            self.0.images
+        }
+        fn name(&self, _: usize) -> &str {
+            "scene"
+        }
+        fn object_id(&self, _: usize) -> Option<&str> {
+            None
+        }
+        fn load(&self, index: usize) -> Result<Sample, DataError> {
+            let s = render_scene(&self.0, index);
+            Ok(Sample {
+                name: format!("scene{index}"),
+                frame: s.frame,
+                positives: s.positives,
+                negatives: Vec::new(),
+                skipped_rects: 0,
+            })
+        }
+        fn kind(&self) -> &'static str {
+            "memory"
+        }
+    }
+
+    #[test]
+    fn training_frames_are_filled_in_place_and_warp_the_same() {
+        let data = Scenes(SynthConfig {
+            images: 3,
+            seed: 5,
+            catalogue_size: Some(3),
+            ..SynthConfig::default()
+        });
+        let all = [0, 1, 2];
+        let scored = Frames::load(&data, &all).unwrap();
+        let training = Frames::load_for_training(&data, &all).unwrap();
+        assert!(
+            scored.frames.iter().any(|f| has_holes(f.depth.as_raw())),
+            "the scenes should have depth holes for this test to mean anything"
+        );
+        let augment = AugmentConfig::default();
+        for i in 0..all.len() {
+            assert!(!has_holes(training.frames[i].depth.as_raw()));
+            assert!(training.filled[i].is_empty(), "no second depth held");
+            let view = view_warp(&scored.frames[i], scored.views[i], &augment);
+            let bits = |p: PlanarImage| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(scored.prepared(i).warp(&view)),
+                bits(training.prepared(i).warp(&view))
+            );
+        }
+    }
 }

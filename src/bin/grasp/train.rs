@@ -63,7 +63,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             val_idx.len()
         ));
         let context = || format!("loading {}", dir.display());
-        train.append(Frames::load(data.as_ref(), &train_idx).with_context(context)?);
+        train.append(Frames::load_for_training(data.as_ref(), &train_idx).with_context(context)?);
         val.append(Frames::load(data.as_ref(), &val_idx).with_context(context)?);
     }
     for dir in &args.val_data {
