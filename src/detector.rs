@@ -9,12 +9,12 @@
 
 use crate::decode::{decode, Candidate};
 use crate::frame::{GraspPose, RgbdFrame};
-use crate::geometry::{non_maximum_suppression, GraspRect};
+use crate::geometry::{non_maximum_suppression, rank_key, GraspRect};
 use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
 use crate::preprocess::{CropWarp, PreparedFrame};
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError};
-use crate::refine::{refine_grasp, RefineConfig, RefineError, TablePlane};
+use crate::refine::{refine_grasp, RefineConfig, RefineError};
 use crate::tta::{self, TtaConfig, TtaError, View};
 use burn::prelude::Device;
 use image::{GrayImage, Luma};
@@ -330,27 +330,17 @@ impl Detector {
                 candidates.extend(found.into_iter().map(|c| (c, i)));
             }
         }
-        if self.config.refine.enabled && prepared.has_depth() {
-            let planes: Vec<Option<TablePlane>> = proposals
-                .iter()
-                .map(|p| TablePlane::fit(frame, p))
-                .collect();
-            for (c, i) in candidates.iter_mut() {
-                if let Some(plane) = &planes[*i] {
-                    let (rect, factor) = refine_grasp(frame, plane, &c.rect, &self.config.refine);
-                    c.rect = rect;
-                    c.score = demote(c.score, factor);
-                }
-            }
-        }
-        candidates.retain(|(c, _)| c.score >= self.config.score_threshold);
-        let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
-        let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
         // With a per-proposal limit, grasps past top_k may be needed to fill it.
         let nms_limit = match self.config.max_per_proposal {
             0 => self.config.top_k,
             _ => usize::MAX,
         };
+        if self.config.refine.enabled && prepared.has_depth() {
+            refine_best_first(frame, &mut candidates, &self.config, nms_limit);
+        }
+        candidates.retain(|(c, _)| c.score >= self.config.score_threshold);
+        let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
+        let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
         let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, nms_limit);
         let mut per_proposal = vec![0usize; proposals.len()];
         let grasps: Vec<Grasp> = kept
@@ -388,6 +378,47 @@ impl Detector {
                 Inputs::Rgb
             },
             times,
+        }
+    }
+}
+
+/// Checks candidates against depth (`refine`), best raw score first and only as far as one could
+/// still be kept: refining never raises a score, so once NMS keeps `nms_limit` refined grasps
+/// that all score above the best unrefined one, the rest cannot change the result and are
+/// dropped (checking every candidate of a 49-cell grid seen in five views cost 7 ms a frame).
+fn refine_best_first(
+    frame: &RgbdFrame,
+    candidates: &mut Vec<(Candidate, usize)>,
+    config: &DetectorConfig,
+    nms_limit: usize,
+) {
+    candidates.sort_by(|a, b| rank_key(b.0.score).total_cmp(&rank_key(a.0.score)));
+    let (mut refined, mut batch) = (0, 16);
+    while refined < candidates.len() {
+        let end = (refined + batch).min(candidates.len());
+        for (c, _) in &mut candidates[refined..end] {
+            let (rect, factor) = refine_grasp(frame, &c.rect, &config.refine);
+            c.rect = rect;
+            c.score = demote(c.score, factor);
+        }
+        (refined, batch) = (end, batch * 2);
+        let Some((next, _)) = candidates.get(refined) else {
+            break;
+        };
+        let passing: Vec<&Candidate> = candidates[..refined]
+            .iter()
+            .map(|(c, _)| c)
+            .filter(|c| c.score >= config.score_threshold)
+            .collect();
+        let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
+        let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
+        let kept = non_maximum_suppression(&rects, &scores, config.nms_iou, nms_limit);
+        let settled = kept.len() >= nms_limit
+            && kept
+                .last()
+                .is_some_and(|&k| rank_key(scores[k]) > rank_key(next.score));
+        if settled {
+            candidates.truncate(refined);
         }
     }
 }
@@ -471,6 +502,87 @@ mod tests {
         let clear = [at(1.0, 0.2), at(2.0, 0.6), at(3.0, 0.2)];
         assert_eq!(best_agreed(&clear).unwrap().rect.x, 2.0);
         assert!(best_agreed(&[]).is_none());
+    }
+
+    /// What NMS keeps of refined candidates: (rectangle, score), best first.
+    fn kept(
+        candidates: &[(Candidate, usize)],
+        config: &DetectorConfig,
+        limit: usize,
+    ) -> Vec<(GraspRect, f32)> {
+        let passing: Vec<&Candidate> = candidates
+            .iter()
+            .map(|(c, _)| c)
+            .filter(|c| c.score >= config.score_threshold)
+            .collect();
+        let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
+        let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
+        non_maximum_suppression(&rects, &scores, config.nms_iou, limit)
+            .into_iter()
+            .map(|k| (rects[k], scores[k]))
+            .collect()
+    }
+
+    #[test]
+    fn refining_best_first_keeps_what_refining_every_candidate_would() {
+        // A table at 0.8 m with three boxes 4 cm high.
+        let boxes = [(40..100, 30..50), (120..150, 60..130), (170..230, 150..170)];
+        let depth = DepthImage::from_fn(260, 200, |x, y| {
+            let on = boxes
+                .iter()
+                .any(|(bx, by)| bx.contains(&x) && by.contains(&y));
+            image::Luma([if on { 0.76 } else { 0.8 }])
+        });
+        let frame = RgbdFrame::new(RgbImage::new(260, 200), depth, None).unwrap();
+        let mut h = 0x2545_f491_4f6c_dd1du64;
+        let mut unit = move || {
+            h ^= h << 13;
+            h ^= h >> 7;
+            h ^= h << 17;
+            (h >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let candidates: Vec<(Candidate, usize)> = (0..300)
+            .map(|i| {
+                let rect = GraspRect::new(
+                    unit() * 260.0,
+                    unit() * 200.0,
+                    10.0 + unit() * 40.0,
+                    8.0,
+                    unit() * std::f64::consts::PI,
+                );
+                let score = (unit() as f32) - 0.2;
+                (Candidate { rect, score }, i % 3)
+            })
+            .collect();
+        for (top_k, threshold) in [
+            (1, f32::NEG_INFINITY),
+            (5, f32::NEG_INFINITY),
+            (5, 0.1),
+            (40, 0.0),
+        ] {
+            let config = DetectorConfig {
+                top_k,
+                score_threshold: threshold,
+                ..DetectorConfig::default()
+            };
+            let mut every = candidates.clone();
+            for (c, _) in &mut every {
+                let (rect, factor) = refine_grasp(&frame, &c.rect, &config.refine);
+                c.rect = rect;
+                c.score = demote(c.score, factor);
+            }
+            let mut best_first = candidates.clone();
+            refine_best_first(&frame, &mut best_first, &config, top_k);
+            assert!(
+                top_k > 5 || best_first.len() < candidates.len(),
+                "{top_k}: nothing skipped"
+            );
+            assert_eq!(
+                kept(&best_first, &config, top_k),
+                kept(&every, &config, top_k),
+                "{top_k} {threshold}"
+            );
+        }
     }
 
     /// Every frame pixel looked up in the map, as the bounding box must reproduce.

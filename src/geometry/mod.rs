@@ -11,5 +11,5 @@ pub use iou::{angle_difference, iou};
 pub use metric::{
     best_iou, MetricReport, RectangleMetric, ThresholdAccuracy, DEFAULT_IOU_THRESHOLDS,
 };
-pub use nms::non_maximum_suppression;
+pub use nms::{non_maximum_suppression, rank_key};
 pub use rect::{normalize_angle, GraspRect, Point};

@@ -1,5 +1,14 @@
 use super::{iou, GraspRect};
 
+/// The score a rectangle is ranked by: non-finite ones rank last.
+pub fn rank_key(score: f32) -> f32 {
+    if score.is_finite() {
+        score
+    } else {
+        f32::NEG_INFINITY
+    }
+}
+
 /// Greedy non-maximum suppression: indices of the kept rectangles, best score first. A rectangle is
 /// dropped when it overlaps a kept one by more than `iou_threshold`. Non-finite scores rank last.
 pub fn non_maximum_suppression(
@@ -9,14 +18,7 @@ pub fn non_maximum_suppression(
     max_kept: usize,
 ) -> Vec<usize> {
     let mut order: Vec<usize> = (0..rects.len().min(scores.len())).collect();
-    let key = |i: usize| {
-        if scores[i].is_finite() {
-            scores[i]
-        } else {
-            f32::NEG_INFINITY
-        }
-    };
-    order.sort_by(|&a, &b| key(b).total_cmp(&key(a)));
+    order.sort_by(|&a, &b| rank_key(scores[b]).total_cmp(&rank_key(scores[a])));
     let mut kept: Vec<usize> = Vec::new();
     for i in order {
         if kept.len() >= max_kept {
