@@ -1,6 +1,6 @@
 use super::holes::fill_holes_in;
 use super::{add_normals, channel, has_holes, intrinsics_or_default, PlanarImage};
-use crate::frame::{Intrinsics, RgbdFrame};
+use crate::frame::{DepthImage, Intrinsics, RgbdFrame};
 use crate::geometry::GraspRect;
 use grasp_kernels::resample::Taps;
 use image::RgbImage;
@@ -212,6 +212,15 @@ impl FilledDepth {
         let depth = frame.depth.as_raw();
         let (w, h) = (frame.depth.width() as usize, frame.depth.height() as usize);
         Self((frame.has_depth() && has_holes(depth)).then(|| fill_holes_in(depth, w, h)))
+    }
+
+    /// Puts the filled depth into `frame` itself (the frame this was made [`FilledDepth::of`]),
+    /// leaving nothing beside it: for frames that are only ever read filled.
+    pub fn move_into(&mut self, frame: &mut RgbdFrame) {
+        if let Some(values) = self.0.take() {
+            let (w, h) = frame.depth.dimensions();
+            frame.depth = DepthImage::from_raw(w, h, values).expect("filled from this frame");
+        }
     }
 
     /// Holds no depth: the frame is read as it is.

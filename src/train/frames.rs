@@ -5,8 +5,8 @@ use crate::data::{DataError, GraspDataset};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use crate::preprocess::{
-    channel, fill_holes, has_holes, AugmentConfig, ChannelStats, CropWarp, FilledDepth,
-    PlanarImage, PreparedFrame, StatsAccumulator,
+    channel, AugmentConfig, ChannelStats, CropWarp, FilledDepth, PlanarImage, PreparedFrame,
+    StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 
@@ -41,7 +41,19 @@ impl Frames {
         positives: Vec<GraspRect>,
         view: ProposalMode,
     ) {
-        self.filled.push(FilledDepth::of(&frame));
+        let filled = FilledDepth::of(&frame);
+        self.push_filled(name, frame, filled, positives, view);
+    }
+
+    fn push_filled(
+        &mut self,
+        name: String,
+        frame: RgbdFrame,
+        filled: FilledDepth,
+        positives: Vec<GraspRect>,
+        view: ProposalMode,
+    ) {
+        self.filled.push(filled);
         self.names.push(name);
         self.frames.push(frame);
         self.positives.push(positives);
@@ -75,10 +87,11 @@ impl Frames {
                 tracing::warn!("{}: no positive rectangle, left out", s.name);
                 continue;
             }
-            if fill_in_place && s.frame.has_depth() && has_holes(s.frame.depth.as_raw()) {
-                s.frame.depth = fill_holes(&s.frame.depth);
+            let mut filled = FilledDepth::of(&s.frame);
+            if fill_in_place {
+                filled.move_into(&mut s.frame);
             }
-            out.push_viewed(s.name, s.frame, s.positives, data.view());
+            out.push_filled(s.name, s.frame, filled, s.positives, data.view());
         }
         Ok(out)
     }
@@ -217,6 +230,7 @@ mod tests {
     use super::*;
     use crate::data::synth::{render_scene, SynthConfig};
     use crate::data::Sample;
+    use crate::preprocess::has_holes;
 
     /// Synthetic scenes (Kinect-like depth, with holes) read from memory.
     struct Scenes(SynthConfig);
