@@ -123,11 +123,11 @@ fn noise_about(surface: &Surface, samples: &[Sample]) -> Option<f64> {
         .map(|q| (surface.residual(q) / (q.w * q.w)).abs())
         .filter(|&d| d < NOISE_REACH)
         .collect();
+    if off.is_empty() {
+        return None;
+    }
     let mid = off.len() / 2;
-    let median = *off
-        .get_mut(..)?
-        .select_nth_unstable_by(mid, f64::total_cmp)
-        .1;
+    let median = *off.select_nth_unstable_by(mid, f64::total_cmp).1;
     Some(1.4826 * median)
 }
 
@@ -406,6 +406,31 @@ mod tests {
         let r = GraspRect::new(40.0, 40.0, 30.0, 10.0, 0.0);
         let (_, factor) = refine_grasp(&f, &r, &RefineConfig::default());
         assert_eq!(factor, RefineConfig::default().off_object_factor);
+    }
+
+    /// Without depth on the ring (holes all around the grasp) nothing is judged.
+    #[test]
+    fn a_grasp_without_depth_around_it_passes_unchanged() {
+        let f = frame(200, 160, |x, y| {
+            let near = (80..120).contains(&x) && (60..100).contains(&y);
+            if near {
+                0.75
+            } else {
+                f32::NAN
+            }
+        });
+        let r = GraspRect::new(100.0, 80.0, 30.0, 10.0, 0.0);
+        assert!(Support::around(&f, &r, &RefineConfig::default()).is_none());
+        assert_eq!(refine_grasp(&f, &r, &RefineConfig::default()), (r, 1.0));
+        assert_eq!(
+            noise_about(
+                &Support::around(&scene(), &r, &RefineConfig::default())
+                    .unwrap()
+                    .surface,
+                &[]
+            ),
+            None
+        );
     }
 
     /// A far, noisy sensor (a time-of-flight camera at 2 m: 15 mm of noise): the least object
