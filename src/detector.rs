@@ -405,22 +405,34 @@ fn refine_best_first(
         let Some((next, _)) = candidates.get(refined) else {
             break;
         };
-        let passing: Vec<&Candidate> = candidates[..refined]
-            .iter()
-            .map(|(c, _)| c)
-            .filter(|c| c.score >= config.score_threshold)
-            .collect();
-        let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
-        let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
-        let kept = non_maximum_suppression(&rects, &scores, config.nms_iou, nms_limit);
+        let kept = kept_by_nms(&candidates[..refined], config, nms_limit);
         let settled = kept.len() >= nms_limit
             && kept
                 .last()
-                .is_some_and(|&k| rank_key(scores[k]) > rank_key(next.score));
+                .is_some_and(|&(_, score)| rank_key(score) > rank_key(next.score));
         if settled {
             candidates.truncate(refined);
         }
     }
+}
+
+/// What NMS keeps of `candidates` that pass the score threshold: (rectangle, score), best first.
+fn kept_by_nms(
+    candidates: &[(Candidate, usize)],
+    config: &DetectorConfig,
+    limit: usize,
+) -> Vec<(GraspRect, f32)> {
+    let passing: Vec<&Candidate> = candidates
+        .iter()
+        .map(|(c, _)| c)
+        .filter(|c| c.score >= config.score_threshold)
+        .collect();
+    let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
+    let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
+    non_maximum_suppression(&rects, &scores, config.nms_iou, limit)
+        .into_iter()
+        .map(|k| (rects[k], scores[k]))
+        .collect()
 }
 
 /// A score lowered by `factor` (in (0, 1]) whatever its sign, so the order among demoted grasps
@@ -504,25 +516,6 @@ mod tests {
         assert!(best_agreed(&[]).is_none());
     }
 
-    /// What NMS keeps of refined candidates: (rectangle, score), best first.
-    fn kept(
-        candidates: &[(Candidate, usize)],
-        config: &DetectorConfig,
-        limit: usize,
-    ) -> Vec<(GraspRect, f32)> {
-        let passing: Vec<&Candidate> = candidates
-            .iter()
-            .map(|(c, _)| c)
-            .filter(|c| c.score >= config.score_threshold)
-            .collect();
-        let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
-        let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
-        non_maximum_suppression(&rects, &scores, config.nms_iou, limit)
-            .into_iter()
-            .map(|k| (rects[k], scores[k]))
-            .collect()
-    }
-
     #[test]
     fn refining_best_first_keeps_what_refining_every_candidate_would() {
         // A table at 0.8 m with three boxes 4 cm high.
@@ -578,8 +571,8 @@ mod tests {
                 "{top_k}: nothing skipped"
             );
             assert_eq!(
-                kept(&best_first, &config, top_k),
-                kept(&every, &config, top_k),
+                kept_by_nms(&best_first, &config, top_k),
+                kept_by_nms(&every, &config, top_k),
                 "{top_k} {threshold}"
             );
         }
