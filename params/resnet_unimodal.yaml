@@ -61,7 +61,8 @@ grasp_detector:
     # one batch, candidates re-scored by the views that agree (about 3x the inference time).
     tta: true
     # With depth: widen an opening that is narrower than the object under it, and demote grasps
-    # whose centre is off the object.
+    # whose centre is off the object. Colour only, on a plain background: fit the opening to
+    # the object's extent in colour.
     refine_openings: true
     # Network interfaces DDS uses (start-up only): auto (the one discovery is routed out of;
     # loopback without a route or with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), loopback (this

@@ -14,7 +14,7 @@ use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
 use crate::preprocess::{CropWarp, PreparedFrame};
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError};
-use crate::refine::{refine_grasp, RefineConfig, RefineError};
+use crate::refine::{refine_grasp, refine_grasp_by_colour, RefineConfig, RefineError};
 use crate::tta::{self, TtaConfig, TtaError, View};
 use burn::prelude::Device;
 use image::{GrayImage, Luma};
@@ -342,6 +342,12 @@ impl Detector {
         let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
         let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
         let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, nms_limit);
+        // Colour only, the openings of the grasps kept are fitted to the object in colour (scores
+        // stay, so the ranking does too); not GraspNet's, whose opening is its mask's extent.
+        let by_colour = self.config.refine.enabled
+            && self.config.refine.colour.enabled
+            && !prepared.has_depth()
+            && !matches!(output, Some(ModelOutput::Affordance { .. }));
         let mut per_proposal = vec![0usize; proposals.len()];
         let grasps: Vec<Grasp> = kept
             .into_iter()
@@ -353,11 +359,16 @@ impl Detector {
             .take(self.config.top_k)
             .map(|i| {
                 let (c, proposal) = candidates[i];
+                let rect = if by_colour {
+                    refine_grasp_by_colour(&frame.rgb, &c.rect, &self.config.refine)
+                } else {
+                    c.rect
+                };
                 Grasp {
-                    rect: c.rect,
+                    rect,
                     score: c.score,
                     proposal,
-                    pose: frame.grasp_pose(&c.rect),
+                    pose: frame.grasp_pose(&rect),
                 }
             })
             .collect();

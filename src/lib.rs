@@ -3,7 +3,7 @@
 //! The rooms follow one path per frame (see `ARCHITECTURE.md`): `geometry` knows rectangles and the
 //! metric, `frame` the RGB-D frame, `data` reads and writes data sets, `preprocess` turns frames into
 //! network inputs, `proposals` finds the crops, `models` and `decode` run and read the networks,
-//! `refine` checks openings against the object in depth, `detector` joins them, `train` and `eval` learn and measure, `ros` is the ROS 2 node, `overlay`
+//! `refine` checks openings against the object in depth (or colour), `detector` joins them, `train` and `eval` learn and measure, `ros` is the ROS 2 node, `overlay`
 //! draws results.
 
 pub mod data;

@@ -103,3 +103,49 @@ fn shipped_models_grasp_real_colour_only_crops() {
         );
     }
 }
+
+/// On colour-only crops the colour check moves openings only: the same grasps in the same order
+/// with the same scores and angles, each centre moved along its opening and each opening within
+/// 0.7-2x the network's; on some crops of the sample it does change them. GraspNet's openings
+/// (its mask's extent) are left alone.
+#[test]
+fn the_colour_check_moves_only_openings_and_not_graspnets() {
+    let data = open_dataset(&real_cornell_dir().join("../cornell-crops")).unwrap();
+    for kind in [ModelKind::ResnetGrid, ModelKind::Graspnet] {
+        let mut detector = shipped_detector(kind, ProposalMode::Full);
+        let on = detector.config().clone();
+        let mut off = on.clone();
+        off.refine.enabled = false;
+        let mut changed = 0;
+        for i in 0..data.len() {
+            let frame = data.load(i).unwrap().frame;
+            detector.set_config(off.clone()).unwrap();
+            let a = detector.detect(&frame, None);
+            detector.set_config(on.clone()).unwrap();
+            let b = detector.detect(&frame, None);
+            assert_eq!(a.grasps.len(), b.grasps.len());
+            for (p, q) in a.grasps.iter().zip(&b.grasps) {
+                assert_eq!(
+                    (p.score, p.rect.angle, p.rect.height),
+                    (q.score, q.rect.angle, q.rect.height)
+                );
+                if kind == ModelKind::Graspnet {
+                    assert_eq!(p.rect, q.rect);
+                    continue;
+                }
+                let ratio = q.rect.width / p.rect.width;
+                assert!((0.7 - 1e-9..=2.0 + 1e-9).contains(&ratio), "{ratio}");
+                let (dx, dy) = (q.rect.x - p.rect.x, q.rect.y - p.rect.y);
+                let across = -dx * p.rect.angle.sin() + dy * p.rect.angle.cos();
+                assert!(
+                    across.abs() < 1e-6,
+                    "moved across its opening: {p:?} -> {q:?}"
+                );
+                changed += usize::from(p.rect != q.rect);
+            }
+        }
+        if kind == ModelKind::ResnetGrid {
+            assert!(changed > 0, "the colour check changed no opening");
+        }
+    }
+}

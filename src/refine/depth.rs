@@ -2,7 +2,7 @@
 //! span the object along it (plus a margin) and centred on it, and a grasp whose centre is off
 //! the object, or whose opening would have to more than double to span it, loses most of its
 //! score, so one that would close on an edge or on the table is not ranked first. Frames without
-//! depth pass unchanged.
+//! depth pass unchanged (the colour check, `colour.rs`, is theirs).
 //!
 //! The object is judged against the surface it stands on *around the grasp*: a plane fitted to
 //! the depth on a ring one to two openings from the grasp's centre, where the fingers come down
@@ -15,77 +15,12 @@
 //! times the depth noise seen on the ring, in front of that plane. Depth is read through a 3 x 3
 //! median, which takes out single flying pixels.
 
+use super::{moved_along, ring_around, walk, RefineConfig, Walk};
 use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
 use crate::proposals::{Sample, Surface};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
-use thiserror::Error;
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RefineConfig {
-    /// Apply the check (frames with depth only).
-    pub enabled: bool,
-    /// Least height above the support that counts as object, metres.
-    pub min_height_m: f64,
-    /// The height that counts as object is at least this many times the root-mean-square depth
-    /// residual of the support's fit (noisy sensors, far cameras).
-    pub noise_factor: f64,
-    /// Margin added on each side of the object's extent, as a share of that extent.
-    pub margin: f64,
-    /// At least this margin on each side, pixels.
-    pub min_margin_px: f64,
-    /// Score factor of a grasp whose centre is not on an object, or whose opening would have to
-    /// grow past `max_widening` times to span it (an opening along a long object's length).
-    pub off_object_factor: f32,
-    /// Most an opening is widened, as a factor of the network's.
-    pub max_widening: f64,
-}
-
-impl Default for RefineConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            min_height_m: 0.01,
-            noise_factor: 5.0,
-            margin: 0.1,
-            min_margin_px: 3.0,
-            off_object_factor: 0.25,
-            max_widening: 2.0,
-        }
-    }
-}
-
-/// Refinement settings that cannot be used.
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum RefineError {
-    #[error("invalid refine settings: {0:?}")]
-    Settings(Box<RefineConfig>),
-}
-
-impl RefineConfig {
-    pub fn validate(&self) -> Result<(), RefineError> {
-        let ok = self.min_height_m.is_finite()
-            && self.min_height_m > 0.0
-            && self.noise_factor.is_finite()
-            && self.noise_factor >= 0.0
-            && self.margin.is_finite()
-            && self.margin >= 0.0
-            && self.min_margin_px.is_finite()
-            && self.min_margin_px >= 0.0
-            && self.off_object_factor.is_finite()
-            && (0.0..=1.0).contains(&self.off_object_factor)
-            && self.max_widening.is_finite()
-            && self.max_widening >= 1.0;
-        if ok {
-            Ok(())
-        } else {
-            Err(RefineError::Settings(Box::new(self.clone())))
-        }
-    }
-}
 
 /// Depth at pixel (x, y) through a 3 x 3 median of its valid neighbours; `None` outside the
 /// frame or where fewer than half of them have depth.
@@ -153,25 +88,10 @@ impl Support {
     pub fn around(frame: &RgbdFrame, rect: &GraspRect, config: &RefineConfig) -> Option<Self> {
         let (w, h) = frame.depth.dimensions();
         let scale = f64::from(w.max(h));
-        let inner = rect.width.max(8.0);
-        let outer = 2.0 * inner;
-        let step = (outer / 6.0).max(1.0);
-        let mut samples = Vec::with_capacity(160);
-        let mut dy = -outer;
-        while dy <= outer {
-            let mut dx = -outer;
-            while dx <= outer {
-                let r = dx.hypot(dy);
-                if (inner..outer).contains(&r) {
-                    let (x, y) = (rect.x + dx, rect.y + dy);
-                    if let Some(z) = smoothed_depth(frame, x, y) {
-                        samples.push(Sample::at(x, y, z, scale));
-                    }
-                }
-                dx += step;
-            }
-            dy += step;
-        }
+        let samples: Vec<Sample> = ring_around(rect)
+            .into_iter()
+            .filter_map(|(x, y)| smoothed_depth(frame, x, y).map(|z| Sample::at(x, y, z, scale)))
+            .collect();
         if samples.len() < SUPPORT_SAMPLES {
             return None;
         }
@@ -224,16 +144,6 @@ fn on_object(frame: &RgbdFrame, support: &Support, x: f64, y: f64) -> Option<boo
     Some(below - z >= support.object_height_m)
 }
 
-/// How a walk along the opening from the grasp's centre ended.
-enum Walk {
-    /// At the object's last pixel (offset along the opening).
-    Ends(f64),
-    /// Still on the object at the walk's limit.
-    Goes,
-    /// In holes or out of the frame.
-    Unknown,
-}
-
 /// The grasp checked against the object under it (see the module): the rectangle, possibly
 /// widened and moved along its opening, and the factor for its score.
 pub fn refine_grasp(
@@ -266,34 +176,7 @@ pub fn refine_grasp(
         .find(|&t| at(t) == Some(true))
         .unwrap_or(0.0);
     let limit = (rect.width * 1.5).max(8.0) + start.abs();
-    let walk = |sign: f64| {
-        let mut t = start;
-        let mut last_on = start;
-        let mut misses = 0;
-        while (t - start).abs() < limit {
-            t += sign;
-            match at(t) {
-                Some(true) => {
-                    last_on = t;
-                    misses = 0;
-                }
-                // A hole does not end the object; two pixels of table do.
-                None => {}
-                Some(false) => {
-                    misses += 1;
-                    if misses >= 2 {
-                        return Walk::Ends(last_on);
-                    }
-                }
-            }
-        }
-        if (t - last_on).abs() <= 2.0 {
-            Walk::Goes
-        } else {
-            Walk::Unknown
-        }
-    };
-    let (lo, hi) = match (walk(-1.0), walk(1.0)) {
+    let (lo, hi) = match (walk(&at, start, limit, -1.0), walk(&at, start, limit, 1.0)) {
         (Walk::Ends(lo), Walk::Ends(hi)) => (lo, hi),
         // The object runs on past three openings: this opening lies along its length.
         (Walk::Goes, _) | (_, Walk::Goes) => return (*rect, config.off_object_factor),
@@ -308,16 +191,8 @@ pub fn refine_grasp(
     if needed > rect.width * config.max_widening {
         return (*rect, config.off_object_factor);
     }
-    let mid = (lo + hi) / 2.0;
-    let width = rect.width.max(needed);
     (
-        GraspRect::new(
-            rect.x + mid * dx,
-            rect.y + mid * dy,
-            width,
-            rect.height,
-            rect.angle,
-        ),
+        moved_along(rect, (lo + hi) / 2.0, rect.width.max(needed)),
         1.0,
     )
 }

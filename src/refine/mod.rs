@@ -1,0 +1,157 @@
+//! Openings checked against the object under them, after decoding: in depth where the frame has
+//! it (`depth`: widen to span the object, demote grasps off it or along its length), in colour on
+//! frames without depth (`colour`: fit the opening to the object's extent where the background
+//! around the grasp is plain). Both walk out along the opening from the grasp's centre to the
+//! object's ends (`walk`).
+
+mod colour;
+mod depth;
+
+pub use colour::{refine_grasp_by_colour, ColourRefineConfig};
+pub use depth::{refine_grasp, Support};
+
+use crate::geometry::GraspRect;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineConfig {
+    /// Apply the checks (in depth, and in colour on frames without depth).
+    pub enabled: bool,
+    /// Least height above the support that counts as object, metres.
+    pub min_height_m: f64,
+    /// The height that counts as object is at least this many times the depth noise seen on
+    /// the ring around the grasp (noisy sensors, far cameras).
+    pub noise_factor: f64,
+    /// Margin added on each side of the object's extent, as a share of that extent.
+    pub margin: f64,
+    /// At least this margin on each side, pixels.
+    pub min_margin_px: f64,
+    /// Score factor of a grasp whose centre is not on an object, or whose opening would have to
+    /// grow past `max_widening` times to span it (an opening along a long object's length).
+    pub off_object_factor: f32,
+    /// Most an opening is widened, as a factor of the network's.
+    pub max_widening: f64,
+    /// The check in colour, on frames without depth.
+    pub colour: ColourRefineConfig,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_height_m: 0.01,
+            noise_factor: 5.0,
+            margin: 0.1,
+            min_margin_px: 3.0,
+            off_object_factor: 0.25,
+            max_widening: 2.0,
+            colour: ColourRefineConfig::default(),
+        }
+    }
+}
+
+/// Refinement settings that cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RefineError {
+    #[error("invalid refine settings: {0:?}")]
+    Settings(Box<RefineConfig>),
+}
+
+impl RefineConfig {
+    pub fn validate(&self) -> Result<(), RefineError> {
+        let ok = self.min_height_m.is_finite()
+            && self.min_height_m > 0.0
+            && self.noise_factor.is_finite()
+            && self.noise_factor >= 0.0
+            && self.margin.is_finite()
+            && self.margin >= 0.0
+            && self.min_margin_px.is_finite()
+            && self.min_margin_px >= 0.0
+            && self.off_object_factor.is_finite()
+            && (0.0..=1.0).contains(&self.off_object_factor)
+            && self.max_widening.is_finite()
+            && self.max_widening >= 1.0
+            && self.colour.is_valid();
+        if ok {
+            Ok(())
+        } else {
+            Err(RefineError::Settings(Box::new(self.clone())))
+        }
+    }
+}
+
+/// How a walk along the opening from the grasp's centre ended.
+enum Walk {
+    /// At the object's last pixel (offset along the opening).
+    Ends(f64),
+    /// Still on the object at the walk's limit.
+    Goes,
+    /// In holes or out of the frame.
+    Unknown,
+}
+
+/// Walks from offset `start` (on the object) along the opening in steps of `sign` pixels, at
+/// most `limit` pixels, while `at(t)` says the object goes on: `Some(true)` on the object,
+/// `Some(false)` off it (two such pixels in a row end it), `None` unknown (a depth hole, out of
+/// the frame), which neither ends nor extends it.
+fn walk(at: &impl Fn(f64) -> Option<bool>, start: f64, limit: f64, sign: f64) -> Walk {
+    let mut t = start;
+    let mut last_on = start;
+    let mut misses = 0;
+    while (t - start).abs() < limit {
+        t += sign;
+        match at(t) {
+            Some(true) => {
+                last_on = t;
+                misses = 0;
+            }
+            None => {}
+            Some(false) => {
+                misses += 1;
+                if misses >= 2 {
+                    return Walk::Ends(last_on);
+                }
+            }
+        }
+    }
+    if (t - last_on).abs() <= 2.0 {
+        Walk::Goes
+    } else {
+        Walk::Unknown
+    }
+}
+
+/// `rect` moved `offset` pixels along its opening, with opening `width`.
+fn moved_along(rect: &GraspRect, offset: f64, width: f64) -> GraspRect {
+    GraspRect::new(
+        rect.x + offset * rect.angle.cos(),
+        rect.y + offset * rect.angle.sin(),
+        width,
+        rect.height,
+        rect.angle,
+    )
+}
+
+/// Sample points on the ring between one and two openings (at least 8 px) from the grasp's
+/// centre, where the fingers come down and beyond: a square lattice of step a third of the
+/// opening, about a hundred points.
+fn ring_around(rect: &GraspRect) -> Vec<(f64, f64)> {
+    let inner = rect.width.max(8.0);
+    let outer = 2.0 * inner;
+    let step = (outer / 6.0).max(1.0);
+    let mut points = Vec::with_capacity(160);
+    let mut dy = -outer;
+    while dy <= outer {
+        let mut dx = -outer;
+        while dx <= outer {
+            if (inner..outer).contains(&dx.hypot(dy)) {
+                points.push((rect.x + dx, rect.y + dy));
+            }
+            dx += step;
+        }
+        dy += step;
+    }
+    points
+}
