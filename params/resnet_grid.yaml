@@ -60,9 +60,9 @@ grasp_detector:
     # Test-time augmentation: each crop also seen mirrored, turned 90 degrees and at 0.9 scale,
     # one batch, candidates re-scored by the views that agree (about 3x the inference time).
     tta: true
-    # With depth: widen an opening that is narrower than the object under it, and demote grasps
-    # whose centre is off the object. Colour only, on a plain background: fit the opening to
-    # the object's extent in colour.
+    # Fit each opening to the object under it (its extent plus a margin, centred on it). With
+    # depth, also demote grasps whose centre is off the object; colour only, only where the
+    # background around the grasp is plain.
     refine_openings: true
     # Network interfaces DDS uses (start-up only): auto (the one discovery is routed out of;
     # loopback without a route or with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), loopback (this

@@ -1,7 +1,6 @@
 //! Grasps checked in colour, on frames without depth: where the background around a grasp is
 //! plain (a table top), the object under the grasp is what differs from it, and the opening is
-//! fitted to the object's extent along it plus a margin (widened, or narrowed down to
-//! `min_shrink` of the network's) and centred on it. Scores are left alone: colour tells object
+//! fitted to the object's extent along it as in depth (`super::fitted`). Scores are left alone: colour tells object
 //! from background less surely than depth does, so it moves openings but ranks nothing.
 //!
 //! The background is the median colour of the ring one to two openings from the grasp's centre
@@ -11,7 +10,7 @@
 //! `min_contrast`. On a textured background, with no object at the centre, or where the object
 //! runs on or out of the frame, the grasp passes unchanged.
 
-use super::{moved_along, ring_around, walk, RefineConfig, Walk};
+use super::{fitted, ring_around, walk, RefineConfig, Walk};
 use crate::geometry::GraspRect;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -21,10 +20,6 @@ use serde::{Deserialize, Serialize};
 pub struct ColourRefineConfig {
     /// Apply the colour check on frames without depth (and `RefineConfig::enabled`).
     pub enabled: bool,
-    /// Margin on each side of the object's extent, as a share of that extent.
-    pub margin: f64,
-    /// Least opening, as a factor of the network's.
-    pub min_shrink: f64,
     /// Share of the ring that must lie within `plain_tolerance` of its median colour.
     pub plain_share: f64,
     /// Colour distance (RGB, 0-255 a channel) within which a ring pixel is background.
@@ -40,8 +35,6 @@ impl Default for ColourRefineConfig {
         // Chosen on the real validation crops (README, "The models").
         Self {
             enabled: true,
-            margin: 0.3,
-            min_shrink: 0.7,
             plain_share: 0.6,
             plain_tolerance: 30.0,
             contrast_factor: 4.0,
@@ -53,11 +46,7 @@ impl Default for ColourRefineConfig {
 impl ColourRefineConfig {
     pub(super) fn is_valid(&self) -> bool {
         let finite_non_negative = |v: f64| v.is_finite() && v >= 0.0;
-        finite_non_negative(self.margin)
-            && self.min_shrink.is_finite()
-            && self.min_shrink > 0.0
-            && self.min_shrink <= 1.0
-            && (0.0..=1.0).contains(&self.plain_share)
+        (0.0..=1.0).contains(&self.plain_share)
             && finite_non_negative(self.plain_tolerance)
             && finite_non_negative(self.contrast_factor)
             && finite_non_negative(self.min_contrast)
@@ -137,8 +126,7 @@ pub fn refine_grasp_by_colour(
     rect: &GraspRect,
     config: &RefineConfig,
 ) -> GraspRect {
-    let colour = &config.colour;
-    let Some((background, contrast)) = background(rgb, rect, colour) else {
+    let Some((background, contrast)) = background(rgb, rect, &config.colour) else {
         return *rect;
     };
     let (dx, dy) = (rect.angle.cos(), rect.angle.sin());
@@ -158,16 +146,7 @@ pub fn refine_grasp_by_colour(
     else {
         return *rect;
     };
-    let extent = hi - lo + 1.0;
-    let needed = extent + 2.0 * (extent * colour.margin).max(config.min_margin_px);
-    if needed > rect.width * config.max_widening {
-        return *rect;
-    }
-    moved_along(
-        rect,
-        (lo + hi) / 2.0,
-        needed.max(rect.width * colour.min_shrink),
-    )
+    fitted(rect, lo, hi, config).unwrap_or(*rect)
 }
 
 #[cfg(test)]
@@ -204,10 +183,7 @@ mod tests {
         assert_eq!((out.y, out.height, out.angle), (80.0, 20.0, 0.0));
         // Allowed to shrink further, it fits the bar and its margins.
         let tight = RefineConfig {
-            colour: ColourRefineConfig {
-                min_shrink: 0.1,
-                ..Default::default()
-            },
+            min_shrink: 0.1,
             ..Default::default()
         };
         let out = refine_grasp_by_colour(&bar(), &across(97.0, 40.0), &tight);

@@ -1,7 +1,7 @@
-//! Grasps checked against depth: where depth shows the object, a grasp's opening is widened to
-//! span the object along it (plus a margin) and centred on it, and a grasp whose centre is off
-//! the object, or whose opening would have to more than double to span it, loses most of its
-//! score, so one that would close on an edge or on the table is not ranked first. Frames without
+//! Grasps checked against depth: where depth shows the object, a grasp's opening is fitted to
+//! the object along it (plus a margin) and centred on it, and a grasp whose centre is off the
+//! object, or whose opening would have to more than double to span it, loses most of its score,
+//! so one that would close on an edge or on the table is not ranked first. Frames without
 //! depth pass unchanged (the colour check, `colour.rs`, is theirs).
 //!
 //! The object is judged against the surface it stands on *around the grasp*: a plane fitted to
@@ -15,7 +15,7 @@
 //! times the depth noise seen on the ring, in front of that plane. Depth is read through a 3 x 3
 //! median, which takes out single flying pixels.
 
-use super::{moved_along, ring_around, walk, RefineConfig, Walk};
+use super::{fitted, ring_around, walk, RefineConfig, Walk};
 use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
 use crate::proposals::{Sample, Surface};
@@ -182,19 +182,10 @@ pub fn refine_grasp(
         (Walk::Goes, _) | (_, Walk::Goes) => return (*rect, config.off_object_factor),
         _ => return (*rect, 1.0),
     };
-    let extent = hi - lo + 1.0;
-    let margin = (extent * config.margin).max(config.min_margin_px);
-    let needed = extent + 2.0 * margin;
-    if rect.width >= needed && lo - margin >= -rect.width / 2.0 && hi + margin <= rect.width / 2.0 {
-        return (*rect, 1.0);
+    match fitted(rect, lo, hi, config) {
+        Some(rect) => (rect, 1.0),
+        None => (*rect, config.off_object_factor),
     }
-    if needed > rect.width * config.max_widening {
-        return (*rect, config.off_object_factor);
-    }
-    (
-        moved_along(rect, (lo + hi) / 2.0, rect.width.max(needed)),
-        1.0,
-    )
 }
 
 #[cfg(test)]
@@ -246,18 +237,25 @@ mod tests {
     }
 
     #[test]
-    fn a_narrow_opening_is_widened_and_centred_on_the_object() {
+    fn openings_are_fitted_to_the_object_and_centred_on_it() {
         let f = scene();
-        // Across the box's short side (vertical opening), 12 px wide and 4 px off its middle.
-        let r = GraspRect::new(110.0, 84.0, 14.0, 10.0, FRAC_PI_2);
+        // The box is 20 px along a vertical opening: fitted, it spans 20 + 2 x 6 px.
+        // A narrow one 4 px off the box's middle is widened and moved onto it.
+        let r = GraspRect::new(110.0, 84.0, 17.0, 10.0, FRAC_PI_2);
         let (out, factor) = refine_grasp(&f, &r, &RefineConfig::default());
         assert_eq!(factor, 1.0);
-        assert!((out.y - 79.5).abs() < 1.0, "{out:?}");
+        // The box covers rows 70-89, y from 70 to 90.
+        assert!((out.y - 80.0).abs() <= 0.5, "{out:?}");
         assert!((out.x - 110.0).abs() < 1e-9);
-        assert!(out.width >= 20.0 + 2.0 * 3.0 - 1e-9, "{out:?}");
-        // A wide enough one, centred, is left alone.
+        assert!((out.width - 32.0).abs() < 1e-9, "{out:?}");
+        // A wide one is narrowed onto it, down to 0.7 of its own opening at most.
         let wide = GraspRect::new(100.0, 79.5, 40.0, 10.0, FRAC_PI_2);
-        assert_eq!(refine_grasp(&f, &wide, &RefineConfig::default()).0, wide);
+        let (out, factor) = refine_grasp(&f, &wide, &RefineConfig::default());
+        assert_eq!((factor, out.x, out.y), (1.0, 100.0, 80.0));
+        assert!((out.width - 32.0).abs() < 1e-9, "{out:?}");
+        let wider = GraspRect::new(100.0, 79.5, 60.0, 10.0, FRAC_PI_2);
+        let out = refine_grasp(&f, &wider, &RefineConfig::default());
+        assert!((out.0.width - 42.0).abs() < 1e-9, "{out:?}");
     }
 
     #[test]
@@ -361,7 +359,13 @@ mod tests {
         });
         let config = RefineConfig::default();
         let across = GraspRect::new(160.0, 120.0, 30.0, 10.0, FRAC_PI_2);
-        assert_eq!(refine_grasp(&f, &across, &config), (across, 1.0));
+        let (out, factor) = refine_grasp(&f, &across, &config);
+        assert_eq!(factor, 1.0);
+        // The box's 20 px and the margins, centred on it.
+        assert!(
+            (out.width - 32.0).abs() < 1e-9 && (out.y - 119.5).abs() < 1e-9,
+            "{out:?}"
+        );
         let edge = GraspRect::new(280.0, 120.0, 30.0, 10.0, 0.0);
         assert_eq!(refine_grasp(&f, &edge, &config).1, config.off_object_factor);
     }

@@ -1,8 +1,9 @@
 //! Openings checked against the object under them, after decoding: in depth where the frame has
-//! it (`depth`: widen to span the object, demote grasps off it or along its length), in colour on
-//! frames without depth (`colour`: fit the opening to the object's extent where the background
-//! around the grasp is plain). Both walk out along the opening from the grasp's centre to the
-//! object's ends (`walk`).
+//! it (`depth`: demote grasps off the object or along its length), in colour on frames without
+//! depth (`colour`: only where the background around the grasp is plain). Both walk out along the
+//! opening from the grasp's centre to the object's ends (`walk`) and fit the opening to the
+//! object's extent plus a margin, centred on it (`fitted`: widened, or narrowed to no less than
+//! `min_shrink` of the network's).
 
 mod colour;
 mod depth;
@@ -26,6 +27,8 @@ pub struct RefineConfig {
     pub noise_factor: f64,
     /// Margin added on each side of the object's extent, as a share of that extent.
     pub margin: f64,
+    /// Least opening after fitting, as a factor of the network's.
+    pub min_shrink: f64,
     /// At least this margin on each side, pixels.
     pub min_margin_px: f64,
     /// Score factor of a grasp whose centre is not on an object, or whose opening would have to
@@ -43,7 +46,10 @@ impl Default for RefineConfig {
             enabled: true,
             min_height_m: 0.01,
             noise_factor: 5.0,
-            margin: 0.1,
+            // Chosen on the validation sets (README, "The models"): colour on the real
+            // validation objects, depth on synth-val, wide-val and outside-val.
+            margin: 0.3,
+            min_shrink: 0.7,
             min_margin_px: 3.0,
             off_object_factor: 0.25,
             max_widening: 2.0,
@@ -67,6 +73,9 @@ impl RefineConfig {
             && self.noise_factor >= 0.0
             && self.margin.is_finite()
             && self.margin >= 0.0
+            && self.min_shrink.is_finite()
+            && self.min_shrink > 0.0
+            && self.min_shrink <= 1.0
             && self.min_margin_px.is_finite()
             && self.min_margin_px >= 0.0
             && self.off_object_factor.is_finite()
@@ -123,15 +132,23 @@ fn walk(at: &impl Fn(f64) -> Option<bool>, start: f64, limit: f64, sign: f64) ->
     }
 }
 
-/// `rect` moved `offset` pixels along its opening, with opening `width`.
-fn moved_along(rect: &GraspRect, offset: f64, width: f64) -> GraspRect {
-    GraspRect::new(
-        rect.x + offset * rect.angle.cos(),
-        rect.y + offset * rect.angle.sin(),
-        width,
+/// `rect` fitted to an object from offset `lo` to `hi` along its opening: the opening spans the
+/// object plus `margin` on each side (at least `min_margin_px`), no narrower than `min_shrink` of
+/// the network's, centred on the object; `None` where that would widen it past `max_widening`.
+fn fitted(rect: &GraspRect, lo: f64, hi: f64, config: &RefineConfig) -> Option<GraspRect> {
+    let extent = hi - lo + 1.0;
+    let needed = extent + 2.0 * (extent * config.margin).max(config.min_margin_px);
+    if needed > rect.width * config.max_widening {
+        return None;
+    }
+    let mid = (lo + hi) / 2.0;
+    Some(GraspRect::new(
+        rect.x + mid * rect.angle.cos(),
+        rect.y + mid * rect.angle.sin(),
+        needed.max(rect.width * config.min_shrink),
         rect.height,
         rect.angle,
-    )
+    ))
 }
 
 /// Sample points on the ring between one and two openings (at least 8 px) from the grasp's

@@ -67,8 +67,8 @@ pub struct NodeParams {
     pub publish_markers: bool,
     /// Test-time augmentation (mirrored, turned and rescaled views of each crop).
     pub tta: bool,
-    /// Openings widened to span the object in depth, grasps off it demoted; colour only, openings
-    /// fitted to the object's extent in colour.
+    /// Openings fitted to the object under them (in depth, or in colour on frames without it);
+    /// with depth, grasps off the object demoted.
     pub refine_openings: bool,
     /// Addresses of the interfaces DDS may use; `auto` for the one discovery is routed out of,
     /// `loopback` for this host only, `all` for every one.

@@ -31,8 +31,8 @@ pub struct DetectorArgs {
     /// Side of the centre crop, pixels of a 640-wide frame.
     #[arg(long, default_value_t = 320.0)]
     pub crop_size: f64,
-    /// Leave the openings as the network gave them (no widening to span the object in depth, no
-    /// demotion of grasps whose centre is off the object, no fitting to the object in colour).
+    /// Leave the openings as the network gave them (not fitted to the object in depth or colour,
+    /// no demotion of grasps whose centre is off the object).
     #[arg(long)]
     pub no_refine: bool,
     /// Test-time augmentation (on by default): each proposal also seen mirrored, turned 90
