@@ -1,7 +1,8 @@
 //! Grasps checked in colour, on frames without depth: where the background around a grasp is
 //! plain (a table top), the object under the grasp is what differs from it, and the opening is
-//! fitted to the object's extent along it as in depth (`super::fitted`). Scores are left alone: colour tells object
-//! from background less surely than depth does, so it moves openings but ranks nothing.
+//! fitted to the object's extent along it as in depth (`super::fitted`). Scores are left alone:
+//! colour tells object from background less surely than depth does, so it moves openings but
+//! ranks nothing.
 //!
 //! The background is the median colour of the ring one to two openings from the grasp's centre
 //! (the same ring the depth check fits its plane on); it is plain when `plain_share` of the ring
@@ -176,7 +177,7 @@ mod tests {
     #[test]
     fn a_wide_opening_on_a_thin_object_is_narrowed_onto_it() {
         let config = RefineConfig::default();
-        // 12 px of object: 12 + 2 x max(3.6, 3) = 19.2 px, above 0.7 x 40 = 28: held at 28.
+        // 12 px of object: 12 + 2 x max(3.6, 3) = 19.2 px, under 0.7 x 40 = 28: held at 28.
         let out = refine_grasp_by_colour(&bar(), &across(97.0, 40.0), &config);
         assert!((out.width - 28.0).abs() < 1e-9, "{out:?}");
         assert!((out.x - 99.5).abs() < 1e-9, "centred on the bar: {out:?}");
