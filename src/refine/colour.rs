@@ -225,8 +225,10 @@ mod tests {
         let r = across(97.0, 40.0);
         assert!(background(&checked, &r, &config.colour).is_none());
         assert_eq!(refine_grasp_by_colour(&checked, &r, &config), r);
-        // An endless opening gives no ring.
+        // An endless opening gives no ring; a centre that is not a number, no pixels.
         let endless = across(97.0, f64::INFINITY);
         assert_eq!(refine_grasp_by_colour(&bar(), &endless, &config), endless);
+        let lost = GraspRect::new(f64::NAN, 80.0, 40.0, f64::NAN, 0.0);
+        assert!(refine_grasp_by_colour(&bar(), &lost, &config).x.is_nan());
     }
 }
