@@ -11,7 +11,7 @@
 //! `min_contrast`. On a textured background, with no object at the centre, or where the object
 //! runs on or out of the frame, the grasp passes unchanged.
 
-use super::{fitted, ring_around, walk, RefineConfig, Walk};
+use super::{fitted, near_centre, ring_around, walks_from, RefineConfig, Walk};
 use crate::geometry::GraspRect;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -134,17 +134,10 @@ pub fn refine_grasp_by_colour(
     let at = |t: f64| {
         pixel(rgb, rect.x + t * dx, rect.y + t * dy).map(|p| distance(&p, &background) > contrast)
     };
-    let near = (rect.height / 4.0).clamp(1.0, 4.0);
-    let Some(start) = [0.0, -near, near]
-        .into_iter()
-        .find(|&t| at(t) == Some(true))
-    else {
+    let Some(start) = near_centre(rect).into_iter().find(|&t| at(t) == Some(true)) else {
         return *rect;
     };
-    let limit = (rect.width * 1.5).max(8.0) + start.abs();
-    let (Walk::Ends(lo), Walk::Ends(hi)) =
-        (walk(&at, start, limit, -1.0), walk(&at, start, limit, 1.0))
-    else {
+    let (Walk::Ends(lo), Walk::Ends(hi)) = walks_from(&at, rect, start) else {
         return *rect;
     };
     fitted(rect, lo, hi, config).unwrap_or(*rect)

@@ -15,7 +15,7 @@
 //! times the depth noise seen on the ring, in front of that plane. Depth is read through a 3 x 3
 //! median, which takes out single flying pixels.
 
-use super::{fitted, ring_around, walk, RefineConfig, Walk};
+use super::{fitted, near_centre, ring_around, walks_from, RefineConfig, Walk};
 use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
 use crate::proposals::{Sample, Surface};
@@ -157,9 +157,10 @@ pub fn refine_grasp(
     let (dx, dy) = (rect.angle.cos(), rect.angle.sin());
     let at = |t: f64| on_object(frame, &support, rect.x + t * dx, rect.y + t * dy);
     // The centre counts as on the object if any pixel of a small cross around it is.
-    let near = (rect.height / 4.0).clamp(1.0, 4.0);
-    let centre_on = [0.0, -near, near].iter().any(|&t| at(t) == Some(true))
-        || [-near, near]
+    let along = near_centre(rect);
+    let start = along.into_iter().find(|&t| at(t) == Some(true));
+    let centre_on = start.is_some()
+        || along[1..]
             .iter()
             .any(|&s| on_object(frame, &support, rect.x - s * dy, rect.y + s * dx) == Some(true));
     if !centre_on {
@@ -169,14 +170,8 @@ pub fn refine_grasp(
             Some(_) => (*rect, config.off_object_factor),
         };
     }
-    // Walk out along the opening from the centre's object pixels to the object's ends; give up
-    // past three times the opening (the object is longer than any gripper sees here).
-    let start = [0.0, -near, near]
-        .into_iter()
-        .find(|&t| at(t) == Some(true))
-        .unwrap_or(0.0);
-    let limit = (rect.width * 1.5).max(8.0) + start.abs();
-    let (lo, hi) = match (walk(&at, start, limit, -1.0), walk(&at, start, limit, 1.0)) {
+    // Walk out along the opening from the centre's object pixels to the object's ends.
+    let (lo, hi) = match walks_from(&at, rect, start.unwrap_or(0.0)) {
         (Walk::Ends(lo), Walk::Ends(hi)) => (lo, hi),
         // The object runs on past three openings: this opening lies along its length.
         (Walk::Goes, _) | (_, Walk::Goes) => return (*rect, config.off_object_factor),

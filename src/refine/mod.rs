@@ -101,6 +101,21 @@ enum Walk {
     Unknown,
 }
 
+/// Offsets along the opening where the object is looked for under the grasp: its centre, then a
+/// little either side (a quarter of the plate, 1-4 px).
+fn near_centre(rect: &GraspRect) -> [f64; 3] {
+    let near = (rect.height / 4.0).clamp(1.0, 4.0);
+    [0.0, -near, near]
+}
+
+/// Walks out both ways along the opening from offset `start` (on the object) to the object's
+/// ends; each gives up 1.5 openings (at least 8 px) past `start`, so an object longer than three
+/// openings `Goes` on.
+fn walks_from(at: &impl Fn(f64) -> Option<bool>, rect: &GraspRect, start: f64) -> (Walk, Walk) {
+    let limit = (rect.width * 1.5).max(8.0) + start.abs();
+    (walk(at, start, limit, -1.0), walk(at, start, limit, 1.0))
+}
+
 /// Walks from offset `start` (on the object) along the opening in steps of `sign` pixels, at
 /// most `limit` pixels, while `at(t)` says the object goes on: `Some(true)` on the object,
 /// `Some(false)` off it (two such pixels in a row end it), `None` unknown (a depth hole, out of
