@@ -338,10 +338,7 @@ impl Detector {
         if self.config.refine.enabled && prepared.has_depth() {
             refine_best_first(frame, &mut candidates, &self.config, nms_limit);
         }
-        candidates.retain(|(c, _)| c.score >= self.config.score_threshold);
-        let rects: Vec<GraspRect> = candidates.iter().map(|(c, _)| c.rect).collect();
-        let scores: Vec<f32> = candidates.iter().map(|(c, _)| c.score).collect();
-        let kept = non_maximum_suppression(&rects, &scores, self.config.nms_iou, nms_limit);
+        let kept = kept_by_nms(&candidates, &self.config, nms_limit);
         // Colour only, the openings of the grasps kept are fitted to the object in colour (scores
         // stay, so the ranking does too); not GraspNet's, whose opening is its mask's extent.
         let by_colour = self.config.refine.enabled
@@ -420,29 +417,27 @@ fn refine_best_first(
         let settled = kept.len() >= nms_limit
             && kept
                 .last()
-                .is_some_and(|&(_, score)| rank_key(score) > rank_key(next.score));
+                .is_some_and(|&k| rank_key(candidates[k].0.score) > rank_key(next.score));
         if settled {
             candidates.truncate(refined);
         }
     }
 }
 
-/// What NMS keeps of `candidates` that pass the score threshold: (rectangle, score), best first.
+/// What NMS keeps of `candidates` that pass the score threshold: their indices, best first.
 fn kept_by_nms(
     candidates: &[(Candidate, usize)],
     config: &DetectorConfig,
     limit: usize,
-) -> Vec<(GraspRect, f32)> {
-    let passing: Vec<&Candidate> = candidates
-        .iter()
-        .map(|(c, _)| c)
-        .filter(|c| c.score >= config.score_threshold)
+) -> Vec<usize> {
+    let passing: Vec<usize> = (0..candidates.len())
+        .filter(|&i| candidates[i].0.score >= config.score_threshold)
         .collect();
-    let rects: Vec<GraspRect> = passing.iter().map(|c| c.rect).collect();
-    let scores: Vec<f32> = passing.iter().map(|c| c.score).collect();
+    let rects: Vec<GraspRect> = passing.iter().map(|&i| candidates[i].0.rect).collect();
+    let scores: Vec<f32> = passing.iter().map(|&i| candidates[i].0.score).collect();
     non_maximum_suppression(&rects, &scores, config.nms_iou, limit)
         .into_iter()
-        .map(|k| (rects[k], scores[k]))
+        .map(|k| passing[k])
         .collect()
 }
 
@@ -581,11 +576,13 @@ mod tests {
                 top_k > 5 || best_first.len() < candidates.len(),
                 "{top_k}: nothing skipped"
             );
-            assert_eq!(
-                kept_by_nms(&best_first, &config, top_k),
-                kept_by_nms(&every, &config, top_k),
-                "{top_k} {threshold}"
-            );
+            let kept = |c: &[(Candidate, usize)]| -> Vec<(GraspRect, f32)> {
+                kept_by_nms(c, &config, top_k)
+                    .into_iter()
+                    .map(|i| (c[i].0.rect, c[i].0.score))
+                    .collect()
+            };
+            assert_eq!(kept(&best_first), kept(&every), "{top_k} {threshold}");
         }
     }
 
