@@ -488,13 +488,14 @@ fn affordance_from_maps(
 fn affordance_from_grasps(frame: &RgbdFrame, grasps: &[Grasp]) -> GrayImage {
     let mut mask = GrayImage::new(frame.width(), frame.height());
     for g in grasps.iter().rev() {
-        let points: Vec<Point<i32>> = g
-            .rect
-            .corners()
+        let Some(corners) = g.rect.drawable_corners(frame.width(), frame.height()) else {
+            continue;
+        };
+        let points: Vec<Point<i32>> = corners
             .iter()
             .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
             .collect();
-        if points.first() == points.last() || !g.rect.is_valid() {
+        if points.first() == points.last() {
             continue;
         }
         let value = (g.score.clamp(0.0, 1.0) * 255.0).round().max(1.0) as u8;
@@ -508,6 +509,24 @@ mod tests {
     use super::*;
     use crate::frame::DepthImage;
     use image::RgbImage;
+
+    #[test]
+    fn a_grasp_far_outside_the_frame_paints_the_mask_in_bounded_time() {
+        // An untrained network answered such a rectangle: drawn as it is, its corners saturate
+        // `i32` and the polygon's edges take hours.
+        let frame = RgbdFrame::rgb_only(RgbImage::new(64, 48), None).unwrap();
+        let huge = Grasp {
+            rect: GraspRect::new(32.0, 24.0, 1e12, 1e12, 0.3),
+            score: 0.5,
+            pose: None,
+            proposal: 0,
+        };
+        let mask = affordance_from_grasps(&frame, &[huge]);
+        assert!(
+            mask.pixels().all(|p| p.0[0] == 128),
+            "the frame lies inside it"
+        );
+    }
 
     #[test]
     fn a_tie_between_views_goes_to_the_plain_view() {

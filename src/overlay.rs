@@ -46,10 +46,9 @@ fn thick_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], colour: Rgb<u8>, thi
 
 /// Draws `rect` onto `img` in place.
 pub fn draw_rect(img: &mut RgbImage, rect: &GraspRect, style: RectStyle) {
-    if !rect.is_valid() {
+    let Some(c) = rect.drawable_corners(img.width(), img.height()) else {
         return;
-    }
-    let c = rect.corners();
+    };
     thick_line(img, c[0], c[1], style.opening, style.thickness);
     thick_line(img, c[2], c[3], style.opening, style.thickness);
     thick_line(img, c[1], c[2], style.plates, style.thickness + 1);

@@ -62,6 +62,20 @@ impl GraspRect {
         [at(-1.0, -1.0), at(1.0, -1.0), at(1.0, 1.0), at(-1.0, 1.0)]
     }
 
+    /// The corners for drawing into a `width` x `height` picture, each held within one picture
+    /// size of it (so that a line costs at most a few picture sides, whatever a network answered:
+    /// a corner at 1e12 drawn as such loops for hours); `None` when the rectangle is not valid.
+    pub fn drawable_corners(&self, width: u32, height: u32) -> Option<[Point; 4]> {
+        if !self.is_valid() {
+            return None;
+        }
+        let (w, h) = (f64::from(width), f64::from(height));
+        Some(
+            self.corners()
+                .map(|[x, y]| [x.clamp(-w, 2.0 * w), y.clamp(-h, 2.0 * h)]),
+        )
+    }
+
     pub fn area(&self) -> f64 {
         self.width * self.height
     }
@@ -116,6 +130,20 @@ impl GraspRect {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn drawable_corners_stay_near_the_picture() {
+        let inside = GraspRect::new(30.0, 20.0, 10.0, 4.0, 0.5);
+        assert_eq!(inside.drawable_corners(64, 48), Some(inside.corners()));
+        let far = GraspRect::new(1e12, -1e12, 1e9, 1e9, 0.0);
+        for [x, y] in far.drawable_corners(64, 48).unwrap() {
+            assert!((-64.0..=128.0).contains(&x) && (-48.0..=96.0).contains(&y));
+        }
+        assert_eq!(
+            GraspRect::new(f64::NAN, 0.0, 1.0, 1.0, 0.0).drawable_corners(64, 48),
+            None
+        );
+    }
 
     #[test]
     fn corners_round_trip() {

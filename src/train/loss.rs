@@ -40,12 +40,14 @@ pub enum Targets {
 pub fn rasterise(rects: &[GraspRect], side: usize) -> GrayImage {
     let mut mask = GrayImage::new(side as u32, side as u32);
     for r in rects {
-        let points: Vec<Point<i32>> = r
-            .corners()
+        let Some(corners) = r.drawable_corners(side as u32, side as u32) else {
+            continue;
+        };
+        let points: Vec<Point<i32>> = corners
             .iter()
             .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
             .collect();
-        if r.is_valid() && points.first() != points.last() {
+        if points.first() != points.last() {
             draw_polygon_mut(&mut mask, &points, Luma([1u8]));
         }
     }
