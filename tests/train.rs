@@ -297,3 +297,67 @@ fn a_diverging_run_stops_with_a_clear_error() {
     assert!(err.to_string().contains("diverged"), "{err}");
     assert!(!dir.path().join("model.bpk").exists());
 }
+
+#[test]
+fn a_grid_bundle_grows_into_a_deeper_recipe_and_nothing_else() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let frames = synthetic_frames(4, 9);
+    let run = |c: TrainConfig, out: &std::path::Path| {
+        Trainer {
+            config: c,
+            out: out.to_path_buf(),
+            train: &frames,
+            val: Some(&frames),
+            stop_after: None,
+            device: Default::default(),
+        }
+        .run(false, |_| {})
+    };
+    let shallow = tempfile::tempdir().unwrap();
+    let trained = run(config(ModelKind::ResnetGrid, 2), shallow.path())
+        .unwrap()
+        .model
+        .unwrap();
+    let device = BackendKind::Flex.device();
+    let grow = |model: ModelConfig| {
+        let mut c = config(ModelKind::ResnetGrid, 1);
+        c.model = model;
+        c.init_from = Some(trained.clone());
+        c
+    };
+    let ModelConfig::ResnetGrid(tiny) = ModelConfig::preset(ModelKind::ResnetGrid, Preset::Tiny)
+    else {
+        unreachable!()
+    };
+    let deeper = ModelConfig::ResnetGrid(grasp_detector::models::ResnetGridConfig {
+        blocks: [1, 2, 1, 1, 2],
+        ..tiny.clone()
+    });
+    // The grown network (its function kept: unit test of `ResnetGrid::deepened`) trains on.
+    let grown_dir = tempfile::tempdir().unwrap();
+    let grown = run(grow(deeper.clone()), grown_dir.path())
+        .unwrap()
+        .model
+        .unwrap();
+    let b = ModelBundle::load(&grown, Some(ModelKind::ResnetGrid), &device).unwrap();
+    assert_eq!(b.header.config, deeper);
+    let grasp_detector::models::GraspModel::ResnetGrid(net) = &b.model else {
+        unreachable!()
+    };
+    assert_eq!(net.blocks.len(), 7);
+    assert!(
+        b.header.description.contains("from"),
+        "{}",
+        b.header.description
+    );
+    // Another width is not growing: a clear error naming the bundle.
+    let wider =
+        ModelConfig::ResnetGrid(grasp_detector::models::ResnetGridConfig { stem: 16, ..tiny });
+    let err = run(grow(wider), tempfile::tempdir().unwrap().path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("init_from") && err.contains("more blocks"),
+        "{err}"
+    );
+}

@@ -158,6 +158,26 @@ impl ModelBundle {
         self.header.config.kind()
     }
 
+    /// This bundle's network grown into `to`, computing the same function, for training on
+    /// (see `ResnetGrid::deepened`; only `resnet_grid` grows). `None` when `to` is not this
+    /// network with more blocks.
+    pub fn deepened(self, to: &ModelConfig, device: &Device) -> Option<Self> {
+        let (
+            ModelConfig::ResnetGrid(from),
+            ModelConfig::ResnetGrid(wanted),
+            GraspModel::ResnetGrid(m),
+        ) = (&self.header.config, to, self.model)
+        else {
+            return None;
+        };
+        let model = GraspModel::ResnetGrid(m.deepened(from, wanted, device)?);
+        let header = BundleHeader {
+            config: to.clone(),
+            ..self.header
+        };
+        Some(Self { header, model })
+    }
+
     /// The bundle as bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
         let encode = |reason: String| ModelError::Encode { reason };

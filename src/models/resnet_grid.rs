@@ -18,6 +18,7 @@
 
 use super::blocks::{conv_out, max_pool, ConvBn, ConvSpec, PreActBlock};
 use super::ModelConfigError;
+use burn::module::Param;
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
@@ -196,6 +197,38 @@ impl ResnetGrid {
         (confidence, rects)
     }
 
+    /// The network of `to` computing the same function as this one of `from`: each stage keeps its
+    /// trained blocks first and gets the added blocks after them as identities (their second
+    /// convolution zero, so `x + 0`), to be trained from there. `None` when `to` is not `from`
+    /// with at least as many blocks in every stage.
+    pub fn deepened(
+        self,
+        from: &ResnetGridConfig,
+        to: &ResnetGridConfig,
+        device: &Device,
+    ) -> Option<Self> {
+        let same_but_blocks = ResnetGridConfig {
+            blocks: from.blocks,
+            ..to.clone()
+        } == *from;
+        if !same_but_blocks || from.blocks.iter().zip(&to.blocks).any(|(f, t)| t < f) {
+            return None;
+        }
+        let mut grown = to.init(device).blocks.into_iter();
+        let mut trained = self.blocks.into_iter();
+        let mut blocks = Vec::new();
+        for (&kept, &wanted) in from.blocks.iter().zip(&to.blocks) {
+            blocks.extend(trained.by_ref().take(kept));
+            // The grown stage's first `kept` blocks are replaced by the trained ones.
+            for mut added in grown.by_ref().take(wanted).skip(kept) {
+                let shape = added.conv2.weight.dims();
+                added.conv2.weight = Param::from_tensor(Tensor::zeros(shape, device));
+                blocks.push(added);
+            }
+        }
+        Some(Self { blocks, ..self })
+    }
+
     pub fn sync_stats(&self) {
         self.stem.sync_stats();
         self.blocks.iter().for_each(PreActBlock::sync_stats);
@@ -214,6 +247,42 @@ impl ResnetGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_deepened_network_computes_the_same_and_only_grows() {
+        let device = burn::tensor::Device::flex();
+        device.seed(3);
+        let from = ResnetGridConfig::tiny();
+        let to = ResnetGridConfig {
+            blocks: [1, 2, 1, 3, 2],
+            ..from.clone()
+        };
+        let x = Tensor::<4>::random(
+            [2, super::super::INPUT_CHANNELS, 64, 64],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let net = from.init(&device);
+        let (c0, r0) = net.forward(x.clone());
+        let deeper = net.clone().deepened(&from, &to, &device).unwrap();
+        assert_eq!(deeper.blocks.len(), 9);
+        let (c1, r1) = deeper.forward(x);
+        c1.into_data()
+            .assert_approx_eq::<f32>(&c0.into_data(), Default::default());
+        r1.into_data()
+            .assert_approx_eq::<f32>(&r0.into_data(), Default::default());
+        // Fewer blocks, or any other difference, is not growing.
+        let fewer = ResnetGridConfig {
+            blocks: [1, 1, 1, 1, 0],
+            ..from.clone()
+        };
+        assert!(net.clone().deepened(&from, &fewer, &device).is_none());
+        let wider = ResnetGridConfig {
+            stem: 16,
+            ..to.clone()
+        };
+        assert!(net.deepened(&from, &wider, &device).is_none());
+    }
 
     #[test]
     fn flat_rectangle_head_reads_every_position() {

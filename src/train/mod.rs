@@ -318,10 +318,13 @@ impl Trainer<'_> {
                 Some(path) => {
                     let mut b = ModelBundle::load(path, Some(config.model.kind()), &device)?;
                     if !b.header.config.same_network(&config.model) {
-                        return Err(TrainError::Config(format!(
-                            "init_from {}: its network's config differs from the model's",
-                            path.display()
-                        )));
+                        b = b.deepened(&config.model, &device).ok_or_else(|| {
+                            TrainError::Config(format!(
+                                "init_from {}: its network's config differs from the model's \
+                                 (only resnet_grid may differ, by more blocks in a stage)",
+                                path.display()
+                            ))
+                        })?;
                     }
                     // The recipe's decoding settings (GraspNet's blob -> rectangle) apply.
                     b.header.config = config.model.clone();
