@@ -16,8 +16,9 @@
 //! step it takes ([`train_step`], which `grasp bench --train` times too); the config is in
 //! `config.rs`, the frames and their unaugmented views in `frames.rs`, per-epoch scoring in
 //! `score.rs`, the folder's files and resuming in `checkpoint.rs`, the losses in [`loss`], the
-//! curves' picture in [`plot`] and cross-validation in [`cv`].
+//! curves' picture in [`plot`], cross-validation in [`cv`] and averaged bundles in [`average`].
 
+pub mod average;
 mod checkpoint;
 mod config;
 pub mod cv;

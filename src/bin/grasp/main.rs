@@ -39,6 +39,8 @@ enum Command {
     Models(models::ModelsArgs),
     /// Write a bundle with random weights (for benchmarks and tests).
     Init(models::InitArgs),
+    /// Write the mean of bundles of one network (weights and batch-norm statistics: a model soup).
+    Average(models::AverageArgs),
     /// Rectangle-metric accuracy and speed of a model on a data set.
     Eval(eval::EvalArgs),
     /// Train a network (the papers' losses, SGD with Nesterov momentum, on-line augmentation).
@@ -67,6 +69,7 @@ fn main() -> std::process::ExitCode {
         Command::Detect(args) => detect::run(args),
         Command::Models(args) => models::list(args),
         Command::Init(args) => models::init(args),
+        Command::Average(args) => models::average(args),
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
         Command::Cv(args) => cv::run(args),

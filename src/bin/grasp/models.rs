@@ -85,3 +85,34 @@ pub fn init(args: InitArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args)]
+pub struct AverageArgs {
+    /// Bundles of one network (the same config and input statistics), e.g. runs fine-tuned from
+    /// one start.
+    #[arg(required = true, num_args = 2..)]
+    pub bundles: Vec<PathBuf>,
+    /// Output bundle file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Writes the mean of the bundles' weights and batch-norm statistics (a uniform model soup).
+pub fn average(args: AverageArgs) -> Result<()> {
+    let device = BackendKind::Flex.device();
+    let bundles = args
+        .bundles
+        .iter()
+        .map(|p| ModelBundle::load(p, None, &device).with_context(|| p.display().to_string()))
+        .collect::<Result<Vec<_>>>()?;
+    let names: Vec<String> = args
+        .bundles
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let mean = grasp_detector::train::average::average(bundles, &names)?;
+    mean.save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("{} -> {}", mean.header.description, args.out.display());
+    Ok(())
+}
