@@ -25,8 +25,8 @@ pub struct TtaConfig {
 impl Default for TtaConfig {
     fn default() -> Self {
         Self {
-            // On: it wins on the validation sets but one (resnet_unimodal, real objects, IoU
-            // 0.25: -0.2; README, "The models").
+            // On: it wins for every shipped model on the real validation objects (0.3 to 1.6
+            // points at IoU 0.25; README, "The models").
             enabled: true,
             rotations_deg: vec![90.0],
             scales: vec![0.9],
