@@ -17,9 +17,7 @@ use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError};
 use crate::refine::{refine_grasp, refine_grasp_by_colour, RefineConfig, RefineError};
 use crate::tta::{self, TtaConfig, TtaError, View};
 use burn::prelude::Device;
-use image::{GrayImage, Luma};
-use imageproc::drawing::draw_polygon_mut;
-use imageproc::point::Point;
+use image::GrayImage;
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -488,18 +486,8 @@ fn affordance_from_maps(
 fn affordance_from_grasps(frame: &RgbdFrame, grasps: &[Grasp]) -> GrayImage {
     let mut mask = GrayImage::new(frame.width(), frame.height());
     for g in grasps.iter().rev() {
-        let Some(corners) = g.rect.drawable_corners(frame.width(), frame.height()) else {
-            continue;
-        };
-        let points: Vec<Point<i32>> = corners
-            .iter()
-            .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
-            .collect();
-        if points.first() == points.last() {
-            continue;
-        }
         let value = (g.score.clamp(0.0, 1.0) * 255.0).round().max(1.0) as u8;
-        draw_polygon_mut(&mut mask, &points, Luma([value]));
+        crate::overlay::fill_rect(&mut mask, &g.rect, value);
     }
     mask
 }

@@ -3,8 +3,9 @@
 
 use crate::frame::DepthImage;
 use crate::geometry::GraspRect;
-use image::{Rgb, RgbImage};
-use imageproc::drawing::draw_line_segment_mut;
+use image::{GrayImage, Luma, Rgb, RgbImage};
+use imageproc::drawing::{draw_line_segment_mut, draw_polygon_mut};
+use imageproc::point::Point;
 
 /// Colours of one drawn rectangle.
 #[derive(Debug, Clone, Copy)]
@@ -41,6 +42,21 @@ fn thick_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], colour: Rgb<u8>, thi
         let p = ((a[0] + nx * off) as f32, (a[1] + ny * off) as f32);
         let q = ((b[0] + nx * off) as f32, (b[1] + ny * off) as f32);
         draw_line_segment_mut(img, p, q, colour);
+    }
+}
+
+/// Fills `rect` with `value` in a grey mask (an affordance mask, a training target); one that is
+/// not valid, or whose first and last corners round to one pixel, is left out.
+pub fn fill_rect(mask: &mut GrayImage, rect: &GraspRect, value: u8) {
+    let Some(corners) = rect.drawable_corners(mask.width(), mask.height()) else {
+        return;
+    };
+    let points: Vec<Point<i32>> = corners
+        .iter()
+        .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
+        .collect();
+    if points.first() != points.last() {
+        draw_polygon_mut(mask, &points, Luma([value]));
     }
 }
 

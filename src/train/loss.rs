@@ -10,9 +10,7 @@ use crate::geometry::GraspRect;
 use crate::models::{ModelConfig, ModelTensors};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
-use image::{GrayImage, Luma};
-use imageproc::drawing::draw_polygon_mut;
-use imageproc::point::Point;
+use image::GrayImage;
 use rand::seq::{IndexedRandom, SliceRandom};
 use rand::Rng;
 
@@ -40,16 +38,7 @@ pub enum Targets {
 pub fn rasterise(rects: &[GraspRect], side: usize) -> GrayImage {
     let mut mask = GrayImage::new(side as u32, side as u32);
     for r in rects {
-        let Some(corners) = r.drawable_corners(side as u32, side as u32) else {
-            continue;
-        };
-        let points: Vec<Point<i32>> = corners
-            .iter()
-            .map(|p| Point::new(p[0].round() as i32, p[1].round() as i32))
-            .collect();
-        if points.first() != points.last() {
-            draw_polygon_mut(&mut mask, &points, Luma([1u8]));
-        }
+        crate::overlay::fill_rect(&mut mask, r, 1);
     }
     mask
 }
