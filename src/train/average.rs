@@ -20,7 +20,10 @@ pub enum AverageError {
 }
 
 /// The mean of `bundles` (named by `names`, for errors), with the first one's header.
-pub fn average(bundles: Vec<ModelBundle>, names: &[String]) -> Result<ModelBundle, AverageError> {
+pub fn average(
+    mut bundles: Vec<ModelBundle>,
+    names: &[String],
+) -> Result<ModelBundle, AverageError> {
     if bundles.len() < 2 {
         return Err(AverageError::TooFew(bundles.len()));
     }
@@ -38,7 +41,7 @@ pub fn average(bundles: Vec<ModelBundle>, names: &[String]) -> Result<ModelBundl
             return Err(differs("input statistics"));
         }
     }
-    let n = bundles.len() as f64;
+    let count = bundles.len();
     let mut sums: Vec<Vec<f64>> = Vec::new();
     for b in &bundles {
         let mut values = Values(Vec::new());
@@ -53,14 +56,12 @@ pub fn average(bundles: Vec<ModelBundle>, names: &[String]) -> Result<ModelBundl
     }
     let means = sums
         .into_iter()
-        .map(|s| s.into_iter().map(|x| (x / n) as f32).collect())
+        .map(|s| s.into_iter().map(|x| (x / count as f64) as f32).collect())
         .collect::<Vec<Vec<f32>>>()
         .into_iter();
-    let mut bundles = bundles;
     let mut averaged = bundles.swap_remove(0);
     averaged.model = map(averaged.model, &mut Replace(means));
-    averaged.header.description =
-        format!("the mean of {} bundles: {}", names.len(), names.join(", "));
+    averaged.header.description = format!("the mean of {count} bundles: {}", names.join(", "));
     Ok(averaged)
 }
 
