@@ -15,17 +15,21 @@ thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-/// `dst (m x n) = [dst +] lhs (m x k) x rhs (k x n)` on the `gemm` crate, every matrix
-/// row-major with its rows the given floats apart; `accumulate` adds to what `dst` holds.
+/// A matrix for `gemm`: pointer, column stride, row stride (in floats); a transposed matrix is
+/// the same buffer with the strides swapped.
+pub(crate) type Operand = (*const f32, isize, isize);
+
+/// `dst (m x n, rows `dst_rows` floats apart) = [dst +] lhs (m x k) x rhs (k x n)` on the `gemm`
+/// crate; `accumulate` adds to what `dst` holds.
 ///
 /// # Safety
-/// Every row of the three matrices is valid for its reads, and `dst`'s for its writes.
-pub(crate) unsafe fn gemm_rows(
+/// The operands' strides stay inside their buffers, and `dst`'s rows are valid for writes.
+pub(crate) unsafe fn gemm_strided(
     (m, n, k): (usize, usize, usize),
     (dst, dst_rows): (*mut f32, usize),
     accumulate: bool,
-    (lhs, lhs_rows): (*const f32, usize),
-    (rhs, rhs_rows): (*const f32, usize),
+    lhs: Operand,
+    rhs: Operand,
     threads: Parallelism,
 ) {
     gemm::gemm(
@@ -36,17 +40,39 @@ pub(crate) unsafe fn gemm_rows(
         1,
         dst_rows as isize,
         accumulate,
-        lhs,
-        1,
-        lhs_rows as isize,
-        rhs,
-        1,
-        rhs_rows as isize,
+        lhs.0,
+        lhs.1,
+        lhs.2,
+        rhs.0,
+        rhs.1,
+        rhs.2,
         if accumulate { 1.0 } else { 0.0 },
         1.0,
         false,
         false,
         false,
+        threads,
+    )
+}
+
+/// [`gemm_strided`] with every matrix row-major, its rows the given floats apart.
+///
+/// # Safety
+/// Every row of the three matrices is valid for its reads, and `dst`'s for its writes.
+pub(crate) unsafe fn gemm_rows(
+    (m, n, k): (usize, usize, usize),
+    dst: (*mut f32, usize),
+    accumulate: bool,
+    (lhs, lhs_rows): (*const f32, usize),
+    (rhs, rhs_rows): (*const f32, usize),
+    threads: Parallelism,
+) {
+    gemm_strided(
+        (m, n, k),
+        dst,
+        accumulate,
+        (lhs, 1, lhs_rows as isize),
+        (rhs, 1, rhs_rows as isize),
         threads,
     )
 }

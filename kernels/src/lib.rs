@@ -1,5 +1,7 @@
 //! NHWC `f32` kernels of the fused inference path: convolutions, pooling, dense layers and the
-//! small transposed convolutions of GraspNet's decoder.
+//! small transposed convolutions of GraspNet's decoder; and, apart from them, the NCHW
+//! convolutions, batch normalisation and max pooling of training with their gradients
+//! ([`nchw`], [`batch_norm`], [`max_pool`]).
 //!
 //! # Design
 //!
@@ -33,12 +35,15 @@
 //! Winograd path off. Why each of these choices, with the measurements behind them: the
 //! repository's `docs/kernels.md`.
 
+pub mod batch_norm;
 mod conv;
 mod deconv;
 mod dense;
 mod elementwise;
 mod im2col;
 mod maps;
+pub mod max_pool;
+pub mod nchw;
 pub mod packed;
 mod parallel;
 mod planar;

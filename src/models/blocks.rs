@@ -1,6 +1,7 @@
 //! Building blocks shared by the networks: convolution with optional batch norm (foldable for
 //! inference), pre-activation and standard residual blocks, the ResNet backbone, and Fire modules.
 
+use super::{batch_norm_op, conv_op, max_pool_op};
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
@@ -110,9 +111,9 @@ pub fn fold_affine_into_conv(mut conv: Conv2d, scale: Tensor<1>, shift: Tensor<1
 
 impl ConvBn {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = super::small_conv::forward(&self.conv, x);
+        let y = conv_op::forward(&self.conv, x);
         match &self.bn {
-            Some(bn) => bn.forward(y),
+            Some(bn) => batch_norm_op::forward(bn, y),
             None => y,
         }
     }
@@ -168,13 +169,13 @@ impl PreActBlock {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let a = relu(self.bn1.forward(x.clone()));
+        let a = relu(batch_norm_op::forward(&self.bn1, x.clone()));
         let skip = match &self.shortcut {
-            Some(proj) => proj.forward(a.clone()),
+            Some(proj) => conv_op::forward(proj, a.clone()),
             None => x,
         };
         let h = relu(self.conv1.forward(a));
-        self.conv2.forward(h) + skip
+        conv_op::forward(&self.conv2, h) + skip
     }
 
     pub fn fold(self) -> Self {
@@ -358,7 +359,7 @@ pub struct Backbone {
 impl Backbone {
     /// Pooled features `[batch, features]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut h = self.pool.forward(relu(self.stem.forward(x)));
+        let mut h = max_pool_op::forward(&self.pool, relu(self.stem.forward(x)));
         for b in &self.blocks {
             h = b.forward(h);
         }
@@ -404,13 +405,16 @@ impl Fire {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let s = relu(self.squeeze.forward(x));
+        let s = relu(conv_op::forward(&self.squeeze, x));
         let e = Tensor::cat(
-            vec![self.expand1.forward(s.clone()), self.expand3.forward(s)],
+            vec![
+                conv_op::forward(&self.expand1, s.clone()),
+                conv_op::forward(&self.expand3, s),
+            ],
             1,
         );
         relu(match &self.bn {
-            Some(bn) => bn.forward(e),
+            Some(bn) => batch_norm_op::forward(bn, e),
             None => e,
         })
     }

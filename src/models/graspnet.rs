@@ -16,6 +16,7 @@
 
 use super::blocks::{max_pool, ConvBn, ConvSpec, Fire};
 use super::ModelConfigError;
+use super::{conv_op, max_pool_op};
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{Dropout, DropoutConfig};
@@ -227,7 +228,8 @@ impl DenseFire {
         let x2 = self.fire2.forward(x1.clone());
         let sum = x1.clone() + x2.clone();
         let g = Tensor::cat(vec![h, x1, x2, sum], 1);
-        self.dropout.forward(relu(self.compress.forward(g)))
+        self.dropout
+            .forward(relu(conv_op::forward(&self.compress, g)))
     }
 
     fn sync_stats(&self) {
@@ -277,14 +279,18 @@ impl GraspNet {
     /// RGB-D `[batch, 4, n, n]` -> affordance logits `[batch, 2, n, n]` (class 1: graspable).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [_, _, n, m] = x.dims();
-        let h = self.pool1.forward(relu(self.conv1.forward(x)));
+        let h = max_pool_op::forward(&self.pool1, relu(self.conv1.forward(x)));
         let d1 = self.ddf[0].forward(h);
-        let d2 = self.ddf[1].forward(self.pool2.forward(d1.clone()));
-        let d3 = self.ddf[2].forward(self.pool2.forward(d2.clone()));
+        let d2 = self.ddf[1].forward(max_pool_op::forward(&self.pool2, d1.clone()));
+        let d3 = self.ddf[2].forward(max_pool_op::forward(&self.pool2, d2.clone()));
         let d4 = self.ddf[3].forward(d3);
-        let s = self.up4.forward(self.score4.forward(d4));
-        let s = self.up2.forward(fuse(s, self.score2.forward(d2)));
-        let s = self.up1.forward(fuse(s, self.score1.forward(d1)));
+        let s = self.up4.forward(conv_op::forward(&self.score4, d4));
+        let s = self
+            .up2
+            .forward(fuse(s, conv_op::forward(&self.score2, d2)));
+        let s = self
+            .up1
+            .forward(fuse(s, conv_op::forward(&self.score1, d1)));
         crop_to(s, n, m)
     }
 

@@ -3,13 +3,16 @@
 //! them on a batch of standardised seven-channel inputs and returns a [`ModelOutput`] of plain
 //! numbers for `decode`. Only this room (and training) sees burn's tensors.
 
+pub mod batch_norm_op;
 pub mod blocks;
 pub mod bundle;
+pub mod conv_op;
+mod flex_data;
 pub mod fused;
 pub mod graspnet;
+pub mod max_pool_op;
 pub mod resnet_grid;
 pub mod resnet_regress;
-pub mod small_conv;
 
 pub use bundle::{
     shipped_bundle_path, ModelBundle, ModelError, BUNDLE_VERSION, DEFAULT_MODEL, WEIGHTS_DIR_ENV,

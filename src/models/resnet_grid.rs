@@ -18,6 +18,7 @@
 
 use super::blocks::{conv_out, max_pool, ConvBn, ConvSpec, PreActBlock};
 use super::ModelConfigError;
+use super::{batch_norm_op, max_pool_op};
 use burn::module::Param;
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
@@ -177,11 +178,11 @@ pub struct ResnetGrid {
 impl ResnetGrid {
     /// `[batch, 7, n, n]` -> confidences `[batch, cells]` and rectangles `[batch, cells, 6]`.
     pub fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<3>) {
-        let mut h = self.pool.forward(relu(self.stem.forward(x)));
+        let mut h = max_pool_op::forward(&self.pool, relu(self.stem.forward(x)));
         for b in &self.blocks {
             h = b.forward(h);
         }
-        let h = relu(self.final_bn.forward(h));
+        let h = relu(batch_norm_op::forward(&self.final_bn, h));
         let [batch, ..] = h.dims();
         let flat: Tensor<2> = h.clone().flatten(1, 3);
         let confidence = self.confidence.forward(flat.clone());
