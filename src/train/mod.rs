@@ -380,30 +380,49 @@ impl Trainer<'_> {
             )));
             let batches: Vec<&[usize]> = order.chunks(config.batch_size).collect();
             let mut loss_sum = 0.0;
-            for (b, chunk) in batches.iter().enumerate() {
-                let batch = prepare_batch(config, &augmenter, self.train, chunk, epoch, b);
-                let (model, value) = match train_step(bundle.model, &mut optim, lr, batch, &device)
-                {
-                    Ok(done) => done,
-                    // Stopped before a non-finite step ruins the weights; the last checkpoint stays.
-                    Err(NonFiniteLoss(loss)) => {
-                        return Err(TrainError::Diverged {
-                            epoch,
-                            batch: b,
-                            loss,
-                            lr,
-                        })
+            // The next batch is prepared on a thread of its own while this one's step runs (a
+            // batch depends only on its epoch and index, so the order of work changes nothing).
+            let train = self.train;
+            let mut model = Some(bundle.model);
+            std::thread::scope(|scope| -> Result<(), TrainError> {
+                let (ready, next) = std::sync::mpsc::sync_channel(1);
+                let (augmenter, batches) = (&augmenter, &batches);
+                scope.spawn(move || {
+                    for (b, chunk) in batches.iter().enumerate() {
+                        let batch = prepare_batch(config, augmenter, train, chunk, epoch, b);
+                        if ready.send(batch).is_err() {
+                            break; // the epoch stopped
+                        }
                     }
-                };
-                bundle.model = model;
-                loss_sum += value * chunk.len() as f64;
-                progress(Progress::Batch {
-                    epoch,
-                    batch: b,
-                    batches: batches.len(),
-                    loss: value,
                 });
-            }
+                for (b, chunk) in batches.iter().enumerate() {
+                    let batch = next.recv().expect("the batch thread sends every batch");
+                    let before = model.take().expect("the model is back after every step");
+                    let (after, value) = match train_step(before, &mut optim, lr, batch, &device) {
+                        Ok(done) => done,
+                        // Stopped before a non-finite step ruins the weights; the last
+                        // checkpoint stays.
+                        Err(NonFiniteLoss(loss)) => {
+                            return Err(TrainError::Diverged {
+                                epoch,
+                                batch: b,
+                                loss,
+                                lr,
+                            })
+                        }
+                    };
+                    model = Some(after);
+                    loss_sum += value * chunk.len() as f64;
+                    progress(Progress::Batch {
+                        epoch,
+                        batch: b,
+                        batches: batches.len(),
+                        loss: value,
+                    });
+                }
+                Ok(())
+            })?;
+            bundle.model = model.expect("the model is back after the epoch");
             let train_loss = loss_sum / self.train.len() as f64;
             let snapshot = |b: &ModelBundle| -> Result<ModelBundle, TrainError> {
                 let bytes = b.to_bytes()?;
