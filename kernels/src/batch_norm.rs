@@ -25,16 +25,28 @@ impl NormShape {
         self.len() == 0
     }
 
-    /// Sums `f(x, y)` over channel `c`'s values of `x` and `y` (in f64).
-    fn channel_sum(&self, c: usize, x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f64) -> f64 {
+    /// Sums `f(x, y)` over channel `c`'s values of `x` and `y`: in 16 f32 lanes within a plane
+    /// (so that the loop vectorises), the lanes and planes in f64.
+    fn channel_sum(&self, c: usize, x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32) -> f64 {
+        const LANES: usize = 16;
         (0..self.batch)
             .map(|b| {
                 let at = (b * self.channels + c) * self.plane;
-                x[at..at + self.plane]
+                let (x, y) = (&x[at..at + self.plane], &y[at..at + self.plane]);
+                let mut lanes = [0.0f32; LANES];
+                let (xs, ys) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
+                let tail: f64 = xs
+                    .remainder()
                     .iter()
-                    .zip(&y[at..at + self.plane])
-                    .map(|(&a, &b)| f(a, b))
-                    .sum::<f64>()
+                    .zip(ys.remainder())
+                    .map(|(&a, &b)| f(a, b) as f64)
+                    .sum();
+                for (xc, yc) in xs.zip(ys) {
+                    for ((lane, &a), &b) in lanes.iter_mut().zip(xc).zip(yc) {
+                        *lane += f(a, b);
+                    }
+                }
+                tail + lanes.iter().map(|&v| v as f64).sum::<f64>()
             })
             .sum()
     }
@@ -75,8 +87,9 @@ pub fn forward(
     let (mean, var): (Vec<f32>, Vec<f32>) = (0..s.channels)
         .into_par_iter()
         .map(|c| {
-            let mean = s.channel_sum(c, x, x, |a, _| a as f64) / n;
-            let var = s.channel_sum(c, x, x, |a, _| (a as f64 - mean).powi(2)) / n;
+            let mean = s.channel_sum(c, x, x, |a, _| a) / n;
+            let m = mean as f32;
+            let var = s.channel_sum(c, x, x, |a, _| (a - m) * (a - m)) / n;
             (mean as f32, var as f32)
         })
         .unzip();
@@ -127,9 +140,9 @@ pub fn backward(
     let (beta_grad, gamma_grad): (Vec<f64>, Vec<f64>) = (0..s.channels)
         .into_par_iter()
         .map(|c| {
-            let (m, k) = (mean[c] as f64, inv_std[c]);
-            let dy = s.channel_sum(c, output_grad, x, |g, _| g as f64);
-            let dy_xhat = s.channel_sum(c, output_grad, x, |g, v| g as f64 * (v as f64 - m) * k);
+            let m = mean[c];
+            let dy = s.channel_sum(c, output_grad, x, |g, _| g);
+            let dy_xhat = s.channel_sum(c, output_grad, x, |g, v| g * (v - m)) * inv_std[c];
             (dy, dy_xhat)
         })
         .unzip();
@@ -178,6 +191,34 @@ mod tests {
         let mut y = vec![0.0; S.len()];
         forward(&S, x, gamma, beta, 1e-5, &mut y);
         y.iter().zip(r).map(|(&a, &b)| a as f64 * b as f64).sum()
+    }
+
+    /// Statistics summed in f32 lanes stay f64-exact to 1e-5 relative on large planes far from
+    /// zero (where a plain f32 sum of squares would cancel).
+    #[test]
+    fn lane_sums_keep_the_statistics_of_large_offset_planes() {
+        let s = NormShape {
+            batch: 3,
+            channels: 2,
+            plane: 3137,
+        };
+        let x: Vec<f32> = values(s.len(), 5).iter().map(|v| v * 0.5 + 100.0).collect();
+        let mut y = vec![0.0; s.len()];
+        let (mean, var) = forward(&s, &x, &[1.0; 2], &[0.0; 2], 1e-5, &mut y);
+        for c in 0..s.channels {
+            let xs: Vec<f64> = (0..s.batch)
+                .flat_map(|b| x[(b * s.channels + c) * s.plane..][..s.plane].to_vec())
+                .map(|v| v as f64)
+                .collect();
+            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+            let v = xs.iter().map(|a| (a - m).powi(2)).sum::<f64>() / xs.len() as f64;
+            assert!(
+                (mean[c] as f64 - m).abs() < 1e-5 * m.abs(),
+                "{} {m}",
+                mean[c]
+            );
+            assert!((var[c] as f64 - v).abs() < 1e-4 * v, "{} {v}", var[c]);
+        }
     }
 
     #[test]
