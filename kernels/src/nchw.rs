@@ -5,7 +5,7 @@
 //! as a convolution with batch and channels swapped; im2col, layout copies and allocation were
 //! about half of a small network's training step (bench/RESULTS.md). Here a column matrix is
 //! built once per image into a reused per-thread buffer, rows copied as slices where the stride
-//! is 1, and the gradients read the weights and columns through `gemm`'s strides, transposed in
+//! is 1 (at stride 2 from the image's rows split into even and odd pixels), and the gradients read the weights and columns through `gemm`'s strides, transposed in
 //! place.
 
 use crate::im2col::{gemm_strided, Operand};
@@ -15,6 +15,7 @@ use std::cell::RefCell;
 
 thread_local! {
     static COLUMNS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static PHASES: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// One convolution's sizes (groups 1). Padding is `[top, left, bottom, right]`.
@@ -142,6 +143,14 @@ impl ConvGeometry {
 
     /// The column matrix `[taps, out_pixels]` of one image (zeros where a tap reads padding).
     fn im2col(&self, image: &[f32], cols: &mut [f32]) {
+        if self.stride[1] == 2 {
+            return PHASES.with(|cell| {
+                let mut phases = cell.borrow_mut();
+                phases.resize(image.len(), 0.0);
+                self.split_phases(image, &mut phases);
+                self.im2col_from_phases(&phases, cols)
+            });
+        }
         let ow = self.out_size().expect("checked")[1];
         let pixels = self.out_pixels();
         let sw = self.stride[1];
@@ -155,22 +164,54 @@ impl ConvGeometry {
             dst[hi..].fill(0.0);
             let dst = &mut dst[lo..hi];
             let src = &image[at..at + (hi - lo - 1) * sw + 1];
-            match sw {
-                1 => dst.copy_from_slice(src),
-                // Pairs, so that the loop vectorises (the last pixel has no partner in range).
-                2 => {
-                    let (last, rest) = dst.split_last_mut().expect("lo < hi");
-                    for (d, pair) in rest.iter_mut().zip(src.chunks_exact(2)) {
-                        *d = pair[0];
-                    }
-                    *last = src[src.len() - 1];
-                }
-                _ => {
-                    for (d, s) in dst.iter_mut().zip(src.iter().step_by(sw)) {
-                        *d = *s;
-                    }
+            if sw == 1 {
+                dst.copy_from_slice(src)
+            } else {
+                for (d, s) in dst.iter_mut().zip(src.iter().step_by(sw)) {
+                    *d = *s;
                 }
             }
+        });
+    }
+
+    /// Every input row as its even pixels followed by its odd ones: a stride-2 tap then reads
+    /// consecutive floats of one half instead of every other float.
+    fn split_phases(&self, image: &[f32], phases: &mut [f32]) {
+        let w = self.width;
+        if w == 0 {
+            return;
+        }
+        let evens = w.div_ceil(2);
+        for (src, dst) in image.chunks_exact(w).zip(phases.chunks_exact_mut(w)) {
+            let (even, odd) = dst.split_at_mut(evens);
+            let pairs = src.chunks_exact(2);
+            if let Some(&last) = pairs.remainder().first() {
+                even[evens - 1] = last;
+            }
+            for ((pair, e), o) in pairs.zip(even.iter_mut()).zip(odd.iter_mut()) {
+                *e = pair[0];
+                *o = pair[1];
+            }
+        }
+    }
+
+    /// [`Self::im2col`] of a stride-2 layer from its [`Self::split_phases`] rows.
+    fn im2col_from_phases(&self, phases: &[f32], cols: &mut [f32]) {
+        let ow = self.out_size().expect("checked")[1];
+        let pixels = self.out_pixels();
+        let (w, evens) = (self.width, self.width.div_ceil(2));
+        self.for_each_tap_row(move |tap, oy, inside| {
+            let dst = &mut cols[tap * pixels + oy * ow..][..ow];
+            let Some((lo, hi, at)) = inside else {
+                dst.fill(0.0);
+                return;
+            };
+            dst[..lo].fill(0.0);
+            dst[hi..].fill(0.0);
+            // Pixels `ix, ix + 2, ...` of the row are consecutive in the half of `ix`'s parity.
+            let ix = at % w;
+            let from = at - ix + if ix % 2 == 0 { ix / 2 } else { evens + ix / 2 };
+            dst[lo..hi].copy_from_slice(&phases[from..from + (hi - lo)]);
         });
     }
 
@@ -466,6 +507,11 @@ mod tests {
                 in_channels: 3,
                 height: 19,
                 width: 21,
+                ..base
+            },
+            ConvGeometry {
+                stride: [2, 2],
+                width: 10,
                 ..base
             },
             ConvGeometry {
