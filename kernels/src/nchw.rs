@@ -151,9 +151,24 @@ impl ConvGeometry {
                 self.im2col_from_phases(&phases, cols)
             });
         }
+        let sw = self.stride[1];
+        self.fill_columns(cols, |dst, at| {
+            let src = &image[at..at + (dst.len() - 1) * sw + 1];
+            if sw == 1 {
+                dst.copy_from_slice(src)
+            } else {
+                for (d, s) in dst.iter_mut().zip(src.iter().step_by(sw)) {
+                    *d = *s;
+                }
+            }
+        });
+    }
+
+    /// Zeros where a tap reads padding, and `copy(row, at)` for each row's part inside the
+    /// image, `at` being the input offset of its first pixel.
+    fn fill_columns(&self, cols: &mut [f32], copy: impl Fn(&mut [f32], usize)) {
         let ow = self.out_size().expect("checked")[1];
         let pixels = self.out_pixels();
-        let sw = self.stride[1];
         self.for_each_tap_row(move |tap, oy, inside| {
             let dst = &mut cols[tap * pixels + oy * ow..][..ow];
             let Some((lo, hi, at)) = inside else {
@@ -162,15 +177,7 @@ impl ConvGeometry {
             };
             dst[..lo].fill(0.0);
             dst[hi..].fill(0.0);
-            let dst = &mut dst[lo..hi];
-            let src = &image[at..at + (hi - lo - 1) * sw + 1];
-            if sw == 1 {
-                dst.copy_from_slice(src)
-            } else {
-                for (d, s) in dst.iter_mut().zip(src.iter().step_by(sw)) {
-                    *d = *s;
-                }
-            }
+            copy(&mut dst[lo..hi], at)
         });
     }
 
@@ -197,21 +204,12 @@ impl ConvGeometry {
 
     /// [`Self::im2col`] of a stride-2 layer from its [`Self::split_phases`] rows.
     fn im2col_from_phases(&self, phases: &[f32], cols: &mut [f32]) {
-        let ow = self.out_size().expect("checked")[1];
-        let pixels = self.out_pixels();
         let (w, evens) = (self.width, self.width.div_ceil(2));
-        self.for_each_tap_row(move |tap, oy, inside| {
-            let dst = &mut cols[tap * pixels + oy * ow..][..ow];
-            let Some((lo, hi, at)) = inside else {
-                dst.fill(0.0);
-                return;
-            };
-            dst[..lo].fill(0.0);
-            dst[hi..].fill(0.0);
+        self.fill_columns(cols, |dst, at| {
             // Pixels `ix, ix + 2, ...` of the row are consecutive in the half of `ix`'s parity.
             let ix = at % w;
             let from = at - ix + if ix % 2 == 0 { ix / 2 } else { evens + ix / 2 };
-            dst[lo..hi].copy_from_slice(&phases[from..from + (hi - lo)]);
+            dst.copy_from_slice(&phases[from..from + dst.len()]);
         });
     }
 
