@@ -52,6 +52,8 @@ mod profile;
 mod recycle;
 pub mod resample;
 mod team;
+#[cfg(test)]
+mod test_values;
 mod tiles;
 #[cfg(target_arch = "x86_64")]
 mod winograd;

@@ -411,6 +411,7 @@ pub fn weight_grad(g: &ConvGeometry, input: &[f32], output_grad: &[f32], weight_
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_values::values;
 
     /// Direct loops: the definition the fast paths are checked against.
     fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
@@ -450,18 +451,6 @@ mod tests {
             }
         }
         y
-    }
-
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
     }
 
     fn close(a: &[f32], b: &[f32]) {
