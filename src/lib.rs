@@ -22,5 +22,7 @@ pub mod preprocess;
 pub mod proposals;
 pub mod refine;
 pub mod ros;
+#[cfg(test)]
+mod test_noise;
 pub mod train;
 pub mod tta;

@@ -3,8 +3,9 @@
 //! A plane seen by a pinhole camera has an inverse depth that is linear in the pixel coordinates
 //! (`1/z = a u + b v + c`), so the support is fitted by RANSAC in (u, v, 1/z) without
 //! intrinsics, then refitted with quadratic terms, which take up the bow of a real sensor's
-//! table. Pixels nearer than the support by `min_height` form the object mask; its connected
-//! regions, largest first, are the objects. The dominant surface may be the floor under a table:
+//! table. Pixels nearer than the support by `min_height`, or by `noise_factor` times the depth
+//! noise about it where that is more (a far or noisy sensor), form the object mask; its
+//! connected regions, largest first, are the objects. The dominant surface may be the floor under a table:
 //! a region too large to be one object is fitted again on its own, and where it is itself a
 //! surface (a table top, a wall) the objects are what stands on it, or nothing. Regions too
 //! large for one crop are dropped, and objects cut by the frame's edge are proposed only when
@@ -26,6 +27,9 @@ pub struct SegmentConfig {
     pub max_objects: usize,
     /// Height above the support (metres) from which a pixel belongs to an object.
     pub min_height: f64,
+    /// The height that counts as object is at least this many times the depth noise about the
+    /// support at that depth (the noise measured on the frame, taken to grow as z²).
+    pub noise_factor: f64,
     /// Smallest object, as a fraction of the frame's pixels.
     pub min_area: f64,
     /// Margin around an object's box, as a fraction of its side on each side.
@@ -46,6 +50,7 @@ impl Default for SegmentConfig {
         Self {
             max_objects: 4,
             min_height: 0.012,
+            noise_factor: NOISE_FACTOR,
             min_area: 0.0005,
             margin: 0.15,
             ransac_iterations: 200,
@@ -67,6 +72,13 @@ impl SegmentConfig {
         };
         positive("min_height", self.min_height)?;
         positive("plane_tolerance", self.plane_tolerance)?;
+        if !(self.noise_factor.is_finite() && self.noise_factor >= 0.0) {
+            return Err(ProposalError::OutOfRange {
+                name: "noise_factor",
+                range: "[0, inf)",
+                value: self.noise_factor,
+            });
+        }
         if !(self.min_area.is_finite() && (0.0..1.0).contains(&self.min_area)) {
             return Err(ProposalError::OutOfRange {
                 name: "min_area",
@@ -122,15 +134,58 @@ const SUPPORT_INLIERS: f64 = 0.5;
 /// A pixel rectangle `[x0, y0, x1, y1)` of the frame.
 type Bounds = [u32; 4];
 
-/// The support surface of the pixels in `bounds` that `keep`, and the share of them within
-/// `plane_tolerance` of it: RANSAC of a plane in a wide band, then quadratic refits in
-/// narrowing bands.
+/// The support band is at least this many times the depth noise about the support.
+const NOISE_BAND: f64 = 2.5;
+/// Default `noise_factor`.
+const NOISE_FACTOR: f64 = 5.0;
+
+/// A support surface fitted to depth samples.
+#[derive(Debug, Clone, Copy)]
+struct Support {
+    surface: Surface,
+    /// Share of the samples within the support band of it.
+    share: f64,
+    /// Depth noise of its pixels in inverse depth (1/m: metres of noise at 1 m), `pixel_noise`.
+    noise: f64,
+}
+
+/// The depth noise of the pixels in `bounds` that `keep`, in inverse depth (see
+/// `Support::noise`): the scaled median absolute difference between each sampled pixel and its
+/// right-hand neighbour. Differences, not residuals about a fitted surface, so a table's bow or
+/// steps the surface does not follow are not taken for noise; edges are too few to move the
+/// median. 0 where the sensor's depth comes in steps coarser than its noise (neighbours equal).
+fn pixel_noise(
+    depth: &DepthImage,
+    bounds: Bounds,
+    stride: usize,
+    keep: impl Fn(u32, u32) -> bool,
+) -> f64 {
+    let [x0, y0, x1, y1] = bounds;
+    let mut steps = Vec::new();
+    for v in (y0..y1).step_by(stride) {
+        for u in (x0..x1.saturating_sub(1)).step_by(stride) {
+            let (a, b) = (depth.get_pixel(u, v).0[0], depth.get_pixel(u + 1, v).0[0]);
+            if keep(u, v) && keep(u + 1, v) && is_valid_depth(a) && is_valid_depth(b) {
+                steps.push((1.0 / f64::from(a) - 1.0 / f64::from(b)).abs());
+            }
+        }
+    }
+    if steps.is_empty() {
+        return 0.0;
+    }
+    let mid = steps.len() / 2;
+    // A difference of two pixels has sqrt(2) times one pixel's deviation.
+    1.4826 * *steps.select_nth_unstable_by(mid, f64::total_cmp).1 / std::f64::consts::SQRT_2
+}
+
+/// The support surface of the pixels in `bounds` that `keep`: RANSAC of a plane in a wide band,
+/// then quadratic refits in narrowing bands, none narrower than the noise about the surface.
 fn fit_support(
     depth: &DepthImage,
     config: &SegmentConfig,
     bounds: Bounds,
     keep: impl Fn(u32, u32) -> bool,
-) -> Option<(Surface, f64)> {
+) -> Option<Support> {
     let [x0, y0, x1, y1] = bounds;
     // A sparse grid keeps the fit cheap: ~5000 samples of a whole 640x480 frame.
     let area = f64::from(x1 - x0) * f64::from(y1 - y0);
@@ -148,8 +203,11 @@ fn fit_support(
     if samples.len() < 3 {
         return None;
     }
-    let count =
-        |p: &Surface, of: &[Sample], band: f64| of.iter().filter(|q| p.holds(q, band)).count();
+    let count = |p: &Surface, of: &[Sample], band: f64, noise_band: f64| {
+        of.iter()
+            .filter(|q| p.holds_within(q, band, noise_band))
+            .count()
+    };
     let scored: Vec<Sample> = samples
         .iter()
         .step_by(samples.len().div_ceil(RANSAC_SAMPLES))
@@ -165,20 +223,27 @@ fn fit_support(
         let Some(p) = Surface::plane_through(pick, scale) else {
             continue;
         };
-        let n = count(&p, &scored, coarse);
+        let n = count(&p, &scored, coarse, 0.0);
         if best.is_none_or(|(_, m)| n > m) {
             best = Some((p, n));
         }
     }
     let (mut surface, _) = best?;
+    let noise = pixel_noise(depth, bounds, stride, &keep);
     for band in [coarse, (2.0 * tolerance).min(coarse), tolerance] {
-        let kept = samples.iter().filter(|q| surface.holds(q, band));
+        let kept = samples
+            .iter()
+            .filter(|q| surface.holds_within(q, band, NOISE_BAND * noise));
         if let Some(refit) = Surface::fit(kept, scale) {
             surface = refit;
         }
     }
-    let share = count(&surface, &samples, tolerance) as f64 / samples.len() as f64;
-    Some((surface, share))
+    let held = count(&surface, &samples, tolerance, NOISE_BAND * noise);
+    Some(Support {
+        surface,
+        share: held as f64 / samples.len() as f64,
+        noise,
+    })
 }
 
 /// A connected region of object pixels: its label, inclusive pixel box and area.
@@ -209,11 +274,12 @@ impl Region {
     }
 }
 
-/// The connected regions of the pixels in `bounds` that `keep` and stand `min_height` or more in
-/// front of `support`, with their label image (covering `bounds`, 0 where no region is).
+/// The connected regions of the pixels in `bounds` that `keep` and stand `min_height` (or
+/// `noise_factor` times the noise at their depth) or more in front of `support`, with their label
+/// image (covering `bounds`, 0 where no region is).
 fn regions_above(
     depth: &DepthImage,
-    support: &Surface,
+    support: &Support,
     config: &SegmentConfig,
     bounds: Bounds,
     keep: impl Fn(u32, u32) -> bool,
@@ -222,11 +288,16 @@ fn regions_above(
     let mask = GrayImage::from_fn(x1 - x0, y1 - y0, |i, j| {
         let (u, v) = (x0 + i, y0 + j);
         let z = depth.get_pixel(u, v).0[0];
+        let z = f64::from(z);
+        let least = config
+            .min_height
+            .max(config.noise_factor * support.noise * z * z);
         let above = keep(u, v)
-            && is_valid_depth(z)
+            && is_valid_depth(z as f32)
             && support
+                .surface
                 .depth_at(f64::from(u), f64::from(v))
-                .is_some_and(|table| table - f64::from(z) > config.min_height);
+                .is_some_and(|table| table - z > least);
         Luma([u8::from(above) * 255])
     });
     // Opening removes speckle and thin edge artefacts before labelling.
@@ -272,7 +343,7 @@ fn regions_above(
 pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<SegmentedObject> {
     let (w, h) = depth.dimensions();
     let frame = [0, 0, w, h];
-    let Some((support, _)) = fit_support(depth, config, frame, |_, _| true) else {
+    let Some(support) = fit_support(depth, config, frame, |_, _| true) else {
         return Vec::new();
     };
     let (labels, regions) = regions_above(depth, &support, config, frame, |_, _| true);
@@ -286,7 +357,7 @@ pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<Segmen
         }
         let inside = |u: u32, v: u32| labels.get_pixel(u, v).0[0] == r.label;
         match fit_support(depth, config, r.bounds(), inside) {
-            Some((top, share)) if share >= SUPPORT_INLIERS => {
+            Some(top) if top.share >= SUPPORT_INLIERS => {
                 let (_, on_top) = regions_above(depth, &top, config, r.bounds(), inside);
                 found.extend(on_top.iter().filter(|o| o.area >= min_area));
             }
@@ -310,6 +381,7 @@ pub fn segment_objects(depth: &DepthImage, config: &SegmentConfig) -> Vec<Segmen
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_noise::gaussian;
 
     /// A tilted table 0.8-0.9 m away with two boxes on it.
     fn table_with_boxes() -> DepthImage {
@@ -419,6 +491,77 @@ mod tests {
         let b = objects[1];
         assert!((b.center[0] - 419.5).abs() < 3.0 && (b.center[1] - 149.5).abs() < 3.0);
         assert!((b.size - 100.0).abs() < 4.0, "{b:?}");
+    }
+
+    /// A floor tilted away from 1.6 to 2.4 m, a board 0.25 m above it over a quarter of the
+    /// frame and a box 0.2 m tall on the board, seen by a noisy sensor: deviation `sigma_1m` z²
+    /// (20 mm at 2 m for 5 mm at 1 m).
+    fn far_noisy_board(sigma_1m: f64) -> DepthImage {
+        DepthImage::from_fn(640, 480, |u, v| {
+            let floor = 1.6 + 0.8 * f64::from(v) / 480.0;
+            let on_board = (160..480).contains(&u) && (120..360).contains(&v);
+            let on_box = (280..360).contains(&u) && (200..280).contains(&v);
+            let z = floor
+                - if on_box {
+                    0.45
+                } else if on_board {
+                    0.25
+                } else {
+                    0.0
+                };
+            Luma([(z + sigma_1m * z * z * f64::from(gaussian(u, v))) as f32])
+        })
+    }
+
+    #[test]
+    fn pixel_noise_is_the_sensors_deviation_at_one_metre() {
+        for sigma in [0.0, 0.002, 0.005] {
+            let depth = far_noisy_board(sigma);
+            let noise = pixel_noise(&depth, [0, 0, 640, 480], 4, |_, _| true);
+            assert!(
+                (noise - sigma).abs() <= 0.2 * sigma + 1e-4,
+                "{sigma}: {noise}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_board_seen_far_by_a_noisy_sensor_is_a_support_not_an_object() {
+        let depth = far_noisy_board(0.005);
+        let objects = segment_objects(&depth, &SegmentConfig::default());
+        assert_eq!(objects.len(), 1, "{objects:?}");
+        let o = objects[0];
+        assert!(
+            (o.center[0] - 319.5).abs() < 6.0 && (o.center[1] - 239.5).abs() < 6.0,
+            "{o:?}"
+        );
+        assert!((o.size - 80.0).abs() < 10.0, "{o:?}");
+        // The board is a support because its band follows the noise: within the fixed
+        // `plane_tolerance` alone (6 mm, against 17 mm of noise) too little of it would lie.
+        let config = SegmentConfig::default();
+        let board = |u: u32, v: u32| (160..480).contains(&u) && (120..360).contains(&v);
+        let top = fit_support(&depth, &config, [160, 120, 480, 360], board).unwrap();
+        assert!(top.share >= SUPPORT_INLIERS, "{top:?}");
+        let samples: Vec<Sample> = (120..360)
+            .step_by(4)
+            .flat_map(|v| (160..480).step_by(4).map(move |u| (u, v)))
+            .map(|(u, v)| {
+                Sample::at(
+                    f64::from(u),
+                    f64::from(v),
+                    f64::from(depth.get_pixel(u, v).0[0]),
+                    640.0,
+                )
+            })
+            .collect();
+        let narrow = samples
+            .iter()
+            .filter(|q| top.surface.holds(q, config.plane_tolerance))
+            .count();
+        assert!(
+            (narrow as f64) < SUPPORT_INLIERS * samples.len() as f64,
+            "{narrow}"
+        );
     }
 
     #[test]

@@ -126,6 +126,13 @@ impl Surface {
     pub fn holds(&self, q: &Sample, band: f64) -> bool {
         self.residual(q).abs() < band * q.w * q.w
     }
+
+    /// Whether `q` lies within `band` metres of the surface, or within `noise_band` of it in
+    /// inverse depth: a sensor whose noise grows as z² (structured light, stereo) has the same
+    /// noise at every depth in inverse depth, so one band there fits the near and the far table.
+    pub fn holds_within(&self, q: &Sample, band: f64, noise_band: f64) -> bool {
+        self.residual(q).abs() < (band * q.w * q.w).max(noise_band)
+    }
 }
 
 #[cfg(test)]

@@ -187,6 +187,7 @@ pub fn refine_grasp(
 mod tests {
     use super::*;
     use crate::frame::{DepthImage, Intrinsics};
+    use crate::test_noise::gaussian;
     use image::{Luma, RgbImage};
     use std::f64::consts::FRAC_PI_2;
 
@@ -205,19 +206,6 @@ mod tests {
                 0.8
             }
         })
-    }
-
-    /// Gaussian noise of deviation 1 for pixel (x, y), the same on every run.
-    fn noise(x: u32, y: u32) -> f32 {
-        let mut h = (x as u64) << 32 | y as u64;
-        let mut unit = || {
-            h = h
-                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
-                .wrapping_add(0x6a09_e667_f3bc_c909);
-            ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (a, b) = (unit(), unit());
-        ((-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()) as f32
     }
 
     #[test]
@@ -307,7 +295,7 @@ mod tests {
     fn noisy_depth_raises_the_object_height_and_keeps_the_judgement() {
         let f = frame(240, 200, |x, y| {
             let on = (90..150).contains(&x) && (90..110).contains(&y);
-            (if on { 1.88 } else { 2.0 }) + 0.015 * noise(x, y)
+            (if on { 1.88 } else { 2.0 }) + 0.015 * gaussian(x, y)
         });
         let config = RefineConfig::default();
         let across = GraspRect::new(120.0, 100.0, 30.0, 10.0, FRAC_PI_2);
