@@ -22,9 +22,11 @@ grasp_detector:
     # Side of the centre crop in pixels of a 640x480 frame (scaled with the width); also the
     # smallest depth_segment crop, so objects keep the scale the network was trained at.
     crop_size: 320.0
-    # depth_segment: most objects per frame, least height above the table (m), box margin.
+    # depth_segment: most objects per frame, least height above the table (m), and at least
+    # that many times the depth noise measured on the frame, box margin.
     max_proposals: 4
     segment_min_height: 0.012
+    segment_noise_factor: 5.0
     segment_margin: 0.15
 
     # Decoding: grasps scoring below score_threshold are dropped; at most top_k are published,

@@ -49,6 +49,7 @@ pub struct NodeParams {
     pub crop_size: f64,
     pub max_proposals: usize,
     pub segment_min_height: f64,
+    pub segment_noise_factor: f64,
     pub segment_margin: f64,
     pub score_threshold: f64,
     pub top_k: usize,
@@ -87,6 +88,7 @@ impl Default for NodeParams {
             crop_size: d.proposals.crop_size,
             max_proposals: s.max_objects,
             segment_min_height: s.min_height,
+            segment_noise_factor: s.noise_factor,
             segment_margin: s.margin,
             score_threshold: 0.0,
             top_k: d.top_k,
@@ -198,6 +200,7 @@ impl NodeParams {
             ("crop_size", Double(self.crop_size)),
             ("max_proposals", Integer(self.max_proposals as i64)),
             ("segment_min_height", Double(self.segment_min_height)),
+            ("segment_noise_factor", Double(self.segment_noise_factor)),
             ("segment_margin", Double(self.segment_margin)),
             ("score_threshold", Double(self.score_threshold)),
             ("top_k", Integer(self.top_k as i64)),
@@ -252,6 +255,7 @@ impl NodeParams {
             "crop_size" => next.crop_size = as_f64(name, v)?,
             "max_proposals" => next.max_proposals = as_count(name, v)?,
             "segment_min_height" => next.segment_min_height = as_f64(name, v)?,
+            "segment_noise_factor" => next.segment_noise_factor = as_f64(name, v)?,
             "segment_margin" => next.segment_margin = as_f64(name, v)?,
             "score_threshold" => next.score_threshold = as_f64(name, v)?,
             "top_k" => next.top_k = as_count(name, v)?,
@@ -352,6 +356,7 @@ impl NodeParams {
                 segment: SegmentConfig {
                     max_objects: self.max_proposals,
                     min_height: self.segment_min_height,
+                    noise_factor: self.segment_noise_factor,
                     margin: self.segment_margin,
                     ..SegmentConfig::default()
                 },
@@ -597,6 +602,9 @@ mod tests {
             .set("model", &ParameterValue::String("alexnet".into()))
             .is_err());
         assert!(p.set("nms_iou", &ParameterValue::Double(1.5)).is_err());
+        assert!(p
+            .set("segment_noise_factor", &ParameterValue::Double(-1.0))
+            .is_err());
         assert!(p
             .set(
                 "dds_interfaces",
