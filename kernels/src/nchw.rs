@@ -5,8 +5,8 @@
 //! as a convolution with batch and channels swapped; im2col, layout copies and allocation were
 //! about half of a small network's training step (bench/RESULTS.md). Here a column matrix is
 //! built once per image into a reused per-thread buffer, rows copied as slices where the stride
-//! is 1 (at stride 2 from the image's rows split into even and odd pixels), and the gradients read the weights and columns through `gemm`'s strides, transposed in
-//! place.
+//! is 1 (at stride 2 from the image's rows split into even and odd pixels), and the gradients
+//! read the weights and columns through `gemm`'s strides, transposed in place.
 
 use crate::im2col::{gemm_strided, Operand};
 use gemm::Parallelism;

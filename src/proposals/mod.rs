@@ -9,7 +9,7 @@ mod segment;
 mod surface;
 
 pub use segment::{segment_objects, SegmentConfig};
-pub use surface::{Sample, Surface};
+pub use surface::{robust_deviation, Sample, Surface};
 
 use crate::frame::RgbdFrame;
 use crate::preprocess::CropWarp;

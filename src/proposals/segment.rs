@@ -5,13 +5,13 @@
 //! intrinsics, then refitted with quadratic terms, which take up the bow of a real sensor's
 //! table. Pixels nearer than the support by `min_height`, or by `noise_factor` times the depth
 //! noise about it where that is more (a far or noisy sensor), form the object mask; its
-//! connected regions, largest first, are the objects. The dominant surface may be the floor under a table:
-//! a region too large to be one object is fitted again on its own, and where it is itself a
-//! surface (a table top, a wall) the objects are what stands on it, or nothing. Regions too
-//! large for one crop are dropped, and objects cut by the frame's edge are proposed only when
-//! none is seen whole.
+//! connected regions, largest first, are the objects. The dominant surface may be the floor
+//! under a table: a region too large to be one object is fitted again on its own, and where it
+//! is itself a surface (a table top, a wall) the objects are what stands on it, or nothing.
+//! Regions too large for one crop are dropped, and objects cut by the frame's edge are proposed
+//! only when none is seen whole.
 
-use super::surface::{Sample, Surface};
+use super::surface::{robust_deviation, Sample, Surface};
 use super::ProposalError;
 use crate::frame::{is_valid_depth, DepthImage};
 use image::{GrayImage, ImageBuffer, Luma};
@@ -170,12 +170,8 @@ fn pixel_noise(
             }
         }
     }
-    if steps.is_empty() {
-        return 0.0;
-    }
-    let mid = steps.len() / 2;
     // A difference of two pixels has sqrt(2) times one pixel's deviation.
-    1.4826 * *steps.select_nth_unstable_by(mid, f64::total_cmp).1 / std::f64::consts::SQRT_2
+    robust_deviation(&mut steps).map_or(0.0, |d| d / std::f64::consts::SQRT_2)
 }
 
 /// The support surface of the pixels in `bounds` that `keep`: RANSAC of a plane in a wide band,
@@ -288,16 +284,18 @@ fn regions_above(
     let mask = GrayImage::from_fn(x1 - x0, y1 - y0, |i, j| {
         let (u, v) = (x0 + i, y0 + j);
         let z = depth.get_pixel(u, v).0[0];
-        let z = f64::from(z);
-        let least = config
-            .min_height
-            .max(config.noise_factor * support.noise * z * z);
         let above = keep(u, v)
-            && is_valid_depth(z as f32)
+            && is_valid_depth(z)
             && support
                 .surface
                 .depth_at(f64::from(u), f64::from(v))
-                .is_some_and(|table| table - z > least);
+                .is_some_and(|table| {
+                    let z = f64::from(z);
+                    let least = config
+                        .min_height
+                        .max(config.noise_factor * support.noise * z * z);
+                    table - z > least
+                });
         Luma([u8::from(above) * 255])
     });
     // Opening removes speckle and thin edge artefacts before labelling.
@@ -537,7 +535,7 @@ mod tests {
         );
         assert!((o.size - 80.0).abs() < 10.0, "{o:?}");
         // The board is a support because its band follows the noise: within the fixed
-        // `plane_tolerance` alone (6 mm, against 17 mm of noise) too little of it would lie.
+        // `plane_tolerance` alone (6 mm, against 9-23 mm of noise) too little of it would lie.
         let config = SegmentConfig::default();
         let board = |u: u32, v: u32| (160..480).contains(&u) && (120..360).contains(&v);
         let top = fit_support(&depth, &config, [160, 120, 480, 360], board).unwrap();

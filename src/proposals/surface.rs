@@ -135,6 +135,17 @@ impl Surface {
     }
 }
 
+/// The deviation of Gaussian noise from its absolute deviations `off`: 1.4826 times their
+/// (upper) median, which a few outliers (edges, other surfaces) do not move; `None` when empty.
+/// Reorders `off`.
+pub fn robust_deviation(off: &mut [f64]) -> Option<f64> {
+    if off.is_empty() {
+        return None;
+    }
+    let mid = off.len() / 2;
+    Some(1.4826 * *off.select_nth_unstable_by(mid, f64::total_cmp).1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

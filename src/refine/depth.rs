@@ -18,7 +18,7 @@
 use super::{fitted, near_centre, ring_around, walks_from, RefineConfig, Walk};
 use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::geometry::GraspRect;
-use crate::proposals::{Sample, Surface};
+use crate::proposals::{robust_deviation, Sample, Surface};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -58,12 +58,7 @@ fn noise_about(surface: &Surface, samples: &[Sample]) -> Option<f64> {
         .map(|q| (surface.residual(q) / (q.w * q.w)).abs())
         .filter(|&d| d < NOISE_REACH)
         .collect();
-    if off.is_empty() {
-        return None;
-    }
-    let mid = off.len() / 2;
-    let median = *off.select_nth_unstable_by(mid, f64::total_cmp).1;
-    Some(1.4826 * median)
+    robust_deviation(&mut off)
 }
 
 /// Fewest ring samples with depth that give a support.
