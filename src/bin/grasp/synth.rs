@@ -101,6 +101,11 @@ pub struct SynthArgs {
     /// crosses, U shapes, stacks, dumbbells) [default: cornell].
     #[arg(long, value_enum)]
     pub shapes: Option<VarietyArg>,
+    /// Share of catalogue objects drawn instead as household tools (hammers, pans, bottles: a
+    /// graspable handle or body joined to a part too wide or tall to grasp), 0-1; under any shape
+    /// set, outside included [default: 0].
+    #[arg(long)]
+    pub tool_share: Option<f64>,
     /// Catalogue objects' colours, patterns and gloss [default: cornell].
     #[arg(long, value_enum)]
     pub object_looks: Option<VarietyArg>,
@@ -194,6 +199,9 @@ impl SynthArgs {
         }
         if let Some(v) = self.shapes {
             c.shapes = v.into();
+        }
+        if let Some(v) = self.tool_share {
+            c.tool_share = v;
         }
         if let Some(v) = self.object_looks {
             c.object_looks = v.into();

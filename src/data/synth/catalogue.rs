@@ -429,6 +429,162 @@ fn outside_shape(rng: &mut ChaCha8Rng) -> Shape {
     }
 }
 
+/// Household tools: a hammer (handle and head, both graspable), a pan (only its handle: the
+/// disc is wider than any opening) and a bottle, standing or lying (only its body: the neck is
+/// off the table). Each joins a graspable part to one the labels must leave alone, so a network
+/// learns to pick the part rather than the whole outline.
+fn tool_shape(rng: &mut ChaCha8Rng) -> Shape {
+    match rng.random_range(0..3) {
+        0 => {
+            // Handle along x from x = 0 to `lh`, head across it beyond; centred on the box.
+            let lh = rng.random_range(0.12..0.25);
+            let wh = rng.random_range(0.018..0.035);
+            let ax = rng.random_range(0.025..0.045);
+            let ly = rng.random_range(0.08..0.14);
+            let hd = rng.random_range(0.025..0.045);
+            let cx = (lh + ax) / 2.0;
+            let lying = rng.random_bool(0.5);
+            let (handle, hh, section) = if lying {
+                let r = wh / 2.0;
+                let axis = Axis::X;
+                let centre = v3(lh / 2.0 - cx, 0.0, r);
+                let half_length = lh / 2.0;
+                let part = Primitive::Cylinder {
+                    centre,
+                    radius: r,
+                    half_length,
+                    axis,
+                };
+                (part, wh, Section::Ellipse)
+            } else {
+                let hh = rng.random_range(0.012..(0.8 * hd));
+                let part = Primitive::Box {
+                    centre: v3(lh / 2.0 - cx, 0.0, hh / 2.0),
+                    half: v3(lh / 2.0, wh / 2.0, hh / 2.0),
+                };
+                (part, hh, Section::Rect)
+            };
+            let head_x = lh + ax / 2.0 - cx;
+            // Fingers need room before the head, and beside the handle on the head.
+            let room = 0.5 * wh + 0.01;
+            let head =
+                |from: f64, to: f64| along(v2(head_x, from), v2(head_x, to), ax / 2.0, hd / 2.0);
+            Shape {
+                kind: ShapeKind::Hammer,
+                parts: vec![
+                    handle,
+                    Primitive::Box {
+                        centre: v3(head_x, 0.0, hd / 2.0),
+                        half: v3(ax / 2.0, ly / 2.0, hd / 2.0),
+                    },
+                ],
+                grasps: vec![
+                    GraspSpec::Along {
+                        from: v2(-cx, 0.0),
+                        to: v2(lh - room - cx, 0.0),
+                        half_width: wh / 2.0,
+                        profile: Profile::Constant,
+                        grasp_z: hh / 2.0,
+                        section,
+                    },
+                    head(-ly / 2.0, -room),
+                    head(room, ly / 2.0),
+                ],
+            }
+        }
+        1 => {
+            // A low disc at the origin side, the handle along +x from its rim.
+            let rp = rng.random_range(0.085..0.12);
+            let hp = rng.random_range(0.02..0.05);
+            let lh = rng.random_range(0.12..0.22);
+            let wh = rng.random_range(0.02..0.035);
+            let hh = rng.random_range(0.012..0.025);
+            let cx = lh / 2.0;
+            Shape {
+                kind: ShapeKind::Pan,
+                parts: vec![
+                    Primitive::Cylinder {
+                        centre: v3(-cx, 0.0, hp / 2.0),
+                        radius: rp,
+                        half_length: hp / 2.0,
+                        axis: Axis::Z,
+                    },
+                    Primitive::Box {
+                        centre: v3(rp + lh / 2.0 - cx - 0.005, 0.0, hh / 2.0),
+                        half: v3(lh / 2.0 + 0.005, wh / 2.0, hh / 2.0),
+                    },
+                ],
+                grasps: vec![along(
+                    v2(rp + 0.015 - cx, 0.0),
+                    v2(rp + lh - cx, 0.0),
+                    wh / 2.0,
+                    hh / 2.0,
+                )],
+            }
+        }
+        _ => {
+            let rb = rng.random_range(0.025..0.045);
+            let lb = rng.random_range(0.1..0.22);
+            let rn = rb * rng.random_range(0.35..0.5);
+            let ln = rng.random_range(0.03..0.06);
+            if rng.random_bool(0.5) {
+                // Standing: the neck on top; the fingers close on the body.
+                Shape {
+                    kind: ShapeKind::Bottle,
+                    parts: vec![
+                        Primitive::Cylinder {
+                            centre: v3(0.0, 0.0, lb / 2.0),
+                            radius: rb,
+                            half_length: lb / 2.0,
+                            axis: Axis::Z,
+                        },
+                        Primitive::Cylinder {
+                            centre: v3(0.0, 0.0, lb + ln / 2.0),
+                            radius: rn,
+                            half_length: ln / 2.0,
+                            axis: Axis::Z,
+                        },
+                    ],
+                    grasps: vec![GraspSpec::Round {
+                        centre: v2(0.0, 0.0),
+                        radii: v2(rb, rb),
+                        grasp_z: lb / 2.0,
+                        section: Section::Upright,
+                    }],
+                }
+            } else {
+                // Lying along x, the neck at +x on the body's axis.
+                let cx = (lb + ln) / 2.0;
+                Shape {
+                    kind: ShapeKind::Bottle,
+                    parts: vec![
+                        Primitive::Cylinder {
+                            centre: v3(lb / 2.0 - cx, 0.0, rb),
+                            radius: rb,
+                            half_length: lb / 2.0,
+                            axis: Axis::X,
+                        },
+                        Primitive::Cylinder {
+                            centre: v3(lb + ln / 2.0 - cx, 0.0, rb),
+                            radius: rn,
+                            half_length: ln / 2.0,
+                            axis: Axis::X,
+                        },
+                    ],
+                    grasps: vec![GraspSpec::Along {
+                        from: v2(-cx, 0.0),
+                        to: v2(lb - cx, 0.0),
+                        half_width: rb,
+                        profile: Profile::Constant,
+                        grasp_z: rb,
+                        section: Section::Ellipse,
+                    }],
+                }
+            }
+        }
+    }
+}
+
 /// Share of `wide` catalogue objects that take one of the added shapes.
 const WIDE_SHAPE_SHARE: f64 = 0.35;
 
@@ -449,6 +605,9 @@ pub fn vary_object(
             }
         }
         Variety::Outside => object.shape = outside_shape(rng),
+    }
+    if config.tool_share > 0.0 && rng.random_bool(config.tool_share) {
+        object.shape = tool_shape(rng);
     }
     if config.object_scale != [1.0, 1.0] {
         let [lo, hi] = config.object_scale.map(f64::ln);
@@ -492,5 +651,62 @@ pub fn sample_object(id: usize, rng: &mut ChaCha8Rng) -> CatalogueObject {
         id,
         shape,
         material,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Every tool grasp leaves its fingers room: just outside the grasped section, on both sides
+    /// and all along the line, a ray straight down meets no part of the tool (the pan's disc, the
+    /// hammer's head and the bottle's neck included) but the table.
+    #[test]
+    fn tool_grasps_leave_the_fingers_on_the_table() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let down = v3(0.0, 0.0, -1.0);
+        let mut kinds = std::collections::HashSet::new();
+        for _ in 0..300 {
+            let shape = tool_shape(&mut rng);
+            kinds.insert(shape.kind.name());
+            assert!(!shape.grasps.is_empty());
+            for g in &shape.grasps {
+                // (point on the line, unit opening direction) pairs to check.
+                let mut openings = Vec::new();
+                match *g {
+                    GraspSpec::Along { from, to, .. } => {
+                        let dir = (to - from).normalize();
+                        let across = v2(-dir.y, dir.x);
+                        for k in 0..=10 {
+                            // Just inside the ends, which lie on the part's edge.
+                            let t = 0.01 + 0.98 * k as f64 / 10.0;
+                            openings.push((from + (to - from) * t, across));
+                        }
+                    }
+                    GraspSpec::Round { centre, .. } => {
+                        for k in 0..8 {
+                            let a = k as f64 * std::f64::consts::PI / 8.0;
+                            openings.push((centre, v2(a.cos(), a.sin())));
+                        }
+                    }
+                }
+                for (p, across) in openings {
+                    let reach = g.half_width_at(&p) + 0.004;
+                    for side in [-1.0, 1.0] {
+                        let f = p + across * (side * reach);
+                        let hit = shape.intersect(&v3(f.x, f.y, 1.0), &down);
+                        assert!(
+                            hit.is_none(),
+                            "{}: a finger at {f:?} lands on the tool ({g:?})",
+                            shape.kind.name()
+                        );
+                    }
+                    // The line itself runs over the tool.
+                    assert!(shape.intersect(&v3(p.x, p.y, 1.0), &down).is_some());
+                }
+            }
+        }
+        assert_eq!(kinds.len(), 3, "{kinds:?}");
     }
 }

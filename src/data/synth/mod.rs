@@ -86,6 +86,9 @@ pub struct SynthConfig {
     /// (a third of them balls, discs, cards or blocks), `outside` (only crosses, U shapes, stacks,
     /// dumbbells).
     pub shapes: Variety,
+    /// Share of catalogue objects drawn instead as a household tool (a hammer, a pan, a bottle):
+    /// a graspable part joined to one too wide or too tall to grasp. Any shape set; 0 by default.
+    pub tool_share: f64,
     /// Catalogue objects' colours, patterns and gloss.
     pub object_looks: Variety,
     /// Single-object scenes: other catalogue objects around the centred one, count `[min, max]`.
@@ -130,6 +133,7 @@ impl Default for SynthConfig {
             threads: 0,
             object_scale: [1.0, 1.0],
             shapes: Variety::Cornell,
+            tool_share: 0.0,
             object_looks: Variety::Cornell,
             distractors: [0, 0],
             clear_grasps: false,
@@ -243,6 +247,7 @@ impl SynthConfig {
         check_bound("max_roll_deg", self.max_roll_deg, 30.0)?;
         check_bound("centre_offset_px", self.centre_offset_px, 200.0)?;
         check_bound("depth_noise", self.depth_noise, 10.0)?;
+        check_bound("tool_share", self.tool_share, 1.0)?;
         for (b, r) in self.variety_ranges() {
             check_range(b.name, r, b.lo, b.hi)?;
         }
@@ -279,6 +284,7 @@ impl SynthConfig {
     fn varies_objects(&self) -> bool {
         self.object_scale != [1.0, 1.0]
             || self.shapes != Variety::Cornell
+            || self.tool_share > 0.0
             || self.object_looks != Variety::Cornell
     }
 
@@ -313,6 +319,11 @@ impl SynthConfig {
                 self.depth_noise.clamp(0.0, 10.0)
             } else {
                 d.depth_noise
+            },
+            tool_share: if self.tool_share.is_finite() {
+                self.tool_share.clamp(0.0, 1.0)
+            } else {
+                d.tool_share
             },
             object_scale: clamp_range(
                 self.object_scale,

@@ -341,6 +341,10 @@ pub enum ShapeKind {
     UShape,
     Stack,
     Dumbbell,
+    // Household tools, drawn under any shape set by `tool_share`.
+    Hammer,
+    Pan,
+    Bottle,
 }
 
 impl ShapeKind {
@@ -362,6 +366,9 @@ impl ShapeKind {
             ShapeKind::UShape => "u_shape",
             ShapeKind::Stack => "stack",
             ShapeKind::Dumbbell => "dumbbell",
+            ShapeKind::Hammer => "hammer",
+            ShapeKind::Pan => "pan",
+            ShapeKind::Bottle => "bottle",
         }
     }
 }

@@ -380,6 +380,13 @@ fn each_setting() -> Vec<(&'static str, SynthConfig)> {
             },
         ),
         (
+            "tool_share",
+            SynthConfig {
+                tool_share: 1.0,
+                ..c()
+            },
+        ),
+        (
             "object_looks",
             SynthConfig {
                 object_looks: Variety::Wide,
@@ -558,6 +565,13 @@ fn bad_variety_ranges_are_rejected_by_name() {
             },
         ),
         (
+            "tool_share",
+            SynthConfig {
+                tool_share: 1.5,
+                ..c()
+            },
+        ),
+        (
             "distractors",
             SynthConfig {
                 distractors: [0, MAX_DISTRACTORS + 1],
@@ -687,14 +701,20 @@ fn distractors_add_labelled_objects_clear_of_each_others_grasps() {
     );
 }
 
-/// Positives of wide and held-out scenes sit on their object (centre pixel) and reach no other.
+/// Positives of wide, held-out and tool scenes sit on their object (centre pixel) and reach no
+/// other.
 #[test]
 fn wide_and_outside_labels_stay_on_their_objects() {
-    for v in [Variety::Wide, Variety::Outside] {
+    for (v, tool_share) in [
+        (Variety::Wide, 0.0),
+        (Variety::Outside, 0.0),
+        (Variety::Wide, 1.0),
+    ] {
         for multi_object in [false, true] {
             let c = SynthConfig {
                 multi_object,
                 catalogue_size: Some(6),
+                tool_share,
                 ..config(2, 41)
             }
             .with_variety(v);

@@ -37,7 +37,7 @@ impl Variety {
 
 impl SynthConfig {
     /// `self` with every setting a preset covers set to `variety`'s values; the rest (images, seed,
-    /// multi-object, catalogue, threads, point clouds) kept. `Cornell` restores the defaults.
+    /// multi-object, catalogue, tool share, threads, point clouds) kept. `Cornell` restores the defaults.
     ///
     /// | setting | cornell | wide | outside |
     /// |---|---|---|---|
@@ -67,6 +67,7 @@ impl SynthConfig {
             catalogue_size: self.catalogue_size,
             depth_noise: self.depth_noise,
             depth_holes: self.depth_holes,
+            tool_share: self.tool_share,
             threads: self.threads,
             ..d
         };
