@@ -1,6 +1,6 @@
 //! GraspNet's affordance map -> rectangle (paper 002, section 3): threshold the graspable-class
-//! probability at 0.5 (the arg-max of two classes), take the largest 8-connected blob (or every
-//! blob), and place a rectangle at its centroid whose opening runs along the blob's minor axis:
+//! probability at 0.5 (the arg-max of two classes; where no blob passes, at a fraction of the
+//! map's peak), take the largest 8-connected blob (or every blob), and place a rectangle at its centroid whose opening runs along the blob's minor axis:
 //! opening = the blob's extent along that axis (times a calibration factor) + a margin, plate = a fixed length, both scaled from
 //! the reference input size. Score: the blob's mean probability.
 
@@ -19,8 +19,31 @@ struct Blob {
 }
 
 pub fn decode(probability: &[f32], side: usize, config: &BlobGraspConfig) -> Vec<Candidate> {
+    let scale = side as f64 / config.reference_input;
+    let min_px = (config.min_blob_px as f64 * scale * scale).max(1.0) as usize;
+    let mut blobs = blobs_above(probability, side, 0.5, min_px);
+    if blobs.is_empty() && config.fallback_fraction > 0.0 {
+        let peak = probability.iter().copied().fold(0.0f32, f32::max);
+        if peak > 0.0 {
+            let threshold = peak * config.fallback_fraction as f32;
+            blobs = blobs_above(probability, side, threshold, min_px);
+        }
+    }
+    if !config.every_blob {
+        blobs.truncate(1);
+    }
+    blobs
+        .iter()
+        .map(|b| rectangle_of(b, scale, config))
+        .collect()
+}
+
+/// The 8-connected blobs of pixels above `threshold` with at least `min_px` pixels, largest first.
+fn blobs_above(probability: &[f32], side: usize, threshold: f32, min_px: usize) -> Vec<Blob> {
     let mask = GrayImage::from_fn(side as u32, side as u32, |x, y| {
-        Luma([u8::from(probability[y as usize * side + x as usize] > 0.5)])
+        Luma([u8::from(
+            probability[y as usize * side + x as usize] > threshold,
+        )])
     });
     let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
     let mut blobs: Vec<Blob> = Vec::new();
@@ -37,17 +60,9 @@ pub fn decode(probability: &[f32], side: usize, config: &BlobGraspConfig) -> Vec
         b.sum_p += f64::from(probability[y as usize * side + x as usize]);
         b.pixels.push((f64::from(x), f64::from(y)));
     }
-    let scale = side as f64 / config.reference_input;
-    let min_px = (config.min_blob_px as f64 * scale * scale).max(1.0) as usize;
     blobs.retain(|b| b.n >= min_px);
     blobs.sort_by_key(|b| std::cmp::Reverse(b.n));
-    if !config.every_blob {
-        blobs.truncate(1);
-    }
     blobs
-        .iter()
-        .map(|b| rectangle_of(b, scale, config))
-        .collect()
 }
 
 fn rectangle_of(b: &Blob, scale: f64, config: &BlobGraspConfig) -> Candidate {
@@ -141,5 +156,48 @@ mod tests {
         };
         assert_eq!(decode(&p, side, &every).len(), 2);
         assert!(decode(&vec![0.0; side * side], side, &every).is_empty());
+    }
+
+    /// A map that never reaches 0.5 still gives its likeliest blob, scored low; with the
+    /// fallback off it gives nothing, as the paper's rule does.
+    #[test]
+    fn an_unsure_map_gives_its_peak_blob_unless_the_fallback_is_off() {
+        let side = 112;
+        let mut p = vec![0.05f32; side * side];
+        // A faint 20 x 8 bar (0.3) and a fainter, larger square (0.14) elsewhere.
+        for y in 50..58 {
+            for x in 30..50 {
+                p[y * side + x] = 0.3;
+            }
+        }
+        for y in 80..100 {
+            for x in 70..90 {
+                p[y * side + x] = 0.14;
+            }
+        }
+        let config = BlobGraspConfig::default();
+        let c = decode(&p, side, &config);
+        assert_eq!(c.len(), 1);
+        let r = c[0].rect;
+        assert!(
+            (r.x - 39.5).abs() < 0.5 && (r.y - 53.5).abs() < 0.5,
+            "{r:?}"
+        );
+        assert!((c[0].score - 0.3).abs() < 1e-5);
+        let paper = BlobGraspConfig {
+            fallback_fraction: 0.0,
+            ..config
+        };
+        assert!(decode(&p, side, &paper).is_empty());
+        // A blob that passes 0.5 is taken as before, whatever the fallback.
+        p[0] = 0.9;
+        for y in 50..58 {
+            for x in 30..50 {
+                p[y * side + x] = 0.7;
+            }
+        }
+        let c = decode(&p, side, &BlobGraspConfig::default());
+        assert_eq!(c.len(), 1);
+        assert!((c[0].score - 0.7).abs() < 1e-5);
     }
 }

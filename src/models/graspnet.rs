@@ -41,10 +41,19 @@ pub struct BlobGraspConfig {
     pub min_blob_px: usize,
     /// One rectangle per blob instead of the largest only.
     pub every_blob: bool,
+    /// When no blob of the arg-max mask (p > 0.5) is large enough, the blobs above this fraction
+    /// of the map's peak are taken instead, so a crop the network is unsure of still gets its
+    /// likeliest grasp, scored by its low mean probability; 0 keeps the paper's rule (no grasp).
+    #[serde(default = "half")]
+    pub fallback_fraction: f64,
 }
 
 fn one() -> f64 {
     1.0
+}
+
+fn half() -> f64 {
+    0.5
 }
 
 impl Default for BlobGraspConfig {
@@ -56,6 +65,7 @@ impl Default for BlobGraspConfig {
             reference_input: 224.0,
             min_blob_px: 20,
             every_blob: false,
+            fallback_fraction: half(),
         }
     }
 }
@@ -144,6 +154,7 @@ impl GraspNetConfig {
             .into_iter()
             .all(positive)
             || !g.opening_margin_px.is_finite()
+            || !(0.0..1.0).contains(&g.fallback_fraction)
         {
             return Err(ModelConfigError::GraspnetDecoder(Box::new(g.clone())));
         }

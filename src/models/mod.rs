@@ -142,7 +142,7 @@ pub enum ModelConfigError {
     )]
     GraspnetShape { alpha: f64, dilation: usize },
     #[error(
-        "graspnet: grasp needs opening_scale, plate_px and reference_input > 0 and a finite margin: {0:?}"
+        "graspnet: grasp needs opening_scale, plate_px and reference_input > 0, a finite margin and 0 <= fallback_fraction < 1: {0:?}"
     )]
     GraspnetDecoder(Box<BlobGraspConfig>),
     #[error("{what} {value} is beyond the largest supported ({max})")]
