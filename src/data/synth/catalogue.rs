@@ -445,15 +445,11 @@ fn tool_shape(rng: &mut ChaCha8Rng) -> Shape {
             let cx = (lh + ax) / 2.0;
             let lying = rng.random_bool(0.5);
             let (handle, hh, section) = if lying {
-                let r = wh / 2.0;
-                let axis = Axis::X;
-                let centre = v3(lh / 2.0 - cx, 0.0, r);
-                let half_length = lh / 2.0;
                 let part = Primitive::Cylinder {
-                    centre,
-                    radius: r,
-                    half_length,
-                    axis,
+                    centre: v3(lh / 2.0 - cx, 0.0, wh / 2.0),
+                    radius: wh / 2.0,
+                    half_length: lh / 2.0,
+                    axis: Axis::X,
                 };
                 (part, wh, Section::Ellipse)
             } else {
