@@ -1,8 +1,9 @@
 //! GraspNet's affordance map -> rectangle (paper 002, section 3): threshold the graspable-class
 //! probability at 0.5 (the arg-max of two classes; where no blob passes, at a fraction of the
-//! map's peak), take the largest 8-connected blob (or every blob), and place a rectangle at its centroid whose opening runs along the blob's minor axis:
-//! opening = the blob's extent along that axis (times a calibration factor) + a margin, plate = a fixed length, both scaled from
-//! the reference input size. Score: the blob's mean probability.
+//! map's peak), take the largest 8-connected blob (or every blob), and place a rectangle at its
+//! centroid whose opening runs along the blob's minor axis: opening = the blob's extent along
+//! that axis (times a calibration factor) + a margin, plate = a fixed length, both scaled from the
+//! reference input size. Score: the blob's mean probability.
 
 use super::Candidate;
 use crate::geometry::GraspRect;
