@@ -15,8 +15,9 @@
 //! This file holds the epoch loop ([`Trainer::run`]), the batch it feeds ([`prepare_batch`]) and the
 //! step it takes ([`train_step`], which `grasp bench --train` times too); the config is in
 //! `config.rs`, the frames and their unaugmented views in `frames.rs`, per-epoch scoring in
-//! `score.rs`, the folder's files and resuming in `checkpoint.rs`, the losses in [`loss`], the
-//! curves' picture in [`plot`], cross-validation in [`cv`] and averaged bundles in [`average`].
+//! `score.rs`, the folder's files and resuming in `checkpoint.rs`, the optimiser's update in
+//! `sgd.rs`, the losses in [`loss`], the curves' picture in [`plot`], cross-validation in [`cv`]
+//! and averaged bundles in [`average`].
 
 pub mod average;
 mod checkpoint;
@@ -27,6 +28,7 @@ mod frames;
 pub mod loss;
 pub mod plot;
 mod score;
+mod sgd;
 
 pub use config::{TrainConfig, TrainConfigError};
 pub use device::{DeviceError, TrainDevice};
@@ -37,8 +39,7 @@ use crate::data::DataError;
 use crate::geometry::GraspRect;
 use crate::models::{GraspModel, ModelBundle, ModelError, ModelTensors, INPUT_CHANNELS};
 use crate::preprocess::{blank_depth_channels, Augmenter};
-use burn::optim::momentum::MomentumConfig;
-use burn::optim::{decay::WeightDecayConfig, GradientsParams, ModuleOptimizer, SgdConfig};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use checkpoint::TrainState;
 use frames::view_warp;
@@ -113,20 +114,18 @@ fn key(seed: u64, parts: &[u64]) -> u64 {
 /// The optimiser `grasp train` steps with: SGD with the config's (Nesterov) momentum, weight decay
 /// and per-tensor gradient clipping.
 pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
-    let momentum = (config.momentum > 0.0).then_some(MomentumConfig {
-        momentum: config.momentum,
-        dampening: 0.0,
+    let sgd = sgd::FusedSgd {
+        momentum: (config.momentum > 0.0).then_some(config.momentum as f32),
         nesterov: config.nesterov,
-    });
-    let decay = (config.weight_decay > 0.0).then_some(WeightDecayConfig::new(config.weight_decay));
-    let clip = config
-        .gradient_clip_norm
-        .map(burn::grad_clipping::GradientClippingConfig::Norm);
-    SgdConfig::new()
-        .with_momentum(momentum)
-        .with_weight_decay(decay)
-        .with_gradient_clipping(clip)
-        .init()
+        weight_decay: (config.weight_decay > 0.0).then_some(config.weight_decay),
+    };
+    let optim = ModuleOptimizer::from(sgd);
+    match config.gradient_clip_norm {
+        Some(norm) => {
+            optim.with_grad_clipping(burn::grad_clipping::GradientClippingConfig::Norm(norm).init())
+        }
+        None => optim,
+    }
 }
 
 fn step(model: GraspModel, optim: &mut ModuleOptimizer, lr: f64, loss: Tensor<1>) -> GraspModel {
