@@ -10,9 +10,9 @@ use burn::optim::{join_path, LearningRate, Optimizer, RecordState, StateSink, St
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
-/// The hyper-parameters: `velocity = (1 - dampening) g + momentum velocity` on the decayed
-/// gradient `g = weight_decay p + grad`, the step `momentum velocity + g` with Nesterov (else the
-/// velocity), `p - lr step`.
+/// The hyper-parameters: `velocity = g + momentum velocity` (burn's momentum with no dampening)
+/// on the decayed gradient `g = weight_decay p + grad`, the step `momentum velocity + g` with
+/// Nesterov (else the velocity), `p - lr step`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusedSgd {
     pub momentum: Option<f32>,
@@ -76,7 +76,7 @@ impl FusedSgd {
         let mut next_velocity = None;
         if let Some(m) = self.momentum {
             let v = match velocity {
-                Some(v) => grad.clone().mul_scalar(1.0f32).add(v.mul_scalar(m)),
+                Some(v) => grad.clone().add(v.mul_scalar(m)),
                 None => grad.clone(),
             };
             grad = if self.nesterov {
@@ -116,7 +116,7 @@ impl FusedSgd {
                     d += p[i] * wd;
                 }
                 if let (Some(m), Some(v)) = (momentum, v.as_deref_mut()) {
-                    let vel = if first { d } else { d * 1.0 + v[i] * m };
+                    let vel = if first { d } else { d + v[i] * m };
                     v[i] = vel;
                     d = if nesterov { vel * m + d } else { vel };
                 }
@@ -246,6 +246,40 @@ mod tests {
             let mut ours = fused(nesterov).load_record(theirs.to_record());
             let c = steps(&mut ours, half, 3, 5, &device);
             assert_eq!(values(&c), values(&a), "resumed, nesterov {nesterov}");
+        }
+    }
+
+    /// The path for GPU devices (burn's operations) gives the host loop's bits, step by step,
+    /// with and without Nesterov, here both run on flex.
+    #[test]
+    fn the_device_path_is_the_host_loop() {
+        let device = Device::flex();
+        let shape = [3, 5];
+        let values = |t: &Tensor<2>| t.to_data().try_to_vec::<f32>().unwrap();
+        let tensor = |k: f32| {
+            let x: Vec<f32> = (0..15).map(|i| (i as f32 * 0.7 + k).cos()).collect();
+            Tensor::<2>::from_data(TensorData::new(x, shape), &device)
+        };
+        for nesterov in [false, true] {
+            let sgd = FusedSgd {
+                momentum: Some(0.9),
+                nesterov,
+                weight_decay: Some(1e-2),
+            };
+            let (mut p_host, mut p_device) = (tensor(0.0), tensor(0.0));
+            let (mut v_host, mut v_device) = (None, None);
+            for k in 1..4 {
+                let grad = tensor(k as f32);
+                (p_host, v_host) = sgd.step_on_host(0.05, p_host, grad.clone(), v_host);
+                (p_device, v_device) = sgd.step_on_device(0.05, p_device, grad, v_device);
+                assert_eq!(
+                    values(&p_host),
+                    values(&p_device),
+                    "step {k}, nesterov {nesterov}"
+                );
+                let (vh, vd) = (v_host.as_ref().unwrap(), v_device.as_ref().unwrap());
+                assert_eq!(values(vh), values(vd), "velocity, step {k}");
+            }
         }
     }
 
