@@ -22,6 +22,13 @@ pub struct AugmentConfig {
     pub jitter: [f32; 2],
     /// Standard deviation of the Fancy-PCA coefficients.
     pub pca_std: f32,
+    /// The crop's side times a factor drawn log-uniformly from `[lo, hi]`: objects seen nearer
+    /// (below 1) or farther (above 1) than the camera put them. `[1, 1]`, the paper's fixed
+    /// crop, by default.
+    pub scale: [f64; 2],
+    /// Each colour channel times its own gain from U(1 - tint, 1 + tint): light of another
+    /// colour. 0 (off) by default.
+    pub tint: f32,
 }
 
 impl Default for AugmentConfig {
@@ -33,6 +40,8 @@ impl Default for AugmentConfig {
             output_size: 224,
             jitter: [0.6, 1.4],
             pca_std: 0.1,
+            scale: [1.0, 1.0],
+            tint: 0.0,
         }
     }
 }
@@ -47,6 +56,8 @@ impl AugmentConfig {
             output_size,
             jitter: [1.0, 1.0],
             pca_std: 0.0,
+            scale: [1.0, 1.0],
+            tint: 0.0,
         }
     }
 
@@ -61,7 +72,11 @@ impl AugmentConfig {
             && self.jitter.iter().all(|j| j.is_finite() && *j >= 0.0)
             && self.jitter[0] <= self.jitter[1]
             && self.pca_std.is_finite()
-            && self.pca_std >= 0.0;
+            && self.pca_std >= 0.0
+            && self.scale.iter().all(|s| s.is_finite() && *s > 0.0)
+            && self.scale[0] <= self.scale[1]
+            && self.tint.is_finite()
+            && (0.0..1.0).contains(&self.tint);
         if ok {
             Ok(())
         } else {
@@ -139,6 +154,13 @@ impl Augmenter {
         ];
         // Turn the image about the view's centre, then crop around centre + shift: the crop's
         // centre comes from the shift turned back into the source.
+        // Drawn last and only when on, so that recipes without it see the same draws as before.
+        let [lo, hi] = c.scale;
+        let zoom = if hi > lo {
+            rng.random_range(lo.ln()..=hi.ln()).exp()
+        } else {
+            lo
+        };
         let o = view.center;
         let (sin, cos) = angle.sin_cos();
         CropWarp {
@@ -146,7 +168,7 @@ impl Augmenter {
                 o[0] + cos * shift[0] + sin * shift[1],
                 o[1] - sin * shift[0] + cos * shift[1],
             ],
-            size: view.size,
+            size: view.size * zoom,
             angle,
             output: c.output_size,
         }
@@ -205,8 +227,23 @@ impl Augmenter {
         Augmented { input, rects, warp }
     }
 
-    /// Brightness, contrast and saturation blends in random order, as fb.resnet.torch does.
+    /// Brightness, contrast and saturation blends in random order, as fb.resnet.torch does, then
+    /// the tint's per-channel gains.
     fn jitter_colour(&self, input: &mut PlanarImage, rng: &mut impl Rng) {
+        self.blend_colour(input, rng);
+        let tint = self.config.tint;
+        if tint > 0.0 {
+            let n = input.width * input.height;
+            for plane in input.data[..3 * n].chunks_exact_mut(n.max(1)) {
+                let gain: f32 = rng.random_range(1.0 - tint..=1.0 + tint);
+                plane
+                    .iter_mut()
+                    .for_each(|v| *v = (*v * gain).clamp(0.0, 1.0));
+            }
+        }
+    }
+
+    fn blend_colour(&self, input: &mut PlanarImage, rng: &mut impl Rng) {
         let [lo, hi] = self.config.jitter;
         if lo == 1.0 && hi == 1.0 {
             return;
@@ -343,13 +380,102 @@ mod tests {
             let d = (w.center[0] - 319.5).hypot(w.center[1] - 239.5);
             assert!(d <= 50.0 * 2f64.sqrt() + 1e-9);
         }
-        assert!(Augmenter::new(
+        for bad in [
             AugmentConfig {
                 jitter: [1.4, 0.6],
                 ..AugmentConfig::default()
             },
-            ChannelStats::identity(7)
-        )
-        .is_err());
+            AugmentConfig {
+                scale: [0.0, 1.2],
+                ..AugmentConfig::default()
+            },
+            AugmentConfig {
+                scale: [1.2, 0.8],
+                ..AugmentConfig::default()
+            },
+            AugmentConfig {
+                tint: 1.0,
+                ..AugmentConfig::default()
+            },
+            AugmentConfig {
+                tint: -0.1,
+                ..AugmentConfig::default()
+            },
+        ] {
+            assert!(
+                Augmenter::new(bad.clone(), ChannelStats::identity(7)).is_err(),
+                "{bad:?} was accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn zoomed_crops_keep_labels_on_their_pixels_and_their_size_in_range() {
+        let (frame, rect) = labelled_frame();
+        let frame = PreparedFrame::new(&frame);
+        let zoomed = AugmentConfig {
+            max_rotation_deg: 0.0,
+            max_shift: 0.0,
+            jitter: [1.0, 1.0],
+            pca_std: 0.0,
+            scale: [0.8, 1.25],
+            ..AugmentConfig::default()
+        };
+        let aug = Augmenter::new(zoomed, ChannelStats::identity(7)).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (mut smallest, mut largest) = (f64::MAX, 0.0f64);
+        for _ in 0..100 {
+            let out = aug.augment(&frame, &[rect], &mut rng);
+            let zoom = out.warp.size / 320.0;
+            assert!((0.8 - 1e-9..=1.25 + 1e-9).contains(&zoom), "zoom {zoom}");
+            (smallest, largest) = (smallest.min(zoom), largest.max(zoom));
+            let r = out.rects[0];
+            assert!((r.width - rect.width * 224.0 / out.warp.size).abs() < 1e-6);
+            // The moved rectangle's centre is still on the red paint.
+            let (xi, yi) = (r.x.round() as usize, r.y.round() as usize);
+            assert!(out.input.at(0, xi, yi) > 0.9 && out.input.at(1, xi, yi) < 0.1);
+        }
+        assert!(smallest < 0.85 && largest > 1.2, "{smallest}..{largest}");
+    }
+
+    #[test]
+    fn tint_scales_each_colour_channel_by_its_own_gain_in_range() {
+        let rgb = RgbImage::from_pixel(64, 48, Rgb([128, 128, 128]));
+        let depth = DepthImage::from_pixel(64, 48, Luma([0.7]));
+        let frame = RgbdFrame::new(rgb, depth, Some(Intrinsics::KINECT)).unwrap();
+        let frame = PreparedFrame::new(&frame);
+        let tinted = |tint: f32| AugmentConfig {
+            crop_size: 48.0,
+            output_size: 16,
+            max_rotation_deg: 0.0,
+            max_shift: 0.0,
+            jitter: [1.0, 1.0],
+            pca_std: 0.0,
+            tint,
+            ..AugmentConfig::default()
+        };
+        let gray = 128.0 / 255.0;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let plain = Augmenter::new(tinted(0.0), ChannelStats::identity(7)).unwrap();
+        let out = plain.augment(&frame, &[], &mut rng);
+        assert!(out.input.data[..3 * 256]
+            .iter()
+            .all(|v| (v - gray).abs() < 1e-6));
+        let aug = Augmenter::new(tinted(0.3), ChannelStats::identity(7)).unwrap();
+        let mut spread = 0.0f32;
+        for _ in 0..50 {
+            let out = aug.augment(&frame, &[], &mut rng);
+            let gains: Vec<f32> = (0..3).map(|c| out.input.at(c, 8, 8) / gray).collect();
+            for (c, g) in gains.iter().enumerate() {
+                assert!((0.7 - 1e-4..=1.3 + 1e-4).contains(g), "gain {g}");
+                // One gain over the whole channel.
+                assert!((out.input.at(c, 0, 0) - out.input.at(c, 15, 15)).abs() < 1e-6);
+            }
+            spread = spread.max(gains[0] - gains[2]).max(gains[2] - gains[0]);
+        }
+        assert!(
+            spread > 0.2,
+            "the channels never differed by more than {spread}"
+        );
     }
 }
