@@ -46,7 +46,9 @@ impl PoolGeometry {
             .map_or(0, |[h, w]| self.batch * self.channels * h * w)
     }
 
-    /// The input rows or columns under output position `o` along a side of `n`.
+    /// The input rows or columns under output position `o` along a side of `n` (the tests'
+    /// window scan).
+    #[cfg(test)]
     fn window(o: usize, n: usize, k: usize, s: usize, p: usize) -> std::ops::Range<usize> {
         let start = o * s;
         start.saturating_sub(p)..(start + k).saturating_sub(p).min(n)
@@ -69,29 +71,119 @@ pub fn forward(g: &PoolGeometry, input: &[f32], output: &mut [f32], argmax: &mut
         .par_chunks_mut(out_plane.max(1))
         .zip(argmax.par_chunks_mut(out_plane.max(1)))
         .enumerate()
-        .for_each(|(i, (out, places))| {
-            let x = &input[i * plane..][..plane];
-            for oy in 0..oh {
-                let rows =
-                    PoolGeometry::window(oy, g.height, g.kernel[0], g.stride[0], g.padding[0]);
-                for ox in 0..ow {
-                    let cols =
-                        PoolGeometry::window(ox, g.width, g.kernel[1], g.stride[1], g.padding[1]);
-                    let mut best = (f32::NEG_INFINITY, u32::MAX);
-                    for iy in rows.clone() {
-                        for ix in cols.clone() {
-                            let at = iy * g.width + ix;
-                            let v = x[at];
-                            if best.1 == u32::MAX || v > best.0 || v.is_nan() {
-                                best = (v, at as u32);
-                            }
-                        }
-                    }
-                    out[oy * ow + ox] = best.0;
-                    places[oy * ow + ox] = best.1;
+        .for_each(|(i, (out, places))| pool_plane(g, &input[i * plane..][..plane], out, places));
+}
+
+thread_local! {
+    /// One plane with each row split into its even pixels, then its odd ones.
+    static PHASES: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// One plane's maxima. Each output row is swept once per tap (rows, then columns), every
+/// output of the row compared without a branch: the same visiting order per window as a loop
+/// over each window, so ties and NaNs come out the same. A stride-2 pooling reads each row
+/// split into its even and odd pixels, so that a tap's inputs are consecutive and the sweep
+/// vectorises.
+fn pool_plane(g: &PoolGeometry, x: &[f32], out: &mut [f32], places: &mut [u32]) {
+    if g.stride[1] != 2 {
+        return sweep(g, x, out, places, |row, first| (row + first, g.stride[1]));
+    }
+    PHASES.with(|cell| {
+        let mut phases = cell.borrow_mut();
+        phases.resize(x.len(), 0.0);
+        let evens = g.width.div_ceil(2);
+        for (src, dst) in x
+            .chunks_exact(g.width)
+            .zip(phases.chunks_exact_mut(g.width))
+        {
+            let (even, odd) = dst.split_at_mut(evens);
+            for (i, v) in src.iter().enumerate() {
+                if i % 2 == 0 {
+                    even[i / 2] = *v;
+                } else {
+                    odd[i / 2] = *v;
                 }
             }
-        });
+        }
+        // Pixels `first, first + 2, ...` are consecutive in the half of `first`'s parity.
+        sweep(g, &phases, out, places, |row, first| {
+            (row + first / 2 + if first % 2 == 0 { 0 } else { evens }, 1)
+        })
+    })
+}
+
+/// The row sweeps of [`pool_plane`] over `src`, the plane or its split rows: `locate(row
+/// offset, first input pixel)` gives where in `src` a tap's inputs start and their step.
+fn sweep(
+    g: &PoolGeometry,
+    src: &[f32],
+    out: &mut [f32],
+    places: &mut [u32],
+    locate: impl Fn(usize, usize) -> (usize, usize),
+) {
+    let [oh, ow] = g.out_size().expect("window fits the padded input");
+    let ([kh, kw], [sh, sw], [ph, pw]) = (g.kernel, g.stride, g.padding);
+    out.fill(f32::NEG_INFINITY);
+    places.fill(u32::MAX);
+    for (oy, (out_row, place_row)) in out
+        .chunks_exact_mut(ow)
+        .zip(places.chunks_exact_mut(ow))
+        .take(oh)
+        .enumerate()
+    {
+        for ky in 0..kh {
+            let Some(iy) = (oy * sh + ky).checked_sub(ph).filter(|&iy| iy < g.height) else {
+                continue;
+            };
+            for kx in 0..kw {
+                // Outputs whose tap `kx` reads inside the row: 0 <= ox * sw + kx - pw < width.
+                let lo = pw.saturating_sub(kx).div_ceil(sw);
+                let hi = if g.width + pw > kx {
+                    ((g.width + pw - kx - 1) / sw + 1).min(ow)
+                } else {
+                    0
+                };
+                if lo >= hi {
+                    continue;
+                }
+                let first = lo * sw + kx - pw;
+                let (start, step) = locate(iy * g.width, first);
+                let base = (iy * g.width + first) as u32;
+                let (best, place) = (&mut out_row[lo..hi], &mut place_row[lo..hi]);
+                if step == 1 {
+                    update_run(&src[start..][..hi - lo], best, place, base, sw as u32);
+                } else {
+                    let taps = src[start..].iter().step_by(step);
+                    for (j, ((v, b), p)) in taps.zip(best).zip(place).enumerate() {
+                        if wins(*v, *b, *p) {
+                            (*b, *p) = (*v, base + (j * sw) as u32);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A tap wins an output that has no maximum yet, that it exceeds, or if it is NaN.
+#[inline(always)]
+fn wins(v: f32, best: f32, place: u32) -> bool {
+    // `|`, not `||`: no branches, so a run of outputs compares in vector lanes.
+    (place == u32::MAX) | (v > best) | v.is_nan()
+}
+
+/// One tap over consecutive inputs: output `j`'s running maximum and place updated by
+/// `taps[j]`, at place `base + j * stride`.
+fn update_run(taps: &[f32], best: &mut [f32], place: &mut [u32], base: u32, stride: u32) {
+    let n = taps.len().min(best.len()).min(place.len());
+    let (taps, best, place) = (&taps[..n], &mut best[..n], &mut place[..n]);
+    for j in 0..n {
+        let (v, b, p) = (taps[j], best[j], place[j]);
+        // Selects as bit masks, which vectorise where `if` became a store per lane.
+        let take = 0u32.wrapping_sub(u32::from(wins(v, b, p)));
+        best[j] = f32::from_bits((v.to_bits() & take) | (b.to_bits() & !take));
+        place[j] = ((base + j as u32 * stride) & take) | (p & !take);
+    }
 }
 
 /// The input's gradient: each output's gradient added at its window's maximum.
@@ -189,6 +281,70 @@ mod tests {
         );
         let total: f32 = dx.iter().sum();
         assert_eq!(total, g.output_len() as f32);
+    }
+
+    /// Each window scanned rows then columns, the first maximum kept and any NaN taken: the
+    /// rule burn-flex follows, which the row sweeps must give place for place.
+    fn window_places(g: &PoolGeometry, x: &[f32]) -> Vec<u32> {
+        let [oh, ow] = g.out_size().unwrap();
+        let mut places = Vec::new();
+        for plane in x.chunks_exact(g.height * g.width) {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut best = (f32::NEG_INFINITY, u32::MAX);
+                    for iy in
+                        PoolGeometry::window(oy, g.height, g.kernel[0], g.stride[0], g.padding[0])
+                    {
+                        for ix in PoolGeometry::window(
+                            ox,
+                            g.width,
+                            g.kernel[1],
+                            g.stride[1],
+                            g.padding[1],
+                        ) {
+                            let v = plane[iy * g.width + ix];
+                            if best.1 == u32::MAX || v > best.0 || v.is_nan() {
+                                best = (v, (iy * g.width + ix) as u32);
+                            }
+                        }
+                    }
+                    places.push(best.1);
+                }
+            }
+        }
+        places
+    }
+
+    #[test]
+    fn ties_and_nans_land_where_a_window_scan_puts_them() {
+        for g in [
+            geometry(7, 9, 3, 2, 1),
+            geometry(8, 8, 2, 2, 0),
+            geometry(9, 7, 2, 2, 0),
+            geometry(5, 6, 3, 1, 0),
+            geometry(6, 5, 3, 1, 1),
+            geometry(10, 11, 3, 3, 1),
+        ] {
+            // Few distinct values, so windows tie, and a NaN in every 23 places.
+            let x: Vec<f32> = (0..g.input_len())
+                .map(|i| {
+                    if i % 23 == 7 {
+                        f32::NAN
+                    } else {
+                        ((i * 7) % 3) as f32
+                    }
+                })
+                .collect();
+            let mut y = vec![0.0; g.output_len()];
+            let mut at = vec![0; g.output_len()];
+            forward(&g, &x, &mut y, &mut at);
+            assert_eq!(at, window_places(&g, &x), "{g:?}");
+            let plane = g.height * g.width;
+            for (o, (&v, &place)) in y.iter().zip(&at).enumerate() {
+                let want = x[o / (y.len() / (g.batch * g.channels)) * plane + place as usize];
+                assert!(v == want || (v.is_nan() && want.is_nan()), "{g:?} {o}");
+            }
+        }
     }
 
     #[test]

@@ -223,8 +223,13 @@ impl ConvGeometry {
             let Some((lo, hi, at)) = inside else { return };
             let src = &cols[tap * pixels + oy * ow..][lo..hi];
             let dst = &mut image[at..at + (hi - lo - 1) * sw + 1];
-            for (d, s) in dst.iter_mut().step_by(sw).zip(src) {
-                *d += s;
+            if sw == 1 {
+                // A plain zip vectorises; `step_by` keeps it scalar.
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+            } else {
+                for (d, s) in dst.iter_mut().step_by(sw).zip(src) {
+                    *d += s;
+                }
             }
         });
     }

@@ -328,8 +328,12 @@ fn run_train(args: &BenchArgs, jobs: &[(ModelKind, Preset)], timing: &Timing) ->
             let pipeline = row.pipeline.as_ref().map_or(String::new(), |p| {
                 format!("  data pipeline {:.2} ms/batch", p.batch.median_ms)
             });
+            let restarts = match row.restarts {
+                0 => String::new(),
+                n => format!(", diverged and started again {n} times"),
+            };
             println!(
-                "{:<18} {:<6} train {} threads  batch {} x {:>3}²  step median {:>8.1} ms  p10 {:>8.1}  p90 {:>8.1}  ({} runs, loss {:.4} -> {:.4}){pipeline}",
+                "{:<18} {:<6} train {} threads  batch {} x {:>3}²  step median {:>8.1} ms  p10 {:>8.1}  p90 {:>8.1}  ({} runs, loss {:.4} -> {:.4}{restarts}){pipeline}",
                 row.model,
                 row.preset,
                 row.threads,

@@ -65,6 +65,8 @@ pub struct TrainBenchRow {
     pub initial_loss: f64,
     /// The loss of the last timed step.
     pub final_loss: f64,
+    /// Times the loss became non-finite and the weights and optimiser started again.
+    pub restarts: usize,
     pub warmup: usize,
     pub warmup_seconds: f64,
     #[serde(flatten)]
@@ -263,6 +265,9 @@ fn timed(f: &mut impl FnMut() -> f64, timing: &Timing) -> (usize, Vec<f64>) {
     (warm, samples)
 }
 
+/// Fresh starts a bench allows before a diverging network is an error.
+const MAX_RESTARTS: usize = 100;
+
 fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -302,8 +307,9 @@ pub fn measure(
     let mut final_loss = f64::NAN;
     let mut failed = None;
     let mut sync_failed = None;
+    let mut restarts = 0;
     let mut slot = Some(model);
-    let mut one_step = || {
+    let mut one_step = || loop {
         let Some(m) = slot.take() else {
             return 0.0;
         };
@@ -315,22 +321,35 @@ pub fn measure(
             targets: batch.targets.clone(),
         };
         let t = Instant::now();
-        match train_step(m, &mut optim, lr, b, &device) {
-            Ok((m, loss)) => {
-                final_loss = loss;
-                slot = Some(m);
-            }
-            Err(e) => failed = Some(e.0),
-        }
+        let step = train_step(m, &mut optim, lr, b, &device);
         // A GPU runs the update after the call returns: the step ends when it has run.
         if let Err(e) = device.sync() {
             sync_failed = Some(format!("{e:?}"));
         }
-        ms_since(t)
+        let ms = ms_since(t);
+        match step {
+            Ok((m, loss)) => {
+                final_loss = loss;
+                slot = Some(m);
+                return ms;
+            }
+            // The same batch over and over can drive a network's loss to infinity; the step
+            // costs the same from the start again, so start again and time a finite step.
+            Err(_) if restarts < MAX_RESTARTS => {
+                restarts += 1;
+                device.seed(seed);
+                slot = Some(config.model.init(&device));
+                optim = optimizer(&config);
+            }
+            Err(e) => {
+                failed = Some(e.0);
+                return ms;
+            }
+        }
     };
     let (warm, samples) = timed(&mut one_step, timing);
     if let Some(l) = failed {
-        bail!("the loss became {l} on a random batch");
+        bail!("the loss became {l} on a random batch, {restarts} times from the start");
     }
     if let Some(e) = sync_failed {
         bail!("{}: the device failed: {e}", setup.device.name());
@@ -350,6 +369,7 @@ pub fn measure(
         learning_rate: lr,
         initial_loss,
         final_loss,
+        restarts,
         warmup: warm,
         warmup_seconds: timing.warmup_seconds,
         times: Times::of(samples),
@@ -432,5 +452,36 @@ mod tests {
             );
             assert_eq!(read(get("input")), random_batch(&row.train, 1).input);
         }
+    }
+
+    #[test]
+    fn a_diverging_network_starts_again_and_is_still_timed() {
+        let dir = tempfile::tempdir().unwrap();
+        let recipe = dir.path().join("diverge.json");
+        let config = TrainConfig {
+            learning_rate: 1e12,
+            gradient_clip_norm: None,
+            ..TrainConfig::paper(ModelConfig::preset(ModelKind::ResnetGrid, Preset::Tiny))
+        };
+        std::fs::write(&recipe, serde_json::to_string(&config).unwrap()).unwrap();
+        let timing = Timing {
+            warmup: 0,
+            warmup_seconds: 0.0,
+            runs: 4,
+            max_seconds: 0.0,
+        };
+        let setup = TrainSetup {
+            batch_size: 2,
+            input_size: None,
+            recipe: Some(&recipe),
+            dump: None,
+            pipeline: false,
+            device: TrainDevice::Flex,
+        };
+        let row = measure(ModelKind::ResnetGrid, Preset::Tiny, &setup, &timing, 1).unwrap();
+        assert!(row.restarts > 0, "a learning rate of 1e12 did not diverge");
+        assert_eq!(row.times.samples_ms.len(), 4);
+        assert!(row.times.samples_ms.iter().all(|&ms| ms > 0.0));
+        assert!(row.final_loss.is_finite());
     }
 }
