@@ -222,13 +222,21 @@ mod tests {
         }
     }
 
-    #[test]
-    fn maxima_and_their_places() {
-        for g in [
+    /// The networks' poolings (3x3/2 padded, 2x2/2) on odd and even sides, and others.
+    fn geometries() -> [PoolGeometry; 6] {
+        [
             geometry(7, 9, 3, 2, 1),
             geometry(8, 8, 2, 2, 0),
+            geometry(9, 7, 2, 2, 0),
             geometry(5, 6, 3, 1, 0),
-        ] {
+            geometry(6, 5, 3, 1, 1),
+            geometry(10, 11, 3, 3, 1),
+        ]
+    }
+
+    #[test]
+    fn maxima_and_their_places() {
+        for g in geometries() {
             let x: Vec<f32> = (0..g.input_len())
                 .map(|i| ((i * 37 % 101) as f32 - 50.0) / 10.0)
                 .collect();
@@ -317,14 +325,7 @@ mod tests {
 
     #[test]
     fn ties_and_nans_land_where_a_window_scan_puts_them() {
-        for g in [
-            geometry(7, 9, 3, 2, 1),
-            geometry(8, 8, 2, 2, 0),
-            geometry(9, 7, 2, 2, 0),
-            geometry(5, 6, 3, 1, 0),
-            geometry(6, 5, 3, 1, 1),
-            geometry(10, 11, 3, 3, 1),
-        ] {
+        for g in geometries() {
             // Few distinct values, so windows tie, and a NaN in every 23 places.
             let x: Vec<f32> = (0..g.input_len())
                 .map(|i| {
