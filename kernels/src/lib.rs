@@ -46,6 +46,7 @@ pub mod max_pool;
 pub mod nchw;
 pub mod packed;
 mod parallel;
+mod phases;
 mod planar;
 mod pool;
 mod profile;

@@ -6,6 +6,7 @@
 //! maximum in the window (rows, then columns) and a NaN wins, as in burn-flex, so that the
 //! gradients agree.
 
+use crate::phases::{split_offset, with_split_rows};
 use rayon::prelude::*;
 
 /// One max pooling's sizes. Padding is `[top/bottom, left/right]` (padded places never win).
@@ -74,11 +75,6 @@ pub fn forward(g: &PoolGeometry, input: &[f32], output: &mut [f32], argmax: &mut
         .for_each(|(i, (out, places))| pool_plane(g, &input[i * plane..][..plane], out, places));
 }
 
-thread_local! {
-    /// One plane with each row split into its even pixels, then its odd ones.
-    static PHASES: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
-}
-
 /// One plane's maxima. Each output row is swept once per tap (rows, then columns), every
 /// output of the row compared without a branch: the same visiting order per window as a loop
 /// over each window, so ties and NaNs come out the same. A stride-2 pooling reads each row
@@ -86,40 +82,22 @@ thread_local! {
 /// vectorises.
 fn pool_plane(g: &PoolGeometry, x: &[f32], out: &mut [f32], places: &mut [u32]) {
     if g.stride[1] != 2 {
-        return sweep(g, x, out, places, |row, first| (row + first, g.stride[1]));
+        return sweep(g, x, out, places, |at| (at, g.stride[1]));
     }
-    PHASES.with(|cell| {
-        let mut phases = cell.borrow_mut();
-        phases.resize(x.len(), 0.0);
-        let evens = g.width.div_ceil(2);
-        for (src, dst) in x
-            .chunks_exact(g.width)
-            .zip(phases.chunks_exact_mut(g.width))
-        {
-            let (even, odd) = dst.split_at_mut(evens);
-            for (i, v) in src.iter().enumerate() {
-                if i % 2 == 0 {
-                    even[i / 2] = *v;
-                } else {
-                    odd[i / 2] = *v;
-                }
-            }
-        }
-        // Pixels `first, first + 2, ...` are consecutive in the half of `first`'s parity.
-        sweep(g, &phases, out, places, |row, first| {
-            (row + first / 2 + if first % 2 == 0 { 0 } else { evens }, 1)
-        })
+    with_split_rows(x, g.width, |phases| {
+        sweep(g, phases, out, places, |at| (split_offset(at, g.width), 1))
     })
 }
 
-/// The row sweeps of [`pool_plane`] over `src`, the plane or its split rows: `locate(row
-/// offset, first input pixel)` gives where in `src` a tap's inputs start and their step.
+/// The row sweeps of [`pool_plane`] over `src`, the plane or its split rows: `locate(at)` gives
+/// where in `src` the inputs of a tap whose first pixel is plane offset `at` start, and their
+/// step.
 fn sweep(
     g: &PoolGeometry,
     src: &[f32],
     out: &mut [f32],
     places: &mut [u32],
-    locate: impl Fn(usize, usize) -> (usize, usize),
+    locate: impl Fn(usize) -> (usize, usize),
 ) {
     let [oh, ow] = g.out_size().expect("window fits the padded input");
     let ([kh, kw], [sh, sw], [ph, pw]) = (g.kernel, g.stride, g.padding);
@@ -147,7 +125,7 @@ fn sweep(
                     continue;
                 }
                 let first = lo * sw + kx - pw;
-                let (start, step) = locate(iy * g.width, first);
+                let (start, step) = locate(iy * g.width + first);
                 let base = (iy * g.width + first) as u32;
                 let (best, place) = (&mut out_row[lo..hi], &mut place_row[lo..hi]);
                 if step == 1 {

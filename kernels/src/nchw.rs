@@ -9,13 +9,13 @@
 //! read the weights and columns through `gemm`'s strides, transposed in place.
 
 use crate::im2col::{gemm_strided, Operand};
+use crate::phases::{split_offset, with_split_rows};
 use gemm::Parallelism;
 use rayon::prelude::*;
 use std::cell::RefCell;
 
 thread_local! {
     static COLUMNS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-    static PHASES: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// One convolution's sizes (groups 1). Padding is `[top, left, bottom, right]`.
@@ -144,11 +144,8 @@ impl ConvGeometry {
     /// The column matrix `[taps, out_pixels]` of one image (zeros where a tap reads padding).
     fn im2col(&self, image: &[f32], cols: &mut [f32]) {
         if self.stride[1] == 2 {
-            return PHASES.with(|cell| {
-                let mut phases = cell.borrow_mut();
-                phases.resize(image.len(), 0.0);
-                self.split_phases(image, &mut phases);
-                self.im2col_from_phases(&phases, cols)
+            return with_split_rows(image, self.width, |phases| {
+                self.im2col_from_phases(phases, cols)
             });
         }
         let sw = self.stride[1];
@@ -181,34 +178,10 @@ impl ConvGeometry {
         });
     }
 
-    /// Every input row as its even pixels followed by its odd ones: a stride-2 tap then reads
-    /// consecutive floats of one half instead of every other float.
-    fn split_phases(&self, image: &[f32], phases: &mut [f32]) {
-        let w = self.width;
-        if w == 0 {
-            return;
-        }
-        let evens = w.div_ceil(2);
-        for (src, dst) in image.chunks_exact(w).zip(phases.chunks_exact_mut(w)) {
-            let (even, odd) = dst.split_at_mut(evens);
-            let pairs = src.chunks_exact(2);
-            if let Some(&last) = pairs.remainder().first() {
-                even[evens - 1] = last;
-            }
-            for ((pair, e), o) in pairs.zip(even.iter_mut()).zip(odd.iter_mut()) {
-                *e = pair[0];
-                *o = pair[1];
-            }
-        }
-    }
-
-    /// [`Self::im2col`] of a stride-2 layer from its [`Self::split_phases`] rows.
+    /// [`Self::im2col`] of a stride-2 layer from its image's split rows.
     fn im2col_from_phases(&self, phases: &[f32], cols: &mut [f32]) {
-        let (w, evens) = (self.width, self.width.div_ceil(2));
         self.fill_columns(cols, |dst, at| {
-            // Pixels `ix, ix + 2, ...` of the row are consecutive in the half of `ix`'s parity.
-            let ix = at % w;
-            let from = at - ix + if ix % 2 == 0 { ix / 2 } else { evens + ix / 2 };
+            let from = split_offset(at, self.width);
             dst.copy_from_slice(&phases[from..from + dst.len()]);
         });
     }
