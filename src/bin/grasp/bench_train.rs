@@ -283,8 +283,12 @@ pub fn measure(
 ) -> Result<TrainBenchRow> {
     let config = training_config(kind, preset, setup)?;
     let device = setup.device.burn_device()?.autodiff();
-    device.seed(seed);
-    let model = config.model.init(&device);
+    // The preset's random weights, the same each time: the start, and any start again.
+    let fresh_model = || {
+        device.seed(seed);
+        config.model.init(&device)
+    };
+    let model = fresh_model();
     let parameters = model.num_params();
     let mut optim = optimizer(&config);
     let lr = config.learning_rate_at(0);
@@ -337,8 +341,7 @@ pub fn measure(
             // costs the same from the start again, so start again and time a finite step.
             Err(_) if restarts < MAX_RESTARTS => {
                 restarts += 1;
-                device.seed(seed);
-                slot = Some(config.model.init(&device));
+                slot = Some(fresh_model());
                 optim = optimizer(&config);
             }
             Err(e) => {
