@@ -152,8 +152,6 @@ impl Augmenter {
             uniform(rng, c.max_shift) * scale,
             uniform(rng, c.max_shift) * scale,
         ];
-        // Turn the image about the view's centre, then crop around centre + shift: the crop's
-        // centre comes from the shift turned back into the source.
         // Drawn last and only when on, so that recipes without it see the same draws as before.
         let [lo, hi] = c.scale;
         let zoom = if hi > lo {
@@ -161,6 +159,8 @@ impl Augmenter {
         } else {
             lo
         };
+        // Turn the image about the view's centre, then crop around centre + shift: the crop's
+        // centre comes from the shift turned back into the source.
         let o = view.center;
         let (sin, cos) = angle.sin_cos();
         CropWarp {
