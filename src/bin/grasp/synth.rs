@@ -113,6 +113,10 @@ pub struct SynthArgs {
     /// [default: cornell].
     #[arg(long, value_enum)]
     pub backgrounds: Option<VarietyArg>,
+    /// Share of table tops and mats under wide backgrounds drawn busy (printed cloth, posters):
+    /// coarse blotches, large dots or wood grain in a contrasting colour, 0-1 [default: 0].
+    #[arg(long)]
+    pub busy_tables: Option<f64>,
     /// Single-object scenes: other catalogue objects around the centred one, MIN MAX; they are
     /// labelled too, and no positive reaches onto another object [default: 0 0].
     #[arg(long, num_args = 2, value_names = ["MIN", "MAX"])]
@@ -208,6 +212,9 @@ impl SynthArgs {
         }
         if let Some(v) = self.backgrounds {
             c.backgrounds = v.into();
+        }
+        if let Some(v) = self.busy_tables {
+            c.busy_tables = v;
         }
         if let Some(v) = &self.distractors {
             c.distractors = pair(v);

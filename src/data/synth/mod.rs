@@ -99,6 +99,9 @@ pub struct SynthConfig {
     pub clear_grasps: bool,
     /// Table, floor and wall looks, and (not `cornell`) sometimes a mat on the table.
     pub backgrounds: Variety,
+    /// Under `wide` backgrounds, the share of table tops and mats drawn busy: coarse blotches,
+    /// large dots or wood grain in a contrasting colour. 0 by default.
+    pub busy_tables: f64,
     /// Light elevation above the table, degrees `[min, max]`.
     pub light_elevation_deg: [f64; 2],
     /// Share of the light that is ambient (the rest comes from the light and casts shadows).
@@ -138,6 +141,7 @@ impl Default for SynthConfig {
             distractors: [0, 0],
             clear_grasps: false,
             backgrounds: Variety::Cornell,
+            busy_tables: 0.0,
             light_elevation_deg: [35.0, 85.0],
             ambient: [0.3, 0.6],
             exposure: [0.95, 1.12],
@@ -248,6 +252,7 @@ impl SynthConfig {
         check_bound("centre_offset_px", self.centre_offset_px, 200.0)?;
         check_bound("depth_noise", self.depth_noise, 10.0)?;
         check_bound("tool_share", self.tool_share, 1.0)?;
+        check_bound("busy_tables", self.busy_tables, 1.0)?;
         for (b, r) in self.variety_ranges() {
             check_range(b.name, r, b.lo, b.hi)?;
         }
@@ -324,6 +329,11 @@ impl SynthConfig {
                 self.tool_share.clamp(0.0, 1.0)
             } else {
                 d.tool_share
+            },
+            busy_tables: if self.busy_tables.is_finite() {
+                self.busy_tables.clamp(0.0, 1.0)
+            } else {
+                d.busy_tables
             },
             object_scale: clamp_range(
                 self.object_scale,

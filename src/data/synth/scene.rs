@@ -278,12 +278,13 @@ fn wall_material(rng: &mut ChaCha8Rng) -> Material {
 /// table near the point under the image centre.
 fn restyle_background(
     style: Variety,
+    busy_share: f64,
     rng: &mut ChaCha8Rng,
     table: &mut Table,
     floor: &mut Material,
     wall: &mut Option<Wall>,
 ) {
-    table.material = variety::table_material(style, rng);
+    table.material = variety::table_material(style, busy_share, rng);
     *floor = variety::floor_material(style, rng);
     if let Some(w) = wall {
         w.material = variety::wall_material(style, rng);
@@ -297,7 +298,7 @@ fn restyle_background(
             ),
             half: Vector2::new(rng.random_range(0.1..0.35), rng.random_range(0.08..0.3)),
             yaw: rng.random_range(-0.4..0.4),
-            material: variety::table_material(style, rng),
+            material: variety::table_material(style, busy_share, rng),
         });
     }
 }
@@ -598,6 +599,7 @@ pub fn sample_scene(
         // The Cornell looks were drawn all the same, so the rest of the scene stays as it was.
         restyle_background(
             config.backgrounds,
+            config.busy_tables,
             variety,
             &mut table,
             &mut floor,

@@ -572,6 +572,13 @@ fn bad_variety_ranges_are_rejected_by_name() {
             },
         ),
         (
+            "busy_tables",
+            SynthConfig {
+                busy_tables: -0.5,
+                ..c()
+            },
+        ),
+        (
             "distractors",
             SynthConfig {
                 distractors: [0, MAX_DISTRACTORS + 1],

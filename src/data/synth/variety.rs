@@ -37,7 +37,7 @@ impl Variety {
 
 impl SynthConfig {
     /// `self` with every setting a preset covers set to `variety`'s values; the rest (images, seed,
-    /// multi-object, catalogue, tool share, threads, point clouds) kept. `Cornell` restores the defaults.
+    /// multi-object, catalogue, tool share, busy tables, threads, point clouds) kept. `Cornell` restores the defaults.
     ///
     /// | setting | cornell | wide | outside |
     /// |---|---|---|---|
@@ -68,6 +68,7 @@ impl SynthConfig {
             depth_noise: self.depth_noise,
             depth_holes: self.depth_holes,
             tool_share: self.tool_share,
+            busy_tables: self.busy_tables,
             threads: self.threads,
             ..d
         };
@@ -138,10 +139,9 @@ fn contrasting(rng: &mut ChaCha8Rng, base: Rgb) -> Rgb {
     hsv(rng.random(), rng.random_range(0.0..0.8), v)
 }
 
-/// Table tops (and mats) for training: white and grey boards, wood, coloured laminate and cloth,
-/// plain or with specks, blotches, grain, tiles or stripes at table scale.
-fn wide_table(rng: &mut ChaCha8Rng) -> Material {
-    let base = match rng.random_range(0..100) {
+/// A training table top's own colour: white or grey boards, wood, coloured laminate and cloth.
+fn wide_table_base(rng: &mut ChaCha8Rng) -> Rgb {
+    match rng.random_range(0..100) {
         0..=29 => hsv(
             rng.random(),
             rng.random_range(0.0..0.1),
@@ -162,7 +162,13 @@ fn wide_table(rng: &mut ChaCha8Rng) -> Material {
             rng.random_range(0.1..0.6),
             rng.random_range(0.35..0.9),
         ),
-    };
+    }
+}
+
+/// Table tops (and mats) for training: `wide_table_base`'s colours, plain or with specks,
+/// blotches, grain, tiles or stripes at table scale.
+fn wide_table(rng: &mut ChaCha8Rng) -> Material {
+    let base = wide_table_base(rng);
     let (pattern, accent) = match rng.random_range(0..100) {
         0..=14 => (Pattern::Plain, base),
         15..=34 => (
@@ -219,6 +225,59 @@ fn wide_table(rng: &mut ChaCha8Rng) -> Material {
     }
 }
 
+/// Busy training table tops (printed cloth, posters, worn boards): `wide_table_base`'s colours
+/// under coarse blotches, large dots or wood grain in a contrasting colour of any hue. Never the
+/// fine checks, grids or stripes that `outside_table` holds out.
+fn busy_table(rng: &mut ChaCha8Rng) -> Material {
+    let base = wide_table_base(rng);
+    // Dark of any hue on a light top, near-white on a dark one: luma apart by 0.15 or more.
+    let accent = if luma(base) > 0.45 {
+        hsv(
+            rng.random(),
+            rng.random_range(0.0..1.0),
+            rng.random_range(0.02..0.25),
+        )
+    } else {
+        hsv(
+            rng.random(),
+            rng.random_range(0.0..0.3),
+            rng.random_range(0.85..1.0),
+        )
+    };
+    let pattern = match rng.random_range(0..3) {
+        0 => Pattern::Noise {
+            scale: rng.random_range(0.03..0.3),
+        },
+        1 => {
+            let cell = rng.random_range(0.04..0.15);
+            Pattern::Spots {
+                cell,
+                radius: cell * rng.random_range(0.15..0.45),
+                fill: rng.random_range(0.3..0.9),
+            }
+        }
+        _ => Pattern::Wood {
+            axis: flat_axis(rng),
+            period: rng.random_range(0.02..0.06),
+            warp: rng.random_range(1.0..4.0),
+        },
+    };
+    Material {
+        base,
+        accent,
+        pattern,
+        grain: rng.random_range(0.01..0.12),
+        grain_scale: rng.random_range(0.002..0.02),
+        specular: rng.random_range(0.0..0.25),
+        shininess: rng.random_range(4.0..40.0),
+        seed: rng.random(),
+    }
+}
+
+fn luma(c: Rgb) -> f64 {
+    0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2]
+}
+
 /// Table tops no training set has: dark or vivid, with fine, high-contrast checks, grids or
 /// stripes (cutting mats, graph paper, table cloth).
 fn outside_table(rng: &mut ChaCha8Rng) -> Material {
@@ -262,10 +321,13 @@ fn outside_table(rng: &mut ChaCha8Rng) -> Material {
     }
 }
 
-/// The table top under `variety`'s backgrounds (not `Cornell`: `scene.rs` draws that one).
-pub fn table_material(variety: Variety, rng: &mut ChaCha8Rng) -> Material {
+/// The table top under `variety`'s backgrounds (not `Cornell`: `scene.rs` draws that one); under
+/// `wide`, busy with probability `busy_share` (drawn only when above 0, so earlier sets stay as
+/// they were).
+pub fn table_material(variety: Variety, busy_share: f64, rng: &mut ChaCha8Rng) -> Material {
     match variety {
         Variety::Outside => outside_table(rng),
+        _ if busy_share > 0.0 && rng.random_bool(busy_share) => busy_table(rng),
         _ => wide_table(rng),
     }
 }
@@ -500,6 +562,46 @@ mod tests {
                 .unwrap();
         assert_eq!(wide.shapes, Variety::Wide);
         assert_eq!(wide.depth_models, [DepthModel::Stereo, DepthModel::Tof]);
+    }
+
+    /// Busy tops are blotches, dots or grain (never outside's checks, grids or stripes), their
+    /// accent well apart from the base; a share of 0 draws exactly the tables drawn before.
+    #[test]
+    fn busy_tables_contrast_with_coarse_patterns_only_and_cost_nothing_when_off() {
+        use rand::SeedableRng;
+        let mut kinds = std::collections::HashSet::new();
+        for seed in 0..400 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let m = table_material(Variety::Wide, 1.0, &mut rng);
+            match m.pattern {
+                Pattern::Noise { .. } => kinds.insert("noise"),
+                Pattern::Spots { cell, radius, .. } => {
+                    assert!(cell >= 0.04 && radius < cell / 2.0, "{cell} {radius}");
+                    kinds.insert("spots")
+                }
+                Pattern::Wood { period, .. } => {
+                    assert!(period >= 0.02, "{period}");
+                    kinds.insert("wood")
+                }
+                other => panic!("seed {seed}: {other:?}"),
+            };
+            let gap = (luma(m.base) - luma(m.accent)).abs();
+            assert!(gap >= 0.15, "seed {seed}: {:?} {:?}", m.base, m.accent);
+            let mut off = ChaCha8Rng::seed_from_u64(seed);
+            let mut before = ChaCha8Rng::seed_from_u64(seed);
+            assert_eq!(
+                table_material(Variety::Wide, 0.0, &mut off),
+                wide_table(&mut before)
+            );
+            assert_eq!(off.random::<u64>(), before.random::<u64>());
+        }
+        assert_eq!(kinds.len(), 3);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let held_out = table_material(Variety::Outside, 1.0, &mut rng);
+        assert!(matches!(
+            held_out.pattern,
+            Pattern::Checker { .. } | Pattern::Grid { .. } | Pattern::Stripes { .. }
+        ));
     }
 
     /// Every range of `outside` lies outside `wide`'s (touching at most at an end).
