@@ -13,7 +13,7 @@ use crate::geometry::{non_maximum_suppression, rank_key, GraspRect};
 use crate::models::fused::FusedModel;
 use crate::models::{BackendKind, ModelBundle, ModelKind, ModelOutput};
 use crate::preprocess::{CropWarp, PreparedFrame};
-use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError};
+use crate::proposals::{propose, Proposal, ProposalConfig, ProposalError, ProposalMode};
 use crate::refine::{refine_grasp, refine_grasp_by_colour, RefineConfig, RefineError};
 use crate::tta::{self, TtaConfig, TtaError, View};
 use burn::prelude::Device;
@@ -51,6 +51,17 @@ impl Default for DetectorConfig {
             refine: RefineConfig::default(),
             tta: TtaConfig::default(),
         }
+    }
+}
+
+/// How `kind` looks at whole camera frames when no proposal mode is asked for. The regressors
+/// place one rectangle per crop, so they see each object segmented from the depth (the centre
+/// crop on frames without depth); the grid and GraspNet score their best on the centre crop.
+/// Chosen on the validation sets (docs/training.md).
+pub fn frame_proposals(kind: ModelKind) -> ProposalMode {
+    match kind {
+        ModelKind::ResnetUnimodal | ModelKind::ResnetMultimodal => ProposalMode::DepthSegment,
+        ModelKind::ResnetGrid | ModelKind::Graspnet => ProposalMode::Center,
     }
 }
 

@@ -92,6 +92,14 @@ fn eval_command_scores_the_real_frames() {
     let v = json(&eval(&bundle, &real_cornell_dir(), &["--json"]));
     assert_eq!(v["frames"], 2);
     assert_eq!(v["model"], "resnet_unimodal");
+    // A regressor sees each object found in the depth unless told otherwise.
+    assert_eq!(v["proposals"], "depth_segment");
+    let centred = json(&eval(
+        &bundle,
+        &real_cornell_dir(),
+        &["--json", "--proposals", "center"],
+    ));
+    assert_eq!(centred["proposals"], "center");
     assert!(v["split"].is_null());
     let thresholds = v["thresholds"].as_array().unwrap();
     assert_eq!(thresholds.len(), 5);

@@ -54,8 +54,8 @@ fn shipped_models_grasp_the_real_frames() {
         total_bytes += std::fs::metadata(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .len();
-        // The centre proposal the models were trained with (as `grasp detect` runs by default),
-        // and the object found in the real sensor's depth.
+        // The centre proposal the models were trained with, and the object found in the real
+        // sensor's depth (how `grasp detect` runs the regressors by default).
         for mode in [ProposalMode::Center, ProposalMode::DepthSegment] {
             let report = shipped_report(kind, mode, data.as_ref(), &indices);
             for image in &report.images {

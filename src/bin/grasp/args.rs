@@ -3,7 +3,7 @@
 use anyhow::{bail, Result};
 use clap::Args;
 use grasp_detector::data::{Part, SplitKind};
-use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::detector::{frame_proposals, Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
 use grasp_detector::models::{
     shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset, DEFAULT_MODEL,
@@ -24,8 +24,8 @@ pub struct DetectorArgs {
     /// Which shipped model to run when `--model` is left out.
     #[arg(long, default_value_t = DEFAULT_MODEL)]
     pub kind: ModelKind,
-    /// Proposal mode: center, full or depth_segment [default: center; `eval`: the data set's
-    /// own view, full for Cornell crops].
+    /// Proposal mode: center, full or depth_segment [default: the model's own on camera frames,
+    /// depth_segment for the regressors and center for the others; `eval`: full on Cornell crops].
     #[arg(long)]
     pub proposals: Option<ProposalMode>,
     /// Side of the centre crop, pixels of a 640-wide frame.
@@ -60,20 +60,25 @@ impl DetectorArgs {
     }
 
     /// Loads the bundle for inference and builds the detector, keeping at most `top_k` grasps,
-    /// with `--proposals` or the centre crop.
+    /// with `--proposals` or the model's own way of looking at camera frames.
     pub fn detector(&self, top_k: usize) -> Result<Detector> {
         self.detector_viewing(top_k, ProposalMode::Center)
     }
 
-    /// [`DetectorArgs::detector`] with `view` where `--proposals` is left out.
+    /// [`DetectorArgs::detector`] on images seen as `view` (a data set's): camera frames
+    /// (`center`) get the model's own proposals, cropped images their own view.
     pub fn detector_viewing(&self, top_k: usize, view: ProposalMode) -> Result<Detector> {
         let device = self.backend.device();
         let path = self.model_path();
         let kind = self.model.is_none().then_some(self.kind);
         let bundle = ModelBundle::load_for_inference(&path, kind, &device)?;
+        let mode = self.proposals.unwrap_or(match view {
+            ProposalMode::Center => frame_proposals(bundle.kind()),
+            cropped => cropped,
+        });
         let config = DetectorConfig {
             proposals: ProposalConfig {
-                mode: self.proposals.unwrap_or(view),
+                mode,
                 crop_size: self.crop_size,
                 ..ProposalConfig::default()
             },

@@ -69,7 +69,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         data: &args.data,
         dataset: data.kind(),
         backend: args.detector.backend.name(),
-        proposals: args.detector.proposals.unwrap_or(view),
+        proposals: detector.config().proposals.mode,
         crop_size: args.detector.crop_size,
         split,
         part: args.part.part,
