@@ -152,13 +152,23 @@ pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
         ),
         ProposalMode::DepthSegment => {
             let min_size = (config.crop_size * w / 640.0).min(w.min(h));
-            segment_objects(&frame.depth, &config.segment)
+            let objects: Vec<Proposal> = segment_objects(&frame.depth, &config.segment)
                 .into_iter()
                 .map(|o| Proposal {
                     center: o.center,
                     size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(min_size),
                 })
-                .collect()
+                .collect();
+            if objects.is_empty() {
+                // Nothing stands out of the depth (a flat object, a noisy sensor): look where a
+                // frame without depth is looked at.
+                vec![Proposal {
+                    center,
+                    size: min_size,
+                }]
+            } else {
+                objects
+            }
         }
     }
 }
@@ -189,5 +199,37 @@ mod tests {
         );
         assert_eq!(f[0].size, 640.0);
         assert_eq!(f[0].bounds(640, 480), (0, 0, 640, 480));
+    }
+
+    /// A table with nothing on it, like a frame without depth, is looked at through the centre crop.
+    #[test]
+    fn depth_segment_with_nothing_standing_out_looks_at_the_centre() {
+        let segment = ProposalConfig {
+            mode: ProposalMode::DepthSegment,
+            ..Default::default()
+        };
+        let flat = RgbdFrame::new(
+            RgbImage::new(640, 480),
+            DepthImage::from_pixel(640, 480, Luma([0.8])),
+            None,
+        )
+        .unwrap();
+        let colour_only = RgbdFrame::rgb_only(RgbImage::new(640, 480), None).unwrap();
+        let centre = propose(&flat, &ProposalConfig::default());
+        for frame in [&flat, &colour_only] {
+            assert_eq!(propose(frame, &segment), centre);
+        }
+        // A block 6 cm tall off the centre is cropped where it stands instead.
+        let mut depth = DepthImage::from_pixel(640, 480, Luma([0.8]));
+        for y in 300..360 {
+            for x in 450..530 {
+                depth.put_pixel(x, y, Luma([0.74]));
+            }
+        }
+        let block = RgbdFrame::new(RgbImage::new(640, 480), depth, None).unwrap();
+        let found = propose(&block, &segment);
+        assert_eq!(found.len(), 1);
+        assert!((found[0].center[0] - 489.5).abs() < 10.0, "{:?}", found[0]);
+        assert!((found[0].center[1] - 329.5).abs() < 10.0, "{:?}", found[0]);
     }
 }
