@@ -5,6 +5,7 @@ use grasp_detector::data::synth::{render_scene, SynthConfig};
 use grasp_detector::geometry::{GraspRect, RectangleMetric};
 use grasp_detector::models::{BackendKind, ModelBundle, ModelConfig, ModelKind, Preset};
 use grasp_detector::preprocess::AugmentConfig;
+use grasp_detector::proposals::ProposalMode;
 use grasp_detector::train::{Frames, TrainConfig, Trainer};
 
 /// burn's seeded generator belongs to the device, so runs that must repeat exactly take turns.
@@ -360,4 +361,29 @@ fn a_grid_bundle_grows_into_a_deeper_recipe_and_nothing_else() {
         err.contains("init_from") && err.contains("more blocks"),
         "{err}"
     );
+}
+
+/// A recipe that sees camera frames through their objects trains only on frames looked at so.
+#[test]
+fn frames_must_be_seen_as_the_recipe_sees_them() {
+    let _turn = DEVICE.lock().unwrap_or_else(|e| e.into_inner());
+    let mut frames = synthetic_frames(4, 9);
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = config(ModelKind::ResnetUnimodal, 1);
+    c.frame_proposals = ProposalMode::DepthSegment;
+    let run = |frames: &Frames| {
+        Trainer {
+            config: c.clone(),
+            out: dir.path().to_path_buf(),
+            train: frames,
+            val: None,
+            stop_after: None,
+            device: Default::default(),
+        }
+        .run(false, |_| {})
+    };
+    let err = run(&frames).unwrap_err();
+    assert!(err.to_string().contains("frame_proposals"), "{err}");
+    frames.look_at_objects(&c.augment);
+    assert!(run(&frames).unwrap().model.is_some());
 }

@@ -3,6 +3,7 @@
 use super::TrainError;
 use crate::models::{ModelConfig, ModelConfigError};
 use crate::preprocess::{AugmentConfig, AugmentError};
+use crate::proposals::ProposalMode;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -22,6 +23,8 @@ pub enum TrainConfigError {
     Rates,
     #[error("gradient_clip_norm must be positive")]
     GradientClip,
+    #[error("frame_proposals must be center or depth_segment")]
+    FrameProposals,
     #[error("depth_dropout must be in [0, 1], not {0}")]
     DepthDropout(f64),
     #[error("momentum must be in [0, 1) and weight_decay >= 0")]
@@ -66,6 +69,15 @@ pub struct TrainConfig {
     /// papers' one random truth).
     #[serde(default = "default_one")]
     pub regression_truths: usize,
+    /// How camera frames (not already-cropped images) are seen: `center` (their centre crop), or
+    /// `depth_segment` (the object found in each frame's depth, as the detector runs the
+    /// regressors; see [`super::Frames::look_at_objects`]).
+    #[serde(default, skip_serializing_if = "is_center")]
+    pub frame_proposals: ProposalMode,
+}
+
+fn is_center(mode: &ProposalMode) -> bool {
+    *mode == ProposalMode::Center
 }
 
 fn default_divisor() -> f64 {
@@ -105,6 +117,7 @@ impl TrainConfig {
             depth_dropout: 0.0,
             init_from: None,
             regression_truths: 1,
+            frame_proposals: ProposalMode::Center,
         }
     }
 
@@ -129,6 +142,9 @@ impl TrainConfig {
             .is_some_and(|c| !(c.is_finite() && c > 0.0))
         {
             return Err(TrainConfigError::GradientClip);
+        }
+        if self.frame_proposals == ProposalMode::Full {
+            return Err(TrainConfigError::FrameProposals);
         }
         if !(0.0..=1.0).contains(&self.depth_dropout) {
             return Err(TrainConfigError::DepthDropout(self.depth_dropout));

@@ -7,6 +7,7 @@ use crate::data::{GraspDataset, SplitKind};
 use crate::detector::{Detector, DetectorConfig};
 use crate::eval::{evaluate, test_indices, EvalOptions, FoldChoice};
 use crate::models::{BackendKind, ModelBundle};
+use crate::proposals::{ProposalConfig, ProposalMode};
 use serde::Serialize;
 use std::path::Path;
 
@@ -76,7 +77,10 @@ pub fn cross_validate(
             let test =
                 test_indices(data, Some(&choice)).map_err(|e| TrainError::Config(e.to_string()))?;
             let train: Vec<usize> = (0..data.len()).filter(|i| !test.contains(i)).collect();
-            let frames = Frames::load_for_training(data, &train)?;
+            let mut frames = Frames::load_for_training(data, &train)?;
+            if config.frame_proposals == ProposalMode::DepthSegment {
+                frames.look_at_objects(&config.augment);
+            }
             let dir = out
                 .join(format!("repeat{repeat}"))
                 .join(format!("fold{fold}"));
@@ -97,7 +101,10 @@ pub fn cross_validate(
                 bundle,
                 device,
                 DetectorConfig {
-                    proposals: super::centre_proposals(&config.augment),
+                    proposals: ProposalConfig {
+                        mode: config.frame_proposals,
+                        ..super::centre_proposals(&config.augment)
+                    },
                     ..DetectorConfig::default()
                 },
             )

@@ -5,8 +5,7 @@ use crate::data::{DataError, GraspDataset};
 use crate::frame::RgbdFrame;
 use crate::geometry::GraspRect;
 use crate::preprocess::{
-    channel, AugmentConfig, ChannelStats, CropWarp, FilledDepth, PlanarImage, PreparedFrame,
-    StatsAccumulator,
+    channel, AugmentConfig, ChannelStats, FilledDepth, PlanarImage, PreparedFrame, StatsAccumulator,
 };
 use crate::proposals::{propose, Proposal, ProposalConfig, ProposalMode};
 
@@ -20,6 +19,11 @@ pub struct Frames {
     pub(super) positives: Vec<Vec<GraspRect>>,
     /// How each frame is viewed (its data set's [`GraspDataset::view`]).
     pub(super) views: Vec<ProposalMode>,
+    /// The object a camera frame is seen through instead, once [`Frames::look_at_objects`]
+    /// found it in the depth (segmenting is too slow to redo every step).
+    objects: Vec<Option<Proposal>>,
+    /// How camera frames are seen: `Center`, or `DepthSegment` after `look_at_objects`.
+    pub(super) camera_view: ProposalMode,
 }
 
 impl Frames {
@@ -58,6 +62,7 @@ impl Frames {
         self.frames.push(frame);
         self.positives.push(positives);
         self.views.push(view);
+        self.objects.push(None);
     }
 
     /// Loads images `indices` of a data set; images without a positive rectangle are left out.
@@ -103,6 +108,7 @@ impl Frames {
         self.filled.append(&mut other.filled);
         self.positives.append(&mut other.positives);
         self.views.append(&mut other.views);
+        self.objects.append(&mut other.objects);
     }
 
     /// How many frames have depth.
@@ -136,8 +142,51 @@ impl Frames {
             out.filled.push(self.filled[i].clone());
             out.positives.push(self.positives[i].clone());
             out.views.push(self.views[i]);
+            out.objects.push(self.objects[i]);
         }
+        out.camera_view = self.camera_view;
         out
+    }
+
+    /// Sees each camera frame with depth through the object `depth_segment` finds there (of
+    /// several, the one holding the most positive centres), as the detector runs a model whose
+    /// [`crate::detector::frame_proposals`] is `depth_segment`; frames where nothing stands out
+    /// keep their centre crop, as the detector falls back to it.
+    pub fn look_at_objects(&mut self, augment: &AugmentConfig) {
+        use rayon::prelude::*;
+        let config = ProposalConfig {
+            mode: ProposalMode::DepthSegment,
+            ..centre_proposals(augment)
+        };
+        let found: Vec<Option<Proposal>> = (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let frame = &self.frames[i];
+                if self.views[i] != ProposalMode::Center || !frame.has_depth() {
+                    return None;
+                }
+                let holds = |p: &Proposal| {
+                    let half = p.size / 2.0;
+                    self.positives[i]
+                        .iter()
+                        .filter(|r| {
+                            (r.x - p.center[0]).abs() < half && (r.y - p.center[1]).abs() < half
+                        })
+                        .count()
+                };
+                let proposals = propose(frame, &config);
+                // The first of the most: proposals come largest object first.
+                let most = proposals.iter().map(holds).max()?;
+                proposals.into_iter().find(|p| holds(p) == most)
+            })
+            .collect();
+        self.objects = found;
+        self.camera_view = ProposalMode::DepthSegment;
+    }
+
+    /// The square frame `i` is seen through unaugmented, as the detector takes it at inference.
+    pub(super) fn view(&self, i: usize, augment: &AugmentConfig) -> Proposal {
+        self.objects[i].unwrap_or_else(|| view_proposal(&self.frames[i], self.views[i], augment))
     }
 
     pub fn len(&self) -> usize {
@@ -168,14 +217,6 @@ pub fn view_proposal(frame: &RgbdFrame, view: ProposalMode, augment: &AugmentCon
     propose(frame, &config)[0]
 }
 
-pub(super) fn view_warp(
-    frame: &RgbdFrame,
-    view: ProposalMode,
-    augment: &AugmentConfig,
-) -> CropWarp {
-    view_proposal(frame, view, augment).warp(augment.output_size)
-}
-
 /// Per-channel statistics of the training frames as the network sees them (unaugmented views):
 /// every channel over the frames with depth, colour over all of them; with no frame of depth,
 /// the depth channels pass unscaled (they are blanked for colour-only frames anyway).
@@ -183,9 +224,9 @@ pub fn input_statistics(frames: &Frames, augment: &AugmentConfig) -> ChannelStat
     let mut all = StatsAccumulator::new(channel::COUNT);
     let mut colour = StatsAccumulator::new(3);
     let mut seen_depth = false;
-    for (i, (f, &view)) in frames.frames.iter().zip(&frames.views).enumerate() {
+    for i in 0..frames.len() {
         let p = frames.prepared(i);
-        let input = p.warp(&view_warp(f, view, augment));
+        let input = p.warp(&frames.view(i, augment).warp(augment.output_size));
         let n = input.width * input.height;
         colour.add(&PlanarImage {
             channels: 3,
@@ -260,6 +301,48 @@ mod tests {
         }
     }
 
+    /// Off-centre objects among others: each frame is then seen through one object that holds
+    /// positives, not the centre crop, and a frame without depth keeps its centre crop.
+    #[test]
+    fn looking_at_objects_centres_each_frame_on_a_labelled_object() {
+        let data = Scenes(SynthConfig {
+            images: 6,
+            seed: 8,
+            catalogue_size: Some(6),
+            centre_offset_px: 120.0,
+            distractors: [1, 2],
+            ..SynthConfig::default()
+        });
+        let all: Vec<usize> = (0..6).collect();
+        let mut frames = Frames::load_for_training(&data, &all).unwrap();
+        let rgb = frames.frames[0].rgb.clone();
+        frames.push(
+            "colour only".into(),
+            RgbdFrame::rgb_only(rgb, None).unwrap(),
+            vec![],
+        );
+        let augment = AugmentConfig::default();
+        let centre: Vec<Proposal> = (0..frames.len())
+            .map(|i| frames.view(i, &augment))
+            .collect();
+        frames.look_at_objects(&augment);
+        assert_eq!(frames.camera_view, ProposalMode::DepthSegment);
+        let mut moved = 0;
+        for i in 0..6 {
+            let v = frames.view(i, &augment);
+            let half = v.size / 2.0;
+            let held = frames.positives[i]
+                .iter()
+                .filter(|r| (r.x - v.center[0]).abs() < half && (r.y - v.center[1]).abs() < half)
+                .count();
+            assert!(held > 0, "frame {i}: {v:?} holds no positive");
+            assert!(v.size >= augment.crop_size);
+            moved += usize::from(v.center != centre[i].center);
+        }
+        assert!(moved >= 4, "only {moved} of 6 views left the centre");
+        assert_eq!(frames.view(6, &augment), centre[6]);
+    }
+
     #[test]
     fn training_frames_are_filled_in_place_and_warp_the_same() {
         let data = Scenes(SynthConfig {
@@ -279,7 +362,7 @@ mod tests {
         for i in 0..all.len() {
             assert!(!has_holes(training.frames[i].depth.as_raw()));
             assert!(training.filled[i].is_empty(), "no second depth held");
-            let view = view_warp(&scored.frames[i], scored.views[i], &augment);
+            let view = scored.view(i, &augment).warp(augment.output_size);
             let bits = |p: PlanarImage| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(
                 bits(scored.prepared(i).warp(&view)),

@@ -42,7 +42,6 @@ use crate::preprocess::{blank_depth_channels, Augmenter};
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use checkpoint::TrainState;
-use frames::view_warp;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -210,7 +209,9 @@ pub fn prepare_batch(
     let mut rects = Vec::with_capacity(chunk.len());
     for &i in chunk {
         let mut rng = ChaCha8Rng::seed_from_u64(key(config.seed, &[3, epoch as u64, i as u64]));
-        let view = view_warp(&frames.frames[i], frames.views[i], &config.augment);
+        let view = frames
+            .view(i, &config.augment)
+            .warp(config.augment.output_size);
         let mut a =
             augmenter.augment_in(&frames.prepared(i), &frames.positives[i], &view, &mut rng);
         // Depth dropout: an RGB-D sample shown as colour only, so that one network serves
@@ -303,6 +304,16 @@ impl Trainer<'_> {
     ) -> Result<TrainOutcome, TrainError> {
         let config = &self.config;
         config.validate()?;
+        for frames in std::iter::once(self.train).chain(self.val) {
+            if frames.camera_view != config.frame_proposals {
+                return Err(TrainError::Config(format!(
+                    "frame_proposals is {}, but the frames are seen through {} \
+                     (Frames::look_at_objects sees them through depth_segment)",
+                    config.frame_proposals.name(),
+                    frames.camera_view.name()
+                )));
+            }
+        }
         if self.train.is_empty() {
             return Err(TrainError::Config(
                 "no training image has a positive rectangle".into(),

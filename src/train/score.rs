@@ -1,7 +1,7 @@
 //! Scoring a bundle on held frames the way it will run: rectangle-metric accuracy of the
 //! detector's best grasp and the training loss, on centre crops without augmentation.
 
-use super::frames::{centre_proposals, view_proposal};
+use super::frames::centre_proposals;
 use super::{loss, Frames};
 use crate::detector::{Detector, DetectorConfig};
 use crate::geometry::{GraspRect, RectangleMetric};
@@ -40,15 +40,9 @@ pub fn score(
     let mut metric = RectangleMetric::default();
     let mut loss_sum = 0.0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for (i, ((frame, truths), &view)) in frames
-        .frames
-        .iter()
-        .zip(&frames.positives)
-        .zip(&frames.views)
-        .enumerate()
-    {
+    for (i, (frame, truths)) in frames.frames.iter().zip(&frames.positives).enumerate() {
         let prepared = frames.prepared(i);
-        let proposal = view_proposal(frame, view, augment);
+        let proposal = frames.view(i, augment);
         let d = detector.detect_prepared(frame, &prepared, Some(proposal));
         metric.add(d.grasps.first().map(|g| &g.rect), truths);
         let warp = proposal.warp(augment.output_size);

@@ -3,6 +3,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use grasp_detector::data::{open_dataset, part_indices, Part};
 use grasp_detector::eval::test_indices;
+use grasp_detector::proposals::ProposalMode;
 use grasp_detector::train::{Frames, Progress, TrainDevice, Trainer};
 use std::path::PathBuf;
 
@@ -73,6 +74,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
             Frames::load(data.as_ref(), &all)
                 .with_context(|| format!("loading {}", dir.display()))?,
         );
+    }
+    if config.frame_proposals == ProposalMode::DepthSegment {
+        bar.set_message("finding the objects in the depth");
+        train.look_at_objects(&config.augment);
+        val.look_at_objects(&config.augment);
     }
     bar.finish_and_clear();
     tracing::info!(
