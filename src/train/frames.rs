@@ -328,7 +328,7 @@ mod tests {
         frames.look_at_objects(&augment);
         assert_eq!(frames.camera_view, ProposalMode::DepthSegment);
         let mut moved = 0;
-        for i in 0..6 {
+        for (i, before) in centre.iter().enumerate().take(6) {
             let v = frames.view(i, &augment);
             let half = v.size / 2.0;
             let held = frames.positives[i]
@@ -337,7 +337,7 @@ mod tests {
                 .count();
             assert!(held > 0, "frame {i}: {v:?} holds no positive");
             assert!(v.size >= augment.crop_size);
-            moved += usize::from(v.center != centre[i].center);
+            moved += usize::from(v.center != before.center);
         }
         assert!(moved >= 4, "only {moved} of 6 views left the centre");
         assert_eq!(frames.view(6, &augment), centre[6]);
