@@ -16,9 +16,12 @@ grasp_detector:
     # CPU backend: fused (our kernels, fastest, default), flex or ndarray (burn).
     backend: fused
 
-    # Proposals: center (Cornell-style square crop at the centre), full (the whole frame) or
-    # depth_segment (objects standing on the table fitted to the depth, one square crop each).
-    proposal_mode: center
+    # Proposals: auto (the model's own: depth_segment for the regressors, which place one
+    # rectangle per crop, center for the others), center (Cornell-style square crop at the
+    # centre), full (the whole frame) or depth_segment (objects standing on the table fitted to
+    # the depth, one square crop each; the centre crop on a frame without depth or where nothing
+    # stands out of it).
+    proposal_mode: auto
     # Side of the centre crop in pixels of a 640x480 frame (scaled with the width); also the
     # smallest depth_segment crop, so objects keep the scale the network was trained at.
     crop_size: 320.0

@@ -329,7 +329,10 @@ fn detect_command_prints_json_and_writes_the_overlay() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["model"], "resnet_unimodal");
-    assert_eq!(v["grasps"].as_array().unwrap().len(), 1);
+    // A regressor looks at each object found in the depth and places one grasp on each.
+    let proposals = v["proposals"].as_array().unwrap().len();
+    assert!(proposals >= 1, "{v}");
+    assert_eq!(v["grasps"].as_array().unwrap().len(), proposals);
     assert_eq!(image::open(&overlay).unwrap().width(), 640);
 
     // A bad bundle is a clear error and a non-zero exit, not a panic.

@@ -2,7 +2,7 @@
 //! (`grasp_detector: ros__parameters: ...`), then `-p name:=value`, then set at run time.
 
 use super::RosError;
-use crate::detector::{DetectorConfig, DetectorError};
+use crate::detector::{frame_proposals, DetectorConfig, DetectorError};
 use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::names::UnknownName;
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
@@ -45,7 +45,8 @@ pub struct NodeParams {
     /// Bundle path; empty for the shipped bundle of `model`.
     pub weights: String,
     pub backend: BackendKind,
-    pub proposal_mode: ProposalMode,
+    /// `None` (`auto`): the model's own, [`frame_proposals`].
+    pub proposal_mode: Option<ProposalMode>,
     pub crop_size: f64,
     pub max_proposals: usize,
     pub segment_min_height: f64,
@@ -84,7 +85,7 @@ impl Default for NodeParams {
             model: DEFAULT_MODEL,
             weights: String::new(),
             backend: BackendKind::Fused,
-            proposal_mode: d.proposals.mode,
+            proposal_mode: None,
             crop_size: d.proposals.crop_size,
             max_proposals: s.max_objects,
             segment_min_height: s.min_height,
@@ -196,7 +197,10 @@ impl NodeParams {
             ("model", String(self.model.name().into())),
             ("weights", String(self.weights.clone())),
             ("backend", String(self.backend.name().into())),
-            ("proposal_mode", String(self.proposal_mode.name().into())),
+            (
+                "proposal_mode",
+                String(self.proposal_mode.map_or("auto", |m| m.name()).into()),
+            ),
             ("crop_size", Double(self.crop_size)),
             ("max_proposals", Integer(self.max_proposals as i64)),
             ("segment_min_height", Double(self.segment_min_height)),
@@ -248,9 +252,12 @@ impl NodeParams {
                     .map_err(|e: UnknownName| bad(name, e.to_string()))?
             }
             "proposal_mode" => {
-                next.proposal_mode = as_str(name, v)?
-                    .parse()
-                    .map_err(|e: UnknownName| bad(name, e.to_string()))?
+                next.proposal_mode = match as_str(name, v)? {
+                    "auto" => None,
+                    mode => Some(mode.parse().map_err(|e: UnknownName| {
+                        bad(name, format!("{e} (or auto, the model's own)"))
+                    })?),
+                }
             }
             "crop_size" => next.crop_size = as_f64(name, v)?,
             "max_proposals" => next.max_proposals = as_count(name, v)?,
@@ -351,7 +358,9 @@ impl NodeParams {
     pub fn detector_config(&self) -> DetectorConfig {
         DetectorConfig {
             proposals: ProposalConfig {
-                mode: self.proposal_mode,
+                mode: self
+                    .proposal_mode
+                    .unwrap_or_else(|| frame_proposals(self.model)),
                 crop_size: self.crop_size,
                 segment: SegmentConfig {
                     max_objects: self.max_proposals,
@@ -621,6 +630,26 @@ mod tests {
         assert_eq!(p, before);
         p.set("crop_size", &ParameterValue::Integer(300)).unwrap();
         assert_eq!(p.crop_size, 300.0);
+    }
+
+    /// `auto` follows the model, through a model switch too; a mode set by name stays.
+    #[test]
+    fn proposal_mode_auto_is_the_models_own() {
+        let mode = |p: &NodeParams| p.detector_config().proposals.mode;
+        let text = |s: &str| ParameterValue::String(s.into());
+        let mut p = NodeParams::default();
+        assert_eq!(p.values()[3], ("proposal_mode", text("auto")));
+        assert_eq!(mode(&p), ProposalMode::Center);
+        p.set("model", &text("resnet_unimodal")).unwrap();
+        assert_eq!(mode(&p), ProposalMode::DepthSegment);
+        p.set("proposal_mode", &text("full")).unwrap();
+        assert_eq!(mode(&p), ProposalMode::Full);
+        p.set("model", &text("resnet_multimodal")).unwrap();
+        assert_eq!(mode(&p), ProposalMode::Full);
+        p.set("proposal_mode", &text("auto")).unwrap();
+        assert_eq!(mode(&p), ProposalMode::DepthSegment);
+        let err = p.set("proposal_mode", &text("everywhere")).unwrap_err();
+        assert!(err.to_string().contains("auto"), "{err}");
     }
 
     #[test]
