@@ -56,7 +56,8 @@ impl Default for DetectorConfig {
 
 /// How `kind` looks at whole camera frames when no proposal mode is asked for. The regressors
 /// place one rectangle per crop, so they see each object segmented from the depth (the centre
-/// crop on frames without depth); the grid and GraspNet score their best on the centre crop.
+/// crop on frames without depth or where nothing stands out of it); the grid and GraspNet score
+/// their best on the centre crop.
 /// Chosen on the validation sets (docs/training.md).
 pub fn frame_proposals(kind: ModelKind) -> ProposalMode {
     match kind {

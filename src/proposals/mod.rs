@@ -111,6 +111,12 @@ impl Proposal {
         CropWarp::crop(self.center, self.size, side)
     }
 
+    /// Whether the point `(x, y)` lies inside the square.
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let half = self.size / 2.0;
+        (x - self.center[0]).abs() < half && (y - self.center[1]).abs() < half
+    }
+
     /// Integer bounds (x, y, width, height) clipped to a `w` x `h` frame, as `RegionOfInterest` has.
     pub fn bounds(&self, w: u32, h: u32) -> (u32, u32, u32, u32) {
         let half = self.size / 2.0;

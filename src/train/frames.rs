@@ -166,12 +166,9 @@ impl Frames {
                     return None;
                 }
                 let holds = |p: &Proposal| {
-                    let half = p.size / 2.0;
                     self.positives[i]
                         .iter()
-                        .filter(|r| {
-                            (r.x - p.center[0]).abs() < half && (r.y - p.center[1]).abs() < half
-                        })
+                        .filter(|r| p.contains(r.x, r.y))
                         .count()
                 };
                 let proposals = propose(frame, &config);
@@ -330,10 +327,9 @@ mod tests {
         let mut moved = 0;
         for (i, before) in centre.iter().enumerate().take(6) {
             let v = frames.view(i, &augment);
-            let half = v.size / 2.0;
             let held = frames.positives[i]
                 .iter()
-                .filter(|r| (r.x - v.center[0]).abs() < half && (r.y - v.center[1]).abs() < half)
+                .filter(|r| v.contains(r.x, r.y))
                 .count();
             assert!(held > 0, "frame {i}: {v:?} holds no positive");
             assert!(v.size >= augment.crop_size);
