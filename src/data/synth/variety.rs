@@ -213,6 +213,11 @@ fn wide_table(rng: &mut ChaCha8Rng) -> Material {
             },
         ),
     };
+    wide_table_finish(rng, base, accent, pattern)
+}
+
+/// A training table top of these colours and pattern: its grain, gloss and noise seed.
+fn wide_table_finish(rng: &mut ChaCha8Rng, base: Rgb, accent: Rgb, pattern: Pattern) -> Material {
     Material {
         base,
         accent,
@@ -262,16 +267,7 @@ fn busy_table(rng: &mut ChaCha8Rng) -> Material {
             warp: rng.random_range(1.0..4.0),
         },
     };
-    Material {
-        base,
-        accent,
-        pattern,
-        grain: rng.random_range(0.01..0.12),
-        grain_scale: rng.random_range(0.002..0.02),
-        specular: rng.random_range(0.0..0.25),
-        shininess: rng.random_range(4.0..40.0),
-        seed: rng.random(),
-    }
+    wide_table_finish(rng, base, accent, pattern)
 }
 
 fn luma(c: Rgb) -> f64 {
