@@ -140,39 +140,33 @@ impl Proposal {
 pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
     let (w, h) = (f64::from(frame.width()), f64::from(frame.height()));
     let center = [(w - 1.0) / 2.0, (h - 1.0) / 2.0];
+    let centre_crop = Proposal {
+        center,
+        size: (config.crop_size * w / 640.0).min(w.min(h)),
+    };
     match config.mode {
-        ProposalMode::Center => vec![Proposal {
-            center,
-            size: (config.crop_size * w / 640.0).min(w.min(h)),
-        }],
+        ProposalMode::Center => vec![centre_crop],
         ProposalMode::Full => vec![Proposal {
             center,
             size: w.max(h),
         }],
-        // Without depth there is nothing to segment: the centre crop instead.
-        ProposalMode::DepthSegment if !frame.has_depth() => propose(
-            frame,
-            &ProposalConfig {
-                mode: ProposalMode::Center,
-                ..config.clone()
-            },
-        ),
         ProposalMode::DepthSegment => {
-            let min_size = (config.crop_size * w / 640.0).min(w.min(h));
-            let objects: Vec<Proposal> = segment_objects(&frame.depth, &config.segment)
-                .into_iter()
-                .map(|o| Proposal {
-                    center: o.center,
-                    size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(min_size),
-                })
-                .collect();
+            // Without depth there is nothing to segment.
+            let objects: Vec<Proposal> = if frame.has_depth() {
+                segment_objects(&frame.depth, &config.segment)
+                    .into_iter()
+                    .map(|o| Proposal {
+                        center: o.center,
+                        size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(centre_crop.size),
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
             if objects.is_empty() {
-                // Nothing stands out of the depth (a flat object, a noisy sensor): look where a
-                // frame without depth is looked at.
-                vec![Proposal {
-                    center,
-                    size: min_size,
-                }]
+                // No depth, or nothing stands out of it (a flat object, a noisy sensor): the
+                // centre crop instead.
+                vec![centre_crop]
             } else {
                 objects
             }
