@@ -6,16 +6,20 @@
 //! about half of a small network's training step (bench/RESULTS.md). Here a column matrix is
 //! built once per image into a reused per-thread buffer, rows copied as slices where the stride
 //! is 1 (at stride 2 from the image's rows split into even and odd pixels), and the gradients
-//! read the weights and columns through `gemm`'s strides, transposed in place.
+//! read the weights and columns through `gemm`'s strides, transposed in place. For images of few
+//! output pixels the gradients multiply several images' columns side by side in one product.
 
 use crate::im2col::{gemm_strided, Operand};
 use crate::phases::{split_offset, with_split_rows};
 use gemm::Parallelism;
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::thread::LocalKey;
 
 thread_local! {
     static COLUMNS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static GRADS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static SUMS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// One convolution's sizes (groups 1). Padding is `[top, left, bottom, right]`.
@@ -141,15 +145,19 @@ impl ConvGeometry {
         }
     }
 
-    /// The column matrix `[taps, out_pixels]` of one image (zeros where a tap reads padding).
-    fn im2col(&self, image: &[f32], cols: &mut [f32]) {
+    /// The column matrix `[taps, out_pixels]` of one image (zeros where a tap reads padding),
+    /// its rows `stride` floats apart in `cols`.
+    fn im2col(&self, image: &[f32], cols: &mut [f32], stride: usize) {
+        if self.pointwise() {
+            return spread_rows(image, self.out_pixels(), cols, stride);
+        }
         if self.stride[1] == 2 {
             return with_split_rows(image, self.width, |phases| {
-                self.im2col_from_phases(phases, cols)
+                self.im2col_from_phases(phases, cols, stride)
             });
         }
         let sw = self.stride[1];
-        self.fill_columns(cols, |dst, at| {
+        self.fill_columns(cols, stride, |dst, at| {
             let src = &image[at..at + (dst.len() - 1) * sw + 1];
             if sw == 1 {
                 dst.copy_from_slice(src)
@@ -163,11 +171,10 @@ impl ConvGeometry {
 
     /// Zeros where a tap reads padding, and `copy(row, at)` for each row's part inside the
     /// image, `at` being the input offset of its first pixel.
-    fn fill_columns(&self, cols: &mut [f32], copy: impl Fn(&mut [f32], usize)) {
+    fn fill_columns(&self, cols: &mut [f32], stride: usize, copy: impl Fn(&mut [f32], usize)) {
         let ow = self.out_size().expect("checked")[1];
-        let pixels = self.out_pixels();
         self.for_each_tap_row(move |tap, oy, inside| {
-            let dst = &mut cols[tap * pixels + oy * ow..][..ow];
+            let dst = &mut cols[tap * stride + oy * ow..][..ow];
             let Some((lo, hi, at)) = inside else {
                 dst.fill(0.0);
                 return;
@@ -179,22 +186,25 @@ impl ConvGeometry {
     }
 
     /// [`Self::im2col`] of a stride-2 layer from its image's split rows.
-    fn im2col_from_phases(&self, phases: &[f32], cols: &mut [f32]) {
-        self.fill_columns(cols, |dst, at| {
+    fn im2col_from_phases(&self, phases: &[f32], cols: &mut [f32], stride: usize) {
+        self.fill_columns(cols, stride, |dst, at| {
             let from = split_offset(at, self.width);
             dst.copy_from_slice(&phases[from..from + dst.len()]);
         });
     }
 
-    /// Adds the column matrix `[taps, out_pixels]` back onto one image's pixels (zeroed first).
-    fn col2im(&self, cols: &[f32], image: &mut [f32]) {
+    /// Adds the column matrix `[taps, out_pixels]` (rows `stride` floats apart) back onto one
+    /// image's pixels, which it overwrites.
+    fn col2im(&self, cols: &[f32], stride: usize, image: &mut [f32]) {
+        if self.pointwise() {
+            return gather_rows(cols, stride, image, self.out_pixels());
+        }
         image.fill(0.0);
         let ow = self.out_size().expect("checked")[1];
-        let pixels = self.out_pixels();
         let sw = self.stride[1];
         self.for_each_tap_row(move |tap, oy, inside| {
             let Some((lo, hi, at)) = inside else { return };
-            let src = &cols[tap * pixels + oy * ow..][lo..hi];
+            let src = &cols[tap * stride + oy * ow..][lo..hi];
             let dst = &mut image[at..at + (hi - lo - 1) * sw + 1];
             if sw == 1 {
                 // A plain zip vectorises; `step_by` keeps it scalar.
@@ -205,6 +215,26 @@ impl ConvGeometry {
                 }
             }
         });
+    }
+}
+
+/// Copies the rows of `len` floats of `src` to rows `stride` floats apart in `dst`.
+fn spread_rows(src: &[f32], len: usize, dst: &mut [f32], stride: usize) {
+    if len == 0 {
+        return;
+    }
+    for (i, row) in src.chunks_exact(len).enumerate() {
+        dst[i * stride..][..len].copy_from_slice(row);
+    }
+}
+
+/// The inverse of [`spread_rows`]: rows `stride` floats apart in `src` packed into `dst`.
+fn gather_rows(src: &[f32], stride: usize, dst: &mut [f32], len: usize) {
+    if len == 0 {
+        return;
+    }
+    for (i, row) in dst.chunks_exact_mut(len).enumerate() {
+        row.copy_from_slice(&src[i * stride..][..len]);
     }
 }
 
@@ -223,14 +253,36 @@ unsafe fn product(
     gemm_strided((m, n, k), (dst, n), accumulate, lhs, rhs, threads)
 }
 
-/// With the per-thread column buffer of at least `len` floats.
-fn with_columns<R>(len: usize, run: impl FnOnce(&mut [f32]) -> R) -> R {
-    COLUMNS.with(|cell| {
-        let mut cols = cell.borrow_mut();
-        if cols.len() < len {
-            cols.resize(len, 0.0);
+/// `run` with the per-thread buffer `key`, at least `len` floats of it.
+fn with_buffer<R>(
+    key: &'static LocalKey<RefCell<Vec<f32>>>,
+    len: usize,
+    run: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    key.with(|cell| {
+        let mut buffer = cell.borrow_mut();
+        if buffer.len() < len {
+            buffer.resize(len, 0.0);
         }
-        run(&mut cols[..len])
+        run(&mut buffer[..len])
+    })
+}
+
+/// [`with_buffer`] for a caller that may be re-entered (a rayon thread that waits on a parallel
+/// loop can run another task): a fresh vector while the buffer is in use.
+fn with_scratch<R>(
+    key: &'static LocalKey<RefCell<Vec<f32>>>,
+    len: usize,
+    run: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    key.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buffer) => {
+            if buffer.len() < len {
+                buffer.resize(len, 0.0);
+            }
+            run(&mut buffer[..len])
+        }
+        Err(_) => run(&mut vec![0.0; len]),
     })
 }
 
@@ -240,40 +292,103 @@ fn with_image_columns<R>(g: &ConvGeometry, image: &[f32], run: impl FnOnce(&[f32
     if g.pointwise() {
         run(image)
     } else {
-        with_columns(g.taps() * g.out_pixels(), |cols| {
-            g.im2col(image, cols);
+        let pixels = g.out_pixels();
+        with_buffer(&COLUMNS, g.taps() * pixels, |cols| {
+            g.im2col(image, cols, pixels);
             run(cols)
         })
     }
 }
 
-/// Images run in parallel when there are at least as many as threads; otherwise one after
-/// another, each product over all threads.
-fn per_image_threads(batch: usize) -> (bool, Parallelism) {
-    let threads = rayon::current_num_threads();
-    if threads < 2 {
-        (false, Parallelism::None)
-    } else if batch >= threads {
-        (true, Parallelism::None)
-    } else {
-        (false, Parallelism::Rayon(threads))
+/// Calls `run` with the images' gradients `[n, O, P]` side by side as one matrix `[O, n * P]`:
+/// in place for one image, else spread into the per-thread buffer.
+fn with_grads_side_by_side<R>(
+    grads: &[f32],
+    n: usize,
+    pixels: usize,
+    run: impl FnOnce(&[f32]) -> R,
+) -> R {
+    if n == 1 {
+        return run(grads);
     }
+    let width = n * pixels;
+    with_buffer(&GRADS, grads.len(), |side| {
+        for (j, grad) in grads.chunks_exact(grads.len() / n).enumerate() {
+            spread_rows(grad, pixels, &mut side[j * pixels..], width);
+        }
+        run(side)
+    })
 }
 
-fn for_each_image(
-    out: &mut [f32],
-    per_image: usize,
+/// Products narrower than this many columns take several images side by side: on one image of
+/// a layer of few output pixels, `gemm` repacks the whole weight matrix for a product a few
+/// dozen columns wide, and the gradients ran at half the forward's speed (ResNet-152's 7x7 and
+/// 4x4 stages, bench/RESULTS.md).
+const MIN_PRODUCT_COLUMNS: usize = 256;
+
+/// The input gradient groups images only into products at least this wide (4x4 layers at
+/// batch 8 ran slower in groups of 4).
+const MIN_GROUPED_INPUT_GRAD: usize = 128;
+
+/// How a batch is cut into products: `group` images each (the last group may be smaller),
+/// groups in parallel when each thread gets one, else one after another with each product over
+/// all threads.
+struct Batching {
+    group: usize,
     parallel: bool,
-    run: impl Fn(usize, &mut [f32]) + Sync + Send,
-) {
-    if parallel {
-        out.par_chunks_mut(per_image)
-            .enumerate()
-            .for_each(|(b, o)| run(b, o));
-    } else {
-        out.chunks_mut(per_image)
-            .enumerate()
-            .for_each(|(b, o)| run(b, o));
+    threads: Parallelism,
+}
+
+impl Batching {
+    /// Groups of images up to [`MIN_PRODUCT_COLUMNS`] wide, as many groups as threads at least.
+    fn new(batch: usize, pixels: usize) -> Self {
+        Self::on_threads(batch, pixels, rayon::current_num_threads())
+    }
+
+    fn on_threads(batch: usize, pixels: usize, threads: usize) -> Self {
+        let wanted = MIN_PRODUCT_COLUMNS.div_ceil(pixels.max(1));
+        let most = batch.div_ceil(threads).max(1);
+        let groups = batch.div_ceil(wanted.min(most)).max(1);
+        Self::of(batch, batch.div_ceil(groups).max(1), threads)
+    }
+
+    /// One image per product.
+    fn per_image(batch: usize) -> Self {
+        Self::of(batch, 1, rayon::current_num_threads())
+    }
+
+    fn of(batch: usize, group: usize, threads: usize) -> Self {
+        let (parallel, threads) = if threads < 2 {
+            (false, Parallelism::None)
+        } else if batch.div_ceil(group) >= threads {
+            (true, Parallelism::None)
+        } else {
+            (false, Parallelism::Rayon(threads))
+        };
+        Self {
+            group,
+            parallel,
+            threads,
+        }
+    }
+
+    /// `run(first_image, images)` for each group's part of `out` (`per_image` floats an image).
+    fn for_each_group(
+        &self,
+        out: &mut [f32],
+        per_image: usize,
+        run: impl Fn(usize, &mut [f32]) + Sync + Send,
+    ) {
+        let chunk = self.group * per_image;
+        if self.parallel {
+            out.par_chunks_mut(chunk)
+                .enumerate()
+                .for_each(|(i, o)| run(i * self.group, o));
+        } else {
+            out.chunks_mut(chunk)
+                .enumerate()
+                .for_each(|(i, o)| run(i * self.group, o));
+        }
     }
 }
 
@@ -282,8 +397,10 @@ pub fn forward(g: &ConvGeometry, input: &[f32], weight: &[f32], output: &mut [f3
     g.check(input.len(), weight.len(), output.len());
     let (k, pixels, o) = (g.taps(), g.out_pixels(), g.out_channels);
     let image_len = g.in_channels * g.height * g.width;
-    let (parallel, threads) = per_image_threads(g.batch);
-    for_each_image(output, o * pixels, parallel, |b, out| {
+    // The forward keeps to one image a product: its weights are packed as rows, at full
+    // speed on narrow images too.
+    let plan = Batching::per_image(g.batch);
+    plan.for_each_group(output, o * pixels, |b, out| {
         let image = &input[b * image_len..][..image_len];
         let out = out.as_mut_ptr();
         let run = |cols: &[f32]| unsafe {
@@ -293,7 +410,7 @@ pub fn forward(g: &ConvGeometry, input: &[f32], weight: &[f32], output: &mut [f3
                 false,
                 (weight.as_ptr(), 1, k as isize),
                 (cols.as_ptr(), 1, pixels as isize),
-                threads,
+                plan.threads,
             )
         };
         with_image_columns(g, image, run)
@@ -305,28 +422,40 @@ pub fn input_grad(g: &ConvGeometry, weight: &[f32], output_grad: &[f32], input_g
     g.check(input_grad.len(), weight.len(), output_grad.len());
     let (k, pixels, o) = (g.taps(), g.out_pixels(), g.out_channels);
     let image_len = g.in_channels * g.height * g.width;
-    let (parallel, threads) = per_image_threads(g.batch);
-    for_each_image(input_grad, image_len, parallel, |b, image| {
-        let grad = &output_grad[b * o * pixels..][..o * pixels];
-        // columns [K, P] = weight^T [K, O] x grad [O, P]
-        let run = |cols: *mut f32| unsafe {
-            product(
-                (k, pixels, o),
-                cols,
-                false,
-                (weight.as_ptr(), k as isize, 1),
-                (grad.as_ptr(), 1, pixels as isize),
-                threads,
-            )
-        };
-        if g.pointwise() {
-            run(image.as_mut_ptr())
-        } else {
-            with_columns(k * pixels, |cols| {
+    let plan = Batching::new(g.batch, pixels);
+    // Narrower groups lose to one image a product here: `gemm` then reads the transposed
+    // weights in place rather than repacking them for every group.
+    let plan = if plan.group * pixels < MIN_GROUPED_INPUT_GRAD {
+        Batching::per_image(g.batch)
+    } else {
+        plan
+    };
+    plan.for_each_group(input_grad, image_len, |first, images| {
+        let n = images.len() / image_len;
+        let width = n * pixels;
+        let grads = &output_grad[first * o * pixels..][..n * o * pixels];
+        with_grads_side_by_side(grads, n, pixels, |grads| {
+            // columns [K, n P] = weight^T [K, O] x grads [O, n P]
+            let run = |cols: *mut f32| unsafe {
+                product(
+                    (k, width, o),
+                    cols,
+                    false,
+                    (weight.as_ptr(), k as isize, 1),
+                    (grads.as_ptr(), 1, width as isize),
+                    plan.threads,
+                )
+            };
+            if n == 1 && g.pointwise() {
+                return run(images.as_mut_ptr());
+            }
+            with_buffer(&COLUMNS, k * width, |cols| {
                 run(cols.as_mut_ptr());
-                g.col2im(cols, image)
+                for (j, image) in images.chunks_exact_mut(image_len).enumerate() {
+                    g.col2im(&cols[j * pixels..], width, image)
+                }
             })
-        }
+        })
     });
 }
 
@@ -335,55 +464,77 @@ pub fn weight_grad(g: &ConvGeometry, input: &[f32], output_grad: &[f32], weight_
     g.check(input.len(), weight_grad.len(), output_grad.len());
     let (k, pixels, o) = (g.taps(), g.out_pixels(), g.out_channels);
     let image_len = g.in_channels * g.height * g.width;
-    // Sums of `images` consecutive images into `dst`.
+    let plan = Batching::new(g.batch, pixels);
+    // Sums of the images `first..first + images` into `dst`, `plan.group` a product.
     let partial = |first: usize, images: usize, dst: &mut [f32], threads: Parallelism| {
         let dst = dst.as_mut_ptr();
-        for b in first..first + images {
-            let image = &input[b * image_len..][..image_len];
-            let grad = &output_grad[b * o * pixels..][..o * pixels];
-            let run = |cols: &[f32]| unsafe {
+        for start in (first..first + images).step_by(plan.group) {
+            let n = plan.group.min(first + images - start);
+            let width = n * pixels;
+            let grads = &output_grad[start * o * pixels..][..n * o * pixels];
+            let run = |cols: &[f32], grads: &[f32]| unsafe {
                 product(
-                    (o, k, pixels),
+                    (o, k, width),
                     dst,
-                    b > first,
-                    (grad.as_ptr(), 1, pixels as isize),
-                    (cols.as_ptr(), pixels as isize, 1),
+                    start > first,
+                    (grads.as_ptr(), 1, width as isize),
+                    (cols.as_ptr(), width as isize, 1),
                     threads,
                 )
             };
-            with_image_columns(g, image, run)
+            with_grads_side_by_side(grads, n, pixels, |grads| {
+                if n == 1 {
+                    let image = &input[start * image_len..][..image_len];
+                    return with_image_columns(g, image, |cols| run(cols, grads));
+                }
+                with_buffer(&COLUMNS, k * width, |cols| {
+                    let images = &input[start * image_len..][..n * image_len];
+                    for (j, image) in images.chunks_exact(image_len).enumerate() {
+                        g.im2col(image, &mut cols[j * pixels..], width);
+                    }
+                    run(cols, grads)
+                })
+            })
         }
     };
-    let (parallel, threads) = per_image_threads(g.batch);
-    if !parallel || g.batch == 0 {
+    if !plan.parallel || g.batch == 0 {
         if g.batch == 0 {
             weight_grad.fill(0.0);
         } else {
-            partial(0, g.batch, weight_grad, threads);
+            partial(0, g.batch, weight_grad, plan.threads);
         }
         return;
     }
-    // One partial sum per thread's share of the images, then their sum.
-    let shares = rayon::current_num_threads().min(g.batch);
-    let per_share = g.batch.div_ceil(shares);
-    let mut sums = vec![0.0f32; (shares - 1) * weight_grad.len()];
-    let mut parts: Vec<&mut [f32]> = std::iter::once(&mut *weight_grad)
-        .chain(sums.chunks_mut(o * k))
-        .collect();
-    parts.par_iter_mut().enumerate().for_each(|(s, dst)| {
-        let first = s * per_share;
-        let images = per_share.min(g.batch.saturating_sub(first));
-        if images == 0 {
-            dst.fill(0.0);
-        } else {
-            partial(first, images, &mut dst[..], Parallelism::None);
-        }
-    });
-    for part in sums.chunks(o * k) {
-        for (d, s) in weight_grad.iter_mut().zip(part) {
-            *d += s;
-        }
-    }
+    // One partial sum per thread's share of the groups, then their sum. Each share's first
+    // product overwrites its part, so the extra sums need no zeroing.
+    let groups = g.batch.div_ceil(plan.group);
+    let shares = rayon::current_num_threads().min(groups);
+    let per_share = groups.div_ceil(shares) * plan.group;
+    with_scratch(&SUMS, (shares - 1) * weight_grad.len(), |sums| {
+        let mut parts: Vec<&mut [f32]> = std::iter::once(&mut *weight_grad)
+            .chain(sums.chunks_mut(o * k))
+            .collect();
+        parts.par_iter_mut().enumerate().for_each(|(s, dst)| {
+            let first = s * per_share;
+            let images = per_share.min(g.batch.saturating_sub(first));
+            if images == 0 {
+                dst.fill(0.0);
+            } else {
+                partial(first, images, &mut dst[..], Parallelism::None);
+            }
+        });
+        // The sums are gigabytes a step for the full presets: added on all threads.
+        const CHUNK: usize = 16 * 1024;
+        weight_grad
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(c, dst)| {
+                for part in sums.chunks(o * k) {
+                    let src = &part[c * CHUNK..][..dst.len()];
+                    dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+                }
+            });
+    })
 }
 
 #[cfg(test)]
@@ -549,6 +700,78 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Images multiplied side by side give what each image gives alone, ragged last group
+    /// included.
+    #[test]
+    fn images_side_by_side_match_one_image_at_a_time() {
+        let one = ConvGeometry {
+            batch: 1,
+            in_channels: 6,
+            height: 4,
+            width: 4,
+            out_channels: 5,
+            kernel: [3, 3],
+            stride: [1, 1],
+            padding: [1, 1, 1, 1],
+            dilation: [1, 1],
+        };
+        for g in [
+            ConvGeometry { batch: 5, ..one },
+            ConvGeometry {
+                batch: 7,
+                kernel: [1, 1],
+                padding: [0; 4],
+                ..one
+            },
+            // A weight of several chunks of the threads' sum.
+            ConvGeometry {
+                batch: 4,
+                in_channels: 64,
+                out_channels: 32,
+                ..one
+            },
+        ] {
+            assert!(Batching::new(g.batch, g.out_pixels()).group > 1);
+            let one = ConvGeometry { batch: 1, ..g };
+            let x = values(g.input_len(), 3);
+            let w = values(g.weight_len(), 4);
+            let r = values(g.output_len(), 5);
+            let mut gx = vec![f32::NAN; g.input_len()];
+            input_grad(&g, &w, &r, &mut gx);
+            let mut gw = vec![f32::NAN; g.weight_len()];
+            weight_grad(&g, &x, &r, &mut gw);
+            let mut sum = vec![0.0; g.weight_len()];
+            for b in 0..g.batch {
+                let (xb, rb) = (
+                    &x[b * one.input_len()..][..one.input_len()],
+                    &r[b * one.output_len()..][..one.output_len()],
+                );
+                let mut gxb = vec![f32::NAN; one.input_len()];
+                input_grad(&one, &w, rb, &mut gxb);
+                close(&gx[b * one.input_len()..][..one.input_len()], &gxb);
+                let mut gwb = vec![f32::NAN; one.weight_len()];
+                weight_grad(&one, xb, rb, &mut gwb);
+                sum.iter_mut().zip(&gwb).for_each(|(s, v)| *s += v);
+            }
+            close(&gw, &sum);
+        }
+    }
+
+    #[test]
+    fn narrow_layers_take_several_images_a_product() {
+        // ResNet-152's 7x7 stage at batch 8 on two threads: a group of 4 per thread.
+        let plan = Batching::on_threads(8, 49, 2);
+        assert_eq!((plan.group, plan.parallel), (4, true));
+        // Wide layers keep one image a product.
+        assert_eq!(Batching::on_threads(8, 3136, 2).group, 1);
+        // One thread: as wide as MIN_PRODUCT_COLUMNS asks, in even groups.
+        assert_eq!(Batching::on_threads(8, 49, 1).group, 4);
+        assert_eq!(Batching::on_threads(8, 16, 1).group, 8);
+        // Fewer images than threads: one group, each product over all threads.
+        let plan = Batching::on_threads(1, 16, 2);
+        assert_eq!((plan.group, plan.parallel), (1, false));
     }
 
     #[test]

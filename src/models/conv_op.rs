@@ -304,6 +304,17 @@ mod tests {
             [4, 8, 7, 9],
             &device,
         );
+        // Narrow images, as in ResNet-152's 7x7 and 4x4 stages: several images a product.
+        check(
+            ConvSpec::new(16, 24, 3).conv(false, &device),
+            [8, 16, 7, 7],
+            &device,
+        );
+        check(
+            ConvSpec::new(24, 16, 1).padding(0).conv(false, &device),
+            [8, 24, 4, 4],
+            &device,
+        );
         // One input channel, dilation, no padding, bias.
         check(
             ConvSpec::new(1, 8, 3)
