@@ -151,6 +151,9 @@ impl ConvGeometry {
         if self.pointwise() {
             return spread_rows(image, self.out_pixels(), cols, stride);
         }
+        if self.shifts() {
+            return self.im2col_shifted(image, cols, stride);
+        }
         if self.stride[1] == 2 {
             return with_split_rows(image, self.width, |phases| {
                 self.im2col_from_phases(phases, cols, stride)
@@ -195,11 +198,15 @@ impl ConvGeometry {
 
     /// Adds the column matrix `[taps, out_pixels]` (rows `stride` floats apart) back onto one
     /// image's pixels, which it overwrites.
-    fn col2im(&self, cols: &[f32], stride: usize, image: &mut [f32]) {
+    /// The entries of `cols` that stand for padding may be zeroed on the way.
+    fn col2im(&self, cols: &mut [f32], stride: usize, image: &mut [f32]) {
         if self.pointwise() {
             return gather_rows(cols, stride, image, self.out_pixels());
         }
         image.fill(0.0);
+        if self.shifts() {
+            return self.col2im_shifted(cols, stride, image);
+        }
         let ow = self.out_size().expect("checked")[1];
         let sw = self.stride[1];
         self.for_each_tap_row(move |tap, oy, inside| {
@@ -215,6 +222,110 @@ impl ConvGeometry {
                 }
             }
         });
+    }
+}
+
+impl ConvGeometry {
+    /// Stride 1 and the output as wide as the input (padding as wide as the kernel's reach
+    /// along a row): each tap's column block is then the image plane shifted by one offset,
+    /// copied in one piece instead of a row at a time (rows of 7-28 pixels cost more in calls
+    /// than in copying).
+    fn shifts(&self) -> bool {
+        let reach = self.dilation[1] * (self.kernel[1].max(1) - 1);
+        self.stride == [1, 1]
+            && self.padding[1] + self.padding[3] == reach
+            && self.out_size().is_some_and(|[_, ow]| ow == self.width)
+    }
+
+    /// For each tap of a [`Self::shifts`] layer: `(tap, rows, shift, dx)`, the output rows
+    /// `rows` reading inside the image, their pixels read `shift` floats on in the input plane
+    /// (`dx` of it along the row: that many pixels at a row's end, or `-dx` at its start, wrap
+    /// around to a neighbouring row and stand for padding).
+    fn for_each_shifted_tap(&self, mut tap: impl FnMut(usize, (usize, usize), isize, isize)) {
+        let [oh, _] = self.out_size().expect("checked");
+        let [kh, kw] = self.kernel;
+        let [dh, dw] = self.dilation;
+        let (h, w) = (self.height as isize, self.width as isize);
+        for ki in 0..kh {
+            let dy = (ki * dh) as isize - self.padding[0] as isize;
+            let first = (-dy).clamp(0, oh as isize) as usize;
+            let end = (h - dy).clamp(first as isize, oh as isize) as usize;
+            for kj in 0..kw {
+                let dx = (kj * dw) as isize - self.padding[1] as isize;
+                tap(ki * kw + kj, (first, end), dy * w + dx, dx);
+            }
+        }
+    }
+
+    /// The part `lo..hi` of a flat run of `len` output pixels from `start` whose input
+    /// `start + shift + i` lies inside a plane of `plane` floats.
+    fn inside_plane(start: usize, len: usize, shift: isize, plane: usize) -> (usize, usize) {
+        let from = start as isize + shift;
+        let lo = (-from).clamp(0, len as isize) as usize;
+        let hi = (plane as isize - from).clamp(lo as isize, len as isize) as usize;
+        (lo, hi)
+    }
+
+    fn im2col_shifted(&self, image: &[f32], cols: &mut [f32], stride: usize) {
+        let w = self.width;
+        let plane = self.height * w;
+        let taps = self.kernel[0] * self.kernel[1];
+        let pixels = self.out_pixels();
+        self.for_each_shifted_tap(|t, (first, end), shift, dx| {
+            for c in 0..self.in_channels {
+                let src = &image[c * plane..][..plane];
+                let dst = &mut cols[(c * taps + t) * stride..][..pixels];
+                dst[..first * w].fill(0.0);
+                dst[end * w..].fill(0.0);
+                let run = &mut dst[first * w..end * w];
+                let (lo, hi) = Self::inside_plane(first * w, run.len(), shift, plane);
+                if lo < hi {
+                    let from = ((first * w + lo) as isize + shift) as usize;
+                    run[lo..hi].copy_from_slice(&src[from..from + hi - lo]);
+                }
+                run[..lo].fill(0.0);
+                run[hi..].fill(0.0);
+                zero_wrapped(run, w, dx);
+            }
+        });
+    }
+
+    fn col2im_shifted(&self, cols: &mut [f32], stride: usize, image: &mut [f32]) {
+        let w = self.width;
+        let plane = self.height * w;
+        let taps = self.kernel[0] * self.kernel[1];
+        self.for_each_shifted_tap(|t, (first, end), shift, dx| {
+            for c in 0..self.in_channels {
+                let dst = &mut image[c * plane..][..plane];
+                let run = &mut cols[(c * taps + t) * stride + first * w..][..(end - first) * w];
+                zero_wrapped(run, w, dx);
+                let (lo, hi) = Self::inside_plane(first * w, run.len(), shift, plane);
+                if lo == hi {
+                    continue;
+                }
+                let to = ((first * w + lo) as isize + shift) as usize;
+                dst[to..to + hi - lo]
+                    .iter_mut()
+                    .zip(&run[lo..hi])
+                    .for_each(|(d, s)| *d += s);
+            }
+        });
+    }
+}
+
+/// Zeros, in each row of `width` pixels of `run`, the pixels a shift of `dx` along the row
+/// wrapped around from a neighbouring row.
+fn zero_wrapped(run: &mut [f32], width: usize, dx: isize) {
+    let n = dx.unsigned_abs().min(width);
+    if n == 0 {
+        return;
+    }
+    for row in run.chunks_exact_mut(width) {
+        if dx > 0 {
+            row[width - n..].fill(0.0);
+        } else {
+            row[..n].fill(0.0);
+        }
     }
 }
 
@@ -452,7 +563,7 @@ pub fn input_grad(g: &ConvGeometry, weight: &[f32], output_grad: &[f32], input_g
             with_buffer(&COLUMNS, k * width, |cols| {
                 run(cols.as_mut_ptr());
                 for (j, image) in images.chunks_exact_mut(image_len).enumerate() {
-                    g.col2im(&cols[j * pixels..], width, image)
+                    g.col2im(&mut cols[j * pixels..], width, image)
                 }
             })
         })
@@ -647,6 +758,14 @@ mod tests {
                 padding: [0; 4],
                 height: 3,
                 width: 3,
+                ..base
+            },
+            // Taps whose rows all fall outside the image, and a shift past the row's width.
+            ConvGeometry {
+                height: 2,
+                width: 3,
+                dilation: [2, 4],
+                padding: [2, 4, 2, 4],
                 ..base
             },
         ]
