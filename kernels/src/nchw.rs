@@ -197,8 +197,8 @@ impl ConvGeometry {
     }
 
     /// Adds the column matrix `[taps, out_pixels]` (rows `stride` floats apart) back onto one
-    /// image's pixels, which it overwrites.
-    /// The entries of `cols` that stand for padding may be zeroed on the way.
+    /// image's pixels, which it overwrites; the entries of `cols` that stand for padding may be
+    /// zeroed on the way.
     fn col2im(&self, cols: &mut [f32], stride: usize, image: &mut [f32]) {
         if self.pointwise() {
             return gather_rows(cols, stride, image, self.out_pixels());
@@ -364,24 +364,9 @@ unsafe fn product(
     gemm_strided((m, n, k), (dst, n), accumulate, lhs, rhs, threads)
 }
 
-/// `run` with the per-thread buffer `key`, at least `len` floats of it.
+/// `run` with the per-thread buffer `key`, at least `len` floats of it; a fresh vector where
+/// the buffer is in use (a rayon thread waiting on a parallel loop may run another task).
 fn with_buffer<R>(
-    key: &'static LocalKey<RefCell<Vec<f32>>>,
-    len: usize,
-    run: impl FnOnce(&mut [f32]) -> R,
-) -> R {
-    key.with(|cell| {
-        let mut buffer = cell.borrow_mut();
-        if buffer.len() < len {
-            buffer.resize(len, 0.0);
-        }
-        run(&mut buffer[..len])
-    })
-}
-
-/// [`with_buffer`] for a caller that may be re-entered (a rayon thread that waits on a parallel
-/// loop can run another task): a fresh vector while the buffer is in use.
-fn with_scratch<R>(
     key: &'static LocalKey<RefCell<Vec<f32>>>,
     len: usize,
     run: impl FnOnce(&mut [f32]) -> R,
@@ -621,7 +606,7 @@ pub fn weight_grad(g: &ConvGeometry, input: &[f32], output_grad: &[f32], weight_
     let groups = g.batch.div_ceil(plan.group);
     let shares = rayon::current_num_threads().min(groups);
     let per_share = groups.div_ceil(shares) * plan.group;
-    with_scratch(&SUMS, (shares - 1) * weight_grad.len(), |sums| {
+    with_buffer(&SUMS, (shares - 1) * weight_grad.len(), |sums| {
         let mut parts: Vec<&mut [f32]> = std::iter::once(&mut *weight_grad)
             .chain(sums.chunks_mut(o * k))
             .collect();
@@ -825,16 +810,13 @@ mod tests {
     /// included.
     #[test]
     fn images_side_by_side_match_one_image_at_a_time() {
+        // 3x3, stride 1, padding 1.
         let one = ConvGeometry {
             batch: 1,
             in_channels: 6,
             height: 4,
             width: 4,
-            out_channels: 5,
-            kernel: [3, 3],
-            stride: [1, 1],
-            padding: [1, 1, 1, 1],
-            dilation: [1, 1],
+            ..geometries()[0]
         };
         for g in [
             ConvGeometry { batch: 5, ..one },
