@@ -190,16 +190,19 @@ struct Batching {
 }
 
 impl Batching {
-    /// Groups of images up to [`MIN_PRODUCT_COLUMNS`] wide, as many groups as threads at least.
-    fn new(batch: usize, pixels: usize) -> Self {
-        Self::on_threads(batch, pixels, rayon::current_num_threads())
+    /// Groups of images up to [`MIN_PRODUCT_COLUMNS`] wide, as many groups as threads at least;
+    /// one image a product where a group would be narrower than `narrowest` columns.
+    fn new(batch: usize, pixels: usize, narrowest: usize) -> Self {
+        Self::on_threads(batch, pixels, narrowest, rayon::current_num_threads())
     }
 
-    fn on_threads(batch: usize, pixels: usize, threads: usize) -> Self {
+    fn on_threads(batch: usize, pixels: usize, narrowest: usize, threads: usize) -> Self {
         let wanted = MIN_PRODUCT_COLUMNS.div_ceil(pixels.max(1));
         let most = batch.div_ceil(threads).max(1);
         let groups = batch.div_ceil(wanted.min(most)).max(1);
-        Self::of(batch, batch.div_ceil(groups).max(1), threads)
+        let group = batch.div_ceil(groups).max(1);
+        let group = if group * pixels < narrowest { 1 } else { group };
+        Self::of(batch, group, threads)
     }
 
     /// One image per product.
@@ -272,14 +275,9 @@ pub fn input_grad(g: &ConvGeometry, weight: &[f32], output_grad: &[f32], input_g
     g.check(input_grad.len(), weight.len(), output_grad.len());
     let (k, pixels, o) = (g.taps(), g.out_pixels(), g.out_channels);
     let image_len = g.in_channels * g.height * g.width;
-    let plan = Batching::new(g.batch, pixels);
     // Narrower groups lose to one image a product here: `gemm` then reads the transposed
     // weights in place rather than repacking them for every group.
-    let plan = if plan.group * pixels < MIN_GROUPED_INPUT_GRAD {
-        Batching::per_image(g.batch)
-    } else {
-        plan
-    };
+    let plan = Batching::new(g.batch, pixels, MIN_GROUPED_INPUT_GRAD);
     plan.for_each_group(input_grad, image_len, |first, images| {
         let n = images.len() / image_len;
         let width = n * pixels;
@@ -314,7 +312,7 @@ pub fn weight_grad(g: &ConvGeometry, input: &[f32], output_grad: &[f32], weight_
     g.check(input.len(), weight_grad.len(), output_grad.len());
     let (k, pixels, o) = (g.taps(), g.out_pixels(), g.out_channels);
     let image_len = g.in_channels * g.height * g.width;
-    let plan = Batching::new(g.batch, pixels);
+    let plan = Batching::new(g.batch, pixels, 0);
     // Sums of the images `first..first + images` into `dst`, `plan.group` a product.
     let partial = |first: usize, images: usize, dst: &mut [f32], threads: Parallelism| {
         let dst = dst.as_mut_ptr();
@@ -588,7 +586,7 @@ mod tests {
                 ..one
             },
         ] {
-            assert!(Batching::new(g.batch, g.out_pixels()).group > 1);
+            assert!(Batching::new(g.batch, g.out_pixels(), 0).group > 1);
             let one = ConvGeometry { batch: 1, ..g };
             let x = values(g.input_len(), 3);
             let w = values(g.weight_len(), 4);
@@ -617,15 +615,24 @@ mod tests {
     #[test]
     fn narrow_layers_take_several_images_a_product() {
         // ResNet-152's 7x7 stage at batch 8 on two threads: a group of 4 per thread.
-        let plan = Batching::on_threads(8, 49, 2);
+        let plan = Batching::on_threads(8, 49, 0, 2);
         assert_eq!((plan.group, plan.parallel), (4, true));
         // Wide layers keep one image a product.
-        assert_eq!(Batching::on_threads(8, 3136, 2).group, 1);
+        assert_eq!(Batching::on_threads(8, 3136, 0, 2).group, 1);
         // One thread: as wide as MIN_PRODUCT_COLUMNS asks, in even groups.
-        assert_eq!(Batching::on_threads(8, 49, 1).group, 4);
-        assert_eq!(Batching::on_threads(8, 16, 1).group, 8);
+        assert_eq!(Batching::on_threads(8, 49, 0, 1).group, 4);
+        assert_eq!(Batching::on_threads(8, 16, 0, 1).group, 8);
+        // The input gradient's floor: 4 images of 16 pixels are under 128 columns.
+        assert_eq!(
+            Batching::on_threads(8, 16, MIN_GROUPED_INPUT_GRAD, 2).group,
+            1
+        );
+        assert_eq!(
+            Batching::on_threads(8, 49, MIN_GROUPED_INPUT_GRAD, 2).group,
+            4
+        );
         // Fewer images than threads: one group, each product over all threads.
-        let plan = Batching::on_threads(1, 16, 2);
+        let plan = Batching::on_threads(1, 16, 0, 2);
         assert_eq!((plan.group, plan.parallel), (1, false));
     }
 
