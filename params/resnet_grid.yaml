@@ -25,6 +25,10 @@ grasp_detector:
     # Side of the centre crop in pixels of a 640x480 frame (scaled with the width); also the
     # smallest depth_segment crop, so objects keep the scale the network was trained at.
     crop_size: 320.0
+    # depth_segment: an object's least crop shrinks by crop_depth / depth where the depth around
+    # it is farther than crop_depth (m), so a far object fills its crop as a near one does;
+    # 0 never, -1 the model's own (1.2 for the regressors, 0 for the others).
+    crop_depth: -1.0
     # depth_segment: most objects per frame, least height above the table (m), and at least
     # that many times the depth noise measured on the frame, box margin.
     max_proposals: 4

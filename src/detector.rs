@@ -66,6 +66,17 @@ pub fn frame_proposals(kind: ModelKind) -> ProposalMode {
     }
 }
 
+/// The depth beyond which `kind`'s `depth_segment` crops shrink on camera frames when none is
+/// asked for ([`ProposalConfig::crop_depth`]): 1.2 m, the far end of most training views, for
+/// the regressors; never for the grid and GraspNet, which lost with it.
+/// Chosen on the validation sets (docs/training.md).
+pub fn frame_crop_depth(kind: ModelKind) -> f64 {
+    match kind {
+        ModelKind::ResnetUnimodal | ModelKind::ResnetMultimodal => 1.2,
+        ModelKind::ResnetGrid | ModelKind::Graspnet => 0.0,
+    }
+}
+
 /// Detection settings that cannot be used; the message names the field.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum DetectorError {

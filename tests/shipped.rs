@@ -10,7 +10,7 @@ mod common;
 
 use common::real_cornell_dir;
 use grasp_detector::data::{open_dataset, GraspDataset};
-use grasp_detector::detector::{Detector, DetectorConfig};
+use grasp_detector::detector::{frame_crop_depth, Detector, DetectorConfig};
 use grasp_detector::eval::{evaluate, EvalOptions, EvalReport};
 use grasp_detector::models::{shipped_bundle_path, ModelBundle, ModelKind};
 use grasp_detector::proposals::{ProposalConfig, ProposalMode};
@@ -24,6 +24,7 @@ fn shipped_detector(kind: ModelKind, mode: ProposalMode) -> Detector {
         proposals: ProposalConfig {
             mode,
             crop_size: 320.0,
+            crop_depth: frame_crop_depth(kind),
             ..ProposalConfig::default()
         },
         ..DetectorConfig::default()

@@ -384,6 +384,10 @@ fn frames_must_be_seen_as_the_recipe_sees_them() {
     };
     let err = run(&frames).unwrap_err();
     assert!(err.to_string().contains("frame_proposals"), "{err}");
-    frames.look_at_objects(&c.augment);
+    let mut far = c.clone();
+    far.frame_crop_depth = -1.0;
+    let err = far.validate().unwrap_err().to_string();
+    assert!(err.contains("frame_crop_depth"), "{err}");
+    frames.look_at_objects(&c.augment, c.frame_crop_depth);
     assert!(run(&frames).unwrap().model.is_some());
 }

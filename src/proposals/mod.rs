@@ -11,7 +11,7 @@ mod surface;
 pub use segment::{segment_objects, SegmentConfig};
 pub use surface::{robust_deviation, Sample, Surface};
 
-use crate::frame::RgbdFrame;
+use crate::frame::{is_valid_depth, RgbdFrame};
 use crate::preprocess::CropWarp;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -58,6 +58,11 @@ pub struct ProposalConfig {
     /// Side of the `center` crop, pixels of a 640x480 frame; scaled with the frame's width.
     /// `depth_segment` crops are never smaller, so objects keep the scale the networks learnt.
     pub crop_size: f64,
+    /// `depth_segment`: an object's least crop, `crop_size`, shrinks by `crop_depth / depth`
+    /// where the median depth around it is farther than this (metres), to a quarter at most, so
+    /// a far object fills its crop as one at this depth does; 0 never shrinks. The centre crop
+    /// keeps its size: it is not centred on an object, and a smaller one would miss more.
+    pub crop_depth: f64,
     /// Settings of `depth_segment`.
     pub segment: SegmentConfig,
 }
@@ -67,6 +72,7 @@ impl Default for ProposalConfig {
         Self {
             mode: ProposalMode::Center,
             crop_size: 320.0,
+            crop_depth: 0.0,
             segment: SegmentConfig::default(),
         }
     }
@@ -77,6 +83,8 @@ impl Default for ProposalConfig {
 pub enum ProposalError {
     #[error("crop_size must be at least 8 px, not {0}")]
     CropSize(f64),
+    #[error("crop_depth must be 0 (off) or a positive number of metres, not {0}")]
+    CropDepth(f64),
     #[error("{name} must be a positive number, not {value}")]
     NotPositive { name: &'static str, value: f64 },
     #[error("{name} must be in {range}, not {value}")]
@@ -93,6 +101,9 @@ impl ProposalConfig {
     pub fn validate(&self) -> Result<(), ProposalError> {
         if !(self.crop_size.is_finite() && self.crop_size >= 8.0) {
             return Err(ProposalError::CropSize(self.crop_size));
+        }
+        if !(self.crop_depth.is_finite() && self.crop_depth >= 0.0) {
+            return Err(ProposalError::CropDepth(self.crop_depth));
         }
         self.segment.validate()
     }
@@ -136,6 +147,37 @@ impl Proposal {
     }
 }
 
+/// A far crop shrinks to no less than this share of its side.
+const LEAST_SHRINK: f64 = 0.25;
+
+/// The share of its side a crop of `side` px around `center` keeps under `crop_depth`: 1 up to
+/// that depth, then `crop_depth / depth` of the median valid depth in the square; 1 without depth.
+fn depth_shrink(frame: &RgbdFrame, center: [f64; 2], side: f64, crop_depth: f64) -> f64 {
+    if crop_depth <= 0.0 {
+        return 1.0;
+    }
+    let (w, h) = (frame.width(), frame.height());
+    let half = side / 2.0;
+    let clip = |v: f64, n: u32| v.round().clamp(0.0, f64::from(n)) as u32;
+    let (x0, x1) = (clip(center[0] - half, w), clip(center[0] + half, w));
+    let (y0, y1) = (clip(center[1] - half, h), clip(center[1] + half, h));
+    // About a thousand samples are plenty for a median.
+    let area = f64::from(x1 - x0) * f64::from(y1 - y0);
+    let stride = ((area / 1000.0).sqrt().floor() as usize).max(1);
+    let mut depths: Vec<f32> = (y0..y1)
+        .step_by(stride)
+        .flat_map(|y| (x0..x1).step_by(stride).map(move |x| (x, y)))
+        .map(|(x, y)| frame.depth.get_pixel(x, y).0[0])
+        .filter(|&d| is_valid_depth(d))
+        .collect();
+    if depths.is_empty() {
+        return 1.0;
+    }
+    let mid = depths.len() / 2;
+    let (_, median, _) = depths.select_nth_unstable_by(mid, f32::total_cmp);
+    (crop_depth / f64::from(*median)).clamp(LEAST_SHRINK, 1.0)
+}
+
 /// The proposals of `frame` under `config`.
 pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
     let (w, h) = (f64::from(frame.width()), f64::from(frame.height()));
@@ -155,9 +197,13 @@ pub fn propose(frame: &RgbdFrame, config: &ProposalConfig) -> Vec<Proposal> {
             let objects: Vec<Proposal> = if frame.has_depth() {
                 segment_objects(&frame.depth, &config.segment)
                     .into_iter()
-                    .map(|o| Proposal {
-                        center: o.center,
-                        size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(centre_crop.size),
+                    .map(|o| {
+                        let least = centre_crop.size
+                            * depth_shrink(frame, o.center, centre_crop.size, config.crop_depth);
+                        Proposal {
+                            center: o.center,
+                            size: (o.size * (1.0 + 2.0 * config.segment.margin)).max(least),
+                        }
                     })
                     .collect()
             } else {
@@ -202,6 +248,49 @@ mod tests {
         assert_eq!(f[0].bounds(640, 480), (0, 0, 640, 480));
     }
 
+    /// Beyond `crop_depth` a crop shrinks with its median depth (f32 depths: to 1e-6), to a
+    /// quarter at most; nearer, without depth, or with `crop_depth` 0 it keeps its size. The
+    /// centre crop never shrinks.
+    #[test]
+    fn far_crops_shrink_with_their_depth() {
+        let flat_at = |z: f32| {
+            RgbdFrame::new(
+                RgbImage::new(640, 480),
+                DepthImage::from_pixel(640, 480, Luma([z])),
+                None,
+            )
+            .unwrap()
+        };
+        let shrink = |frame: &RgbdFrame, crop_depth: f64| {
+            depth_shrink(frame, [319.5, 239.5], 320.0, crop_depth)
+        };
+        assert!((shrink(&flat_at(2.0), 1.2) - 0.6).abs() < 1e-6);
+        assert_eq!(shrink(&flat_at(9.0), 1.2), LEAST_SHRINK);
+        assert_eq!(shrink(&flat_at(0.8), 1.2), 1.0);
+        assert_eq!(shrink(&flat_at(2.0), 0.0), 1.0);
+        let colour_only = RgbdFrame::rgb_only(RgbImage::new(640, 480), None).unwrap();
+        assert_eq!(shrink(&colour_only, 1.2), 1.0);
+        // Holes do not count: the median is of the valid pixels only.
+        let mut holes = DepthImage::from_pixel(640, 480, Luma([2.4]));
+        for y in 0..480 {
+            for x in 0..400 {
+                holes.put_pixel(x, y, Luma([0.0]));
+            }
+        }
+        let holes = RgbdFrame::new(RgbImage::new(640, 480), holes, None).unwrap();
+        assert!((shrink(&holes, 1.2) - 0.5).abs() < 1e-6);
+        let centre = ProposalConfig {
+            crop_depth: 1.2,
+            ..Default::default()
+        };
+        assert_eq!(propose(&flat_at(2.0), &centre)[0].size, 320.0);
+        let bad = ProposalConfig {
+            crop_depth: -1.0,
+            ..Default::default()
+        };
+        assert_eq!(bad.validate(), Err(ProposalError::CropDepth(-1.0)));
+    }
+
     /// A table with nothing on it, like a frame without depth, is looked at through the centre crop.
     #[test]
     fn depth_segment_with_nothing_standing_out_looks_at_the_centre() {
@@ -232,5 +321,12 @@ mod tests {
         assert_eq!(found.len(), 1);
         assert!((found[0].center[0] - 489.5).abs() < 10.0, "{:?}", found[0]);
         assert!((found[0].center[1] - 329.5).abs() < 10.0, "{:?}", found[0]);
+        assert_eq!(found[0].size, 320.0);
+        // Its table twice as far as `crop_depth`: the least crop is half as wide.
+        let nearer = ProposalConfig {
+            crop_depth: 0.4,
+            ..segment
+        };
+        assert!((propose(&block, &nearer)[0].size - 160.0).abs() < 1e-3);
     }
 }

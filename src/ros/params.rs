@@ -2,7 +2,7 @@
 //! (`grasp_detector: ros__parameters: ...`), then `-p name:=value`, then set at run time.
 
 use super::RosError;
-use crate::detector::{frame_proposals, DetectorConfig, DetectorError};
+use crate::detector::{frame_crop_depth, frame_proposals, DetectorConfig, DetectorError};
 use crate::models::{shipped_bundle_path, BackendKind, ModelKind, DEFAULT_MODEL};
 use crate::names::UnknownName;
 use crate::proposals::{ProposalConfig, ProposalMode, SegmentConfig};
@@ -48,6 +48,9 @@ pub struct NodeParams {
     /// `None` (`auto`): the model's own, [`frame_proposals`].
     pub proposal_mode: Option<ProposalMode>,
     pub crop_size: f64,
+    /// `None` (`-1`, `auto`): the model's own, [`frame_crop_depth`]; see
+    /// [`ProposalConfig::crop_depth`].
+    pub crop_depth: Option<f64>,
     pub max_proposals: usize,
     pub segment_min_height: f64,
     pub segment_noise_factor: f64,
@@ -87,6 +90,7 @@ impl Default for NodeParams {
             backend: BackendKind::Fused,
             proposal_mode: None,
             crop_size: d.proposals.crop_size,
+            crop_depth: None,
             max_proposals: s.max_objects,
             segment_min_height: s.min_height,
             segment_noise_factor: s.noise_factor,
@@ -202,6 +206,7 @@ impl NodeParams {
                 String(self.proposal_mode.map_or("auto", |m| m.name()).into()),
             ),
             ("crop_size", Double(self.crop_size)),
+            ("crop_depth", Double(self.crop_depth.unwrap_or(-1.0))),
             ("max_proposals", Integer(self.max_proposals as i64)),
             ("segment_min_height", Double(self.segment_min_height)),
             ("segment_noise_factor", Double(self.segment_noise_factor)),
@@ -260,6 +265,11 @@ impl NodeParams {
                 }
             }
             "crop_size" => next.crop_size = as_f64(name, v)?,
+            "crop_depth" => {
+                // Negative: the model's own, as `proposal_mode: auto`.
+                let depth = as_f64(name, v)?;
+                next.crop_depth = (depth >= 0.0 || depth.is_nan()).then_some(depth);
+            }
             "max_proposals" => next.max_proposals = as_count(name, v)?,
             "segment_min_height" => next.segment_min_height = as_f64(name, v)?,
             "segment_noise_factor" => next.segment_noise_factor = as_f64(name, v)?,
@@ -362,6 +372,9 @@ impl NodeParams {
                     .proposal_mode
                     .unwrap_or_else(|| frame_proposals(self.model)),
                 crop_size: self.crop_size,
+                crop_depth: self
+                    .crop_depth
+                    .unwrap_or_else(|| frame_crop_depth(self.model)),
                 segment: SegmentConfig {
                     max_objects: self.max_proposals,
                     min_height: self.segment_min_height,
@@ -650,6 +663,28 @@ mod tests {
         assert_eq!(mode(&p), ProposalMode::DepthSegment);
         let err = p.set("proposal_mode", &text("everywhere")).unwrap_err();
         assert!(err.to_string().contains("auto"), "{err}");
+    }
+
+    /// `crop_depth` -1 follows the model as `auto` does; a depth set stays through a model switch.
+    #[test]
+    fn crop_depth_negative_is_the_models_own() {
+        let depth = |p: &NodeParams| p.detector_config().proposals.crop_depth;
+        let mut p = NodeParams::default();
+        let listed = p.values().into_iter().find(|(n, _)| *n == "crop_depth");
+        assert_eq!(listed, Some(("crop_depth", ParameterValue::Double(-1.0))));
+        assert_eq!(depth(&p), frame_crop_depth(ModelKind::ResnetGrid));
+        p.set("model", &ParameterValue::String("resnet_unimodal".into()))
+            .unwrap();
+        assert_eq!(depth(&p), 1.2);
+        p.set("crop_depth", &ParameterValue::Double(0.8)).unwrap();
+        p.set("model", &ParameterValue::String("graspnet".into()))
+            .unwrap();
+        assert_eq!(depth(&p), 0.8);
+        p.set("crop_depth", &ParameterValue::Integer(-1)).unwrap();
+        assert_eq!(depth(&p), 0.0);
+        assert!(p
+            .set("crop_depth", &ParameterValue::Double(f64::NAN))
+            .is_err());
     }
 
     #[test]

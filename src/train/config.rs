@@ -25,6 +25,8 @@ pub enum TrainConfigError {
     GradientClip,
     #[error("frame_proposals must be center or depth_segment")]
     FrameProposals,
+    #[error("frame_crop_depth must be 0 (off) or a positive number of metres, not {0}")]
+    FrameCropDepth(f64),
     #[error("depth_dropout must be in [0, 1], not {0}")]
     DepthDropout(f64),
     #[error("momentum must be in [0, 1) and weight_decay >= 0")]
@@ -74,6 +76,14 @@ pub struct TrainConfig {
     /// regressors; see [`super::Frames::look_at_objects`]).
     #[serde(default, skip_serializing_if = "is_center")]
     pub frame_proposals: ProposalMode,
+    /// With `frame_proposals: depth_segment`: the depth beyond which each object's crop shrinks,
+    /// as the detector's `crop_depth` (0: never; [`crate::detector::frame_crop_depth`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub frame_crop_depth: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn is_center(mode: &ProposalMode) -> bool {
@@ -118,6 +128,7 @@ impl TrainConfig {
             init_from: None,
             regression_truths: 1,
             frame_proposals: ProposalMode::Center,
+            frame_crop_depth: 0.0,
         }
     }
 
@@ -145,6 +156,9 @@ impl TrainConfig {
         }
         if self.frame_proposals == ProposalMode::Full {
             return Err(TrainConfigError::FrameProposals);
+        }
+        if !(self.frame_crop_depth.is_finite() && self.frame_crop_depth >= 0.0) {
+            return Err(TrainConfigError::FrameCropDepth(self.frame_crop_depth));
         }
         if !(0.0..=1.0).contains(&self.depth_dropout) {
             return Err(TrainConfigError::DepthDropout(self.depth_dropout));

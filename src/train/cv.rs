@@ -79,7 +79,7 @@ pub fn cross_validate(
             let train: Vec<usize> = (0..data.len()).filter(|i| !test.contains(i)).collect();
             let mut frames = Frames::load_for_training(data, &train)?;
             if config.frame_proposals == ProposalMode::DepthSegment {
-                frames.look_at_objects(&config.augment);
+                frames.look_at_objects(&config.augment, config.frame_crop_depth);
             }
             let dir = out
                 .join(format!("repeat{repeat}"))
@@ -103,6 +103,7 @@ pub fn cross_validate(
                 DetectorConfig {
                     proposals: ProposalConfig {
                         mode: config.frame_proposals,
+                        crop_depth: config.frame_crop_depth,
                         ..super::centre_proposals(&config.augment)
                     },
                     ..DetectorConfig::default()

@@ -151,11 +151,13 @@ impl Frames {
     /// Sees each camera frame with depth through the object `depth_segment` finds there (of
     /// several, the one holding the most positive centres), as the detector runs a model whose
     /// [`crate::detector::frame_proposals`] is `depth_segment`; frames where nothing stands out
-    /// keep their centre crop, as the detector falls back to it.
-    pub fn look_at_objects(&mut self, augment: &AugmentConfig) {
+    /// keep their centre crop, as the detector falls back to it. Crops of objects farther than
+    /// `crop_depth` shrink as the detector's do ([`ProposalConfig::crop_depth`]).
+    pub fn look_at_objects(&mut self, augment: &AugmentConfig, crop_depth: f64) {
         use rayon::prelude::*;
         let config = ProposalConfig {
             mode: ProposalMode::DepthSegment,
+            crop_depth,
             ..centre_proposals(augment)
         };
         let found: Vec<Option<Proposal>> = (0..self.len())
@@ -322,7 +324,7 @@ mod tests {
         let centre: Vec<Proposal> = (0..frames.len())
             .map(|i| frames.view(i, &augment))
             .collect();
-        frames.look_at_objects(&augment);
+        frames.look_at_objects(&augment, 0.0);
         assert_eq!(frames.camera_view, ProposalMode::DepthSegment);
         let mut moved = 0;
         for (i, before) in centre.iter().enumerate().take(6) {
@@ -337,6 +339,14 @@ mod tests {
         }
         assert!(moved >= 4, "only {moved} of 6 views left the centre");
         assert_eq!(frames.view(6, &augment), centre[6]);
+        // With a crop depth nearer than every table, crops shrink as the detector's do, down to
+        // what the object itself needs.
+        let mut near = Frames::load_for_training(&data, &all).unwrap();
+        near.look_at_objects(&augment, 0.3);
+        let shrunk = (0..6)
+            .filter(|&i| near.view(i, &augment).size < frames.view(i, &augment).size)
+            .count();
+        assert!(shrunk >= 4, "only {shrunk} of 6 views shrank");
     }
 
     #[test]

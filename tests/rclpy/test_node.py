@@ -282,6 +282,14 @@ def test_depth_segment_gives_one_grasp_per_object(start_node, client):
         assert p.x_offset <= r.x <= p.x_offset + p.width and p.y_offset <= r.y <= p.y_offset + p.height
         hit.add(on[0])
     assert hit == {0, 1, 2}
+    # A table farther than crop_depth: each box's least crop shrinks to what the box needs.
+    results = set_params(client.node, "/grasp_detector", [Parameter("crop_depth", value=0.4)])
+    assert results[0].successful, results[0].reason
+    client.detections.clear()
+    near = client.detect(frame_maker(rgb, depth))
+    before = sorted(p.width for p in d.proposals)
+    after = sorted(p.width for p in near.proposals)
+    assert len(after) == 3 and all(a < b for a, b in zip(after, before)), (before, after)
     stamp = (d.header.stamp.sec, d.header.stamp.nanosec)
     overlay = client.wait_for(client.overlays,
                               lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp)

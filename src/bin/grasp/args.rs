@@ -3,7 +3,7 @@
 use anyhow::{bail, Result};
 use clap::Args;
 use grasp_detector::data::{Part, SplitKind};
-use grasp_detector::detector::{frame_proposals, Detector, DetectorConfig};
+use grasp_detector::detector::{frame_crop_depth, frame_proposals, Detector, DetectorConfig};
 use grasp_detector::eval::FoldChoice;
 use grasp_detector::models::{
     shipped_bundle_path, BackendKind, ModelBundle, ModelConfig, ModelKind, Preset, DEFAULT_MODEL,
@@ -31,6 +31,12 @@ pub struct DetectorArgs {
     /// Side of the centre crop, pixels of a 640-wide frame.
     #[arg(long, default_value_t = 320.0)]
     pub crop_size: f64,
+    /// depth_segment: an object's least crop (`--crop-size`) shrinks by `crop-depth / depth`
+    /// where the depth around it is farther than this (metres), so a far object fills its crop
+    /// as a near one does; 0 never shrinks [default: the model's own, 1.2 for the regressors, 0
+    /// for the others].
+    #[arg(long)]
+    pub crop_depth: Option<f64>,
     /// Leave the openings as the network gave them (not fitted to the object in depth or colour,
     /// no demotion of grasps whose centre is off the object).
     #[arg(long)]
@@ -80,6 +86,9 @@ impl DetectorArgs {
             proposals: ProposalConfig {
                 mode,
                 crop_size: self.crop_size,
+                crop_depth: self
+                    .crop_depth
+                    .unwrap_or_else(|| frame_crop_depth(bundle.kind())),
                 ..ProposalConfig::default()
             },
             top_k,

@@ -37,6 +37,7 @@ struct Output<'a> {
     backend: &'static str,
     proposals: ProposalMode,
     crop_size: f64,
+    crop_depth: f64,
     split: Option<FoldChoice>,
     part: Option<Part>,
     #[serde(flatten)]
@@ -71,6 +72,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         backend: args.detector.backend.name(),
         proposals: detector.config().proposals.mode,
         crop_size: args.detector.crop_size,
+        crop_depth: detector.config().proposals.crop_depth,
         split,
         part: args.part.part,
         report: &report,
@@ -96,6 +98,9 @@ fn print_table(o: &Output, per_image: bool) {
             ProposalMode::DepthSegment => format!("depth_segment (at least {} px)", o.crop_size),
         }
     );
+    if o.crop_depth > 0.0 && o.proposals == ProposalMode::DepthSegment {
+        println!("          (crops shrink beyond {} m)", o.crop_depth);
+    }
     let images = match (&o.split, o.part) {
         (_, Some(part)) => format!("the protocol's {} objects", part.name()),
         (None, None) => "all images".to_string(),

@@ -77,8 +77,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     if config.frame_proposals == ProposalMode::DepthSegment {
         bar.set_message("finding the objects in the depth");
-        train.look_at_objects(&config.augment);
-        val.look_at_objects(&config.augment);
+        train.look_at_objects(&config.augment, config.frame_crop_depth);
+        val.look_at_objects(&config.augment, config.frame_crop_depth);
     }
     bar.finish_and_clear();
     tracing::info!(
