@@ -56,7 +56,8 @@ impl std::str::FromStr for ProposalMode {
 pub struct ProposalConfig {
     pub mode: ProposalMode,
     /// Side of the `center` crop, pixels of a 640x480 frame; scaled with the frame's width.
-    /// `depth_segment` crops are never smaller, so objects keep the scale the networks learnt.
+    /// `depth_segment` crops are never smaller (nearer than `crop_depth`), so objects keep the
+    /// scale the networks learnt.
     pub crop_size: f64,
     /// `depth_segment`: an object's least crop, `crop_size`, shrinks by `crop_depth / depth`
     /// where the median depth around it is farther than this (metres), to a quarter at most, so
