@@ -71,7 +71,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         dataset: data.kind(),
         backend: args.detector.backend.name(),
         proposals: detector.config().proposals.mode,
-        crop_size: args.detector.crop_size,
+        crop_size: detector.config().proposals.crop_size,
         crop_depth: detector.config().proposals.crop_depth,
         split,
         part: args.part.part,
